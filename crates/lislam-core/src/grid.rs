@@ -1,0 +1,559 @@
+//! Grid maps that grow as the sensor explores.
+//!
+//! [`MapLimits`] is the one place where world coordinates become cell indices. The
+//! storage, [`TiledGrid`], is a directory of 64 x 64-cell tiles allocated on first write:
+//! there is no size to give up front, memory follows the explored area, and reading or
+//! writing a cell costs the same in a 20 m map as in a 2 km one.
+
+use crate::pose::Point2;
+use serde::{Deserialize, Serialize};
+
+/// Integer index of a grid cell. Cell `(x, y)` covers
+/// `[x * res, (x + 1) * res) x [y * res, (y + 1) * res)` in world metres.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Default)]
+pub struct CellIndex {
+    /// Column (increasing with world x).
+    pub x: i32,
+    /// Row (increasing with world y).
+    pub y: i32,
+}
+
+impl CellIndex {
+    /// A cell index from its column and row.
+    pub const fn new(x: i32, y: i32) -> Self {
+        Self { x, y }
+    }
+
+    /// The cell one level coarser that contains this one (halved resolution).
+    pub const fn parent(self) -> Self {
+        Self {
+            x: self.x >> 1,
+            y: self.y >> 1,
+        }
+    }
+
+    /// Packs the index into one sortable key (row-major).
+    pub const fn key(self) -> u64 {
+        (((self.y as u32) as u64) << 32) | ((self.x as u32) as u64)
+    }
+
+    /// Inverse of [`CellIndex::key`].
+    pub const fn from_key(k: u64) -> Self {
+        Self {
+            x: (k & 0xffff_ffff) as u32 as i32,
+            y: (k >> 32) as u32 as i32,
+        }
+    }
+}
+
+/// Errors constructing grids.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GridError {
+    /// The cell size is not a positive finite number.
+    #[error("grid resolution must be positive and finite, got {0}")]
+    BadResolution(f64),
+}
+
+/// World/cell conversion for a grid of square cells whose cell (0, 0) has its lower-left
+/// corner at the world origin. Cell centres sit at half-integer multiples of the
+/// resolution; continuous grid coordinates ([`MapLimits::to_grid`]) put cell centres at
+/// integers, which is what bilinear interpolation needs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MapLimits {
+    resolution: f64,
+    inv_resolution: f64,
+}
+
+impl MapLimits {
+    /// Limits for cells of `resolution` metres.
+    pub fn new(resolution: f64) -> Result<Self, GridError> {
+        if !(resolution.is_finite() && resolution > 0.0) {
+            return Err(GridError::BadResolution(resolution));
+        }
+        Ok(Self {
+            resolution,
+            inv_resolution: 1.0 / resolution,
+        })
+    }
+
+    /// Cell size (m).
+    pub fn resolution(&self) -> f64 {
+        self.resolution
+    }
+
+    /// The same grid with cells `2^levels` times larger (for the matcher's pyramid).
+    pub fn coarser(&self, levels: u32) -> Self {
+        let r = self.resolution * f64::from(1u32 << levels);
+        Self {
+            resolution: r,
+            inv_resolution: 1.0 / r,
+        }
+    }
+
+    /// The cell containing a world point. Points beyond +-2^31 cells saturate.
+    #[inline]
+    pub fn cell_of(&self, p: Point2) -> CellIndex {
+        CellIndex {
+            x: (p.x * self.inv_resolution).floor() as i32,
+            y: (p.y * self.inv_resolution).floor() as i32,
+        }
+    }
+
+    /// World coordinates of a cell's centre.
+    pub fn cell_center(&self, c: CellIndex) -> Point2 {
+        Point2::new(
+            (f64::from(c.x) + 0.5) * self.resolution,
+            (f64::from(c.y) + 0.5) * self.resolution,
+        )
+    }
+
+    /// World coordinates of a cell's lower-left corner.
+    pub fn cell_corner(&self, c: CellIndex) -> Point2 {
+        Point2::new(
+            f64::from(c.x) * self.resolution,
+            f64::from(c.y) * self.resolution,
+        )
+    }
+
+    /// Continuous grid coordinates: cell `(i, j)`'s centre maps to `(i, j)`.
+    #[inline]
+    pub fn to_grid(&self, p: Point2) -> (f64, f64) {
+        (
+            p.x * self.inv_resolution - 0.5,
+            p.y * self.inv_resolution - 0.5,
+        )
+    }
+
+    /// Scale from metres to grid units (1 / resolution).
+    pub fn cells_per_metre(&self) -> f64 {
+        self.inv_resolution
+    }
+}
+
+/// log2 of the tile side.
+pub const TILE_BITS: u32 = 6;
+/// Tile side in cells.
+pub const TILE_SIZE: i32 = 1 << TILE_BITS;
+const TILE_MASK: i32 = TILE_SIZE - 1;
+const TILE_CELLS: usize = (TILE_SIZE * TILE_SIZE) as usize;
+
+/// A tile position in the directory (tile column, tile row).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct TileIndex {
+    /// Tile column.
+    pub x: i32,
+    /// Tile row.
+    pub y: i32,
+}
+
+/// An unbounded 2D array of `T`, stored as lazily allocated tiles. Unwritten cells read
+/// as the fill value.
+#[derive(Debug, Clone)]
+pub struct TiledGrid<T: Copy> {
+    fill: T,
+    /// Directory covering tiles `[tx0, tx0 + tw) x [ty0, ty0 + th)`, row-major.
+    tiles: Vec<Option<Box<[T]>>>,
+    tx0: i32,
+    ty0: i32,
+    tw: i32,
+    th: i32,
+    allocated: usize,
+}
+
+impl<T: Copy> TiledGrid<T> {
+    /// An empty grid whose every cell reads as `fill`.
+    pub fn new(fill: T) -> Self {
+        Self {
+            fill,
+            tiles: Vec::new(),
+            tx0: 0,
+            ty0: 0,
+            tw: 0,
+            th: 0,
+            allocated: 0,
+        }
+    }
+
+    /// The value of unwritten cells.
+    pub fn fill_value(&self) -> T {
+        self.fill
+    }
+
+    /// Number of allocated tiles.
+    pub fn allocated_tiles(&self) -> usize {
+        self.allocated
+    }
+
+    /// Bytes held by cell storage.
+    pub fn memory_bytes(&self) -> usize {
+        self.allocated * TILE_CELLS * std::mem::size_of::<T>()
+            + self.tiles.len() * std::mem::size_of::<Option<Box<[T]>>>()
+    }
+
+    #[inline]
+    fn slot(&self, tx: i32, ty: i32) -> Option<usize> {
+        let dx = tx.wrapping_sub(self.tx0);
+        let dy = ty.wrapping_sub(self.ty0);
+        if dx < 0 || dy < 0 || dx >= self.tw || dy >= self.th {
+            return None;
+        }
+        Some((dy as usize) * (self.tw as usize) + dx as usize)
+    }
+
+    #[inline]
+    fn split(c: CellIndex) -> (i32, i32, usize) {
+        let tx = c.x >> TILE_BITS;
+        let ty = c.y >> TILE_BITS;
+        let i = ((c.y & TILE_MASK) << TILE_BITS) | (c.x & TILE_MASK);
+        (tx, ty, i as usize)
+    }
+
+    /// The value of a cell (the fill value where nothing was written).
+    #[inline]
+    pub fn get(&self, c: CellIndex) -> T {
+        let (tx, ty, i) = Self::split(c);
+        match self.slot(tx, ty).and_then(|s| self.tiles.get(s)) {
+            Some(Some(tile)) => tile.get(i).copied().unwrap_or(self.fill),
+            _ => self.fill,
+        }
+    }
+
+    /// The 2 x 2 block with lower-left cell `c`: `[c, c+x, c+y, c+x+y]`. Fast when the
+    /// block lies in one tile, which it does for 97 % of cells.
+    #[inline]
+    pub fn get_quad(&self, c: CellIndex) -> [T; 4] {
+        let lx = c.x & TILE_MASK;
+        let ly = c.y & TILE_MASK;
+        if lx < TILE_MASK && ly < TILE_MASK {
+            let (tx, ty, i) = Self::split(c);
+            return match self.slot(tx, ty).and_then(|s| self.tiles.get(s)) {
+                Some(Some(tile)) => {
+                    let s = TILE_SIZE as usize;
+                    match (tile.get(i..i + 2), tile.get(i + s..i + s + 2)) {
+                        (Some(a), Some(b)) => [a[0], a[1], b[0], b[1]],
+                        _ => [self.fill; 4],
+                    }
+                }
+                _ => [self.fill; 4],
+            };
+        }
+        [
+            self.get(c),
+            self.get(CellIndex::new(c.x + 1, c.y)),
+            self.get(CellIndex::new(c.x, c.y + 1)),
+            self.get(CellIndex::new(c.x + 1, c.y + 1)),
+        ]
+    }
+
+    /// A mutable reference to a cell, allocating its tile (and growing the directory)
+    /// when needed.
+    #[inline]
+    pub fn get_mut(&mut self, c: CellIndex) -> &mut T {
+        let (tx, ty, i) = Self::split(c);
+        let slot = match self.slot(tx, ty) {
+            Some(s) => s,
+            None => {
+                self.grow_to(tx, ty);
+                // After growing the tile is inside the directory.
+                self.slot(tx, ty).unwrap_or(0)
+            }
+        };
+        let fill = self.fill;
+        if self.tiles[slot].is_none() {
+            self.allocated += 1;
+        }
+        let tile = self.tiles[slot].get_or_insert_with(|| vec![fill; TILE_CELLS].into_boxed_slice());
+        &mut tile[i]
+    }
+
+    /// Writes a cell.
+    #[inline]
+    pub fn set(&mut self, c: CellIndex, v: T) {
+        *self.get_mut(c) = v;
+    }
+
+    /// Grows the directory to contain tile (tx, ty), at least doubling the grown side so
+    /// that growth is amortised over the exploration.
+    fn grow_to(&mut self, tx: i32, ty: i32) {
+        if self.tw == 0 {
+            self.tx0 = tx - 2;
+            self.ty0 = ty - 2;
+            self.tw = 5;
+            self.th = 5;
+            self.tiles = (0..25).map(|_| None).collect();
+            return;
+        }
+        let mut nx0 = self.tx0;
+        let mut ny0 = self.ty0;
+        let mut nx1 = self.tx0 + self.tw;
+        let mut ny1 = self.ty0 + self.th;
+        if tx < nx0 {
+            nx0 = tx.min(nx0 - self.tw);
+        }
+        if tx >= nx1 {
+            nx1 = (tx + 1).max(nx1 + self.tw);
+        }
+        if ty < ny0 {
+            ny0 = ty.min(ny0 - self.th);
+        }
+        if ty >= ny1 {
+            ny1 = (ty + 1).max(ny1 + self.th);
+        }
+        let nw = nx1 - nx0;
+        let nh = ny1 - ny0;
+        let mut tiles: Vec<Option<Box<[T]>>> = (0..(nw as usize * nh as usize)).map(|_| None).collect();
+        let old = std::mem::take(&mut self.tiles);
+        for (k, t) in old.into_iter().enumerate() {
+            if let Some(t) = t {
+                let ox = (k % self.tw as usize) as i32 + self.tx0;
+                let oy = (k / self.tw as usize) as i32 + self.ty0;
+                let s = (oy - ny0) as usize * nw as usize + (ox - nx0) as usize;
+                tiles[s] = Some(t);
+            }
+        }
+        self.tiles = tiles;
+        self.tx0 = nx0;
+        self.ty0 = ny0;
+        self.tw = nw;
+        self.th = nh;
+    }
+
+    /// Allocated tiles with their index, in row-major order.
+    pub fn tiles(&self) -> impl Iterator<Item = (TileIndex, &[T])> + '_ {
+        self.tiles.iter().enumerate().filter_map(move |(k, t)| {
+            t.as_ref().map(|t| {
+                let x = (k % self.tw.max(1) as usize) as i32 + self.tx0;
+                let y = (k / self.tw.max(1) as usize) as i32 + self.ty0;
+                (TileIndex { x, y }, &t[..])
+            })
+        })
+    }
+
+    /// The first cell of a tile.
+    pub fn tile_origin(t: TileIndex) -> CellIndex {
+        CellIndex::new(t.x << TILE_BITS, t.y << TILE_BITS)
+    }
+
+    /// Inclusive bounds of the cells for which `pred` holds, or `None` if none does.
+    pub fn bounds_where(&self, pred: impl Fn(T) -> bool) -> Option<(CellIndex, CellIndex)> {
+        let mut lo = CellIndex::new(i32::MAX, i32::MAX);
+        let mut hi = CellIndex::new(i32::MIN, i32::MIN);
+        let mut any = false;
+        for (t, cells) in self.tiles() {
+            let o = Self::tile_origin(t);
+            for (i, v) in cells.iter().enumerate() {
+                if pred(*v) {
+                    let x = o.x + (i as i32 & TILE_MASK);
+                    let y = o.y + (i as i32 >> TILE_BITS);
+                    lo.x = lo.x.min(x);
+                    lo.y = lo.y.min(y);
+                    hi.x = hi.x.max(x);
+                    hi.y = hi.y.max(y);
+                    any = true;
+                }
+            }
+        }
+        any.then_some((lo, hi))
+    }
+}
+
+/// Value of a cell never observed.
+pub const UNKNOWN: f32 = -1.0;
+
+/// Options of the map grid.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GridOptions {
+    /// Cell size (m). Default 0.04, the paper's 4 cm.
+    pub resolution: f64,
+}
+
+impl Default for GridOptions {
+    fn default() -> Self {
+        Self { resolution: 0.04 }
+    }
+}
+
+/// The map: per cell, the existence probability of an obstacle in [0, 1], or
+/// [`UNKNOWN`] for cells never observed ("unknown" is not "free").
+///
+/// Every write goes through [`ProbabilityGrid::set`], which records the cells whose
+/// value changed so that derived structures (the matcher's pyramid, a viewer) update
+/// only what changed.
+#[derive(Debug, Clone)]
+pub struct ProbabilityGrid {
+    limits: MapLimits,
+    cells: TiledGrid<f32>,
+    changed: Vec<CellIndex>,
+}
+
+impl ProbabilityGrid {
+    /// An empty (all unknown) map.
+    pub fn new(options: &GridOptions) -> Result<Self, GridError> {
+        Ok(Self {
+            limits: MapLimits::new(options.resolution)?,
+            cells: TiledGrid::new(UNKNOWN),
+            changed: Vec::new(),
+        })
+    }
+
+    /// World/cell conversion of this map.
+    pub fn limits(&self) -> &MapLimits {
+        &self.limits
+    }
+
+    /// The underlying storage.
+    pub fn cells(&self) -> &TiledGrid<f32> {
+        &self.cells
+    }
+
+    /// The probability of a cell, [`UNKNOWN`] if never observed.
+    #[inline]
+    pub fn get(&self, c: CellIndex) -> f32 {
+        self.cells.get(c)
+    }
+
+    /// The probability of a cell with unknown read as 0 (no evidence of an obstacle).
+    #[inline]
+    pub fn get_or_zero(&self, c: CellIndex) -> f32 {
+        self.cells.get(c).max(0.0)
+    }
+
+    /// Sets a cell's probability (clamped to [0, 1]), recording it as changed.
+    #[inline]
+    pub fn set(&mut self, c: CellIndex, p: f32) {
+        let p = p.clamp(0.0, 1.0);
+        let cell = self.cells.get_mut(c);
+        if *cell != p {
+            *cell = p;
+            self.changed.push(c);
+        }
+    }
+
+    /// The cells changed since the last call, leaving the list empty (its memory is kept).
+    pub fn take_changed(&mut self, out: &mut Vec<CellIndex>) {
+        out.clear();
+        std::mem::swap(out, &mut self.changed);
+    }
+
+    /// Inclusive cell bounds of the observed part of the map.
+    pub fn known_bounds(&self) -> Option<(CellIndex, CellIndex)> {
+        self.cells.bounds_where(|v| v >= 0.0)
+    }
+
+    /// Bytes of cell storage.
+    pub fn memory_bytes(&self) -> usize {
+        self.cells.memory_bytes()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn rejects_bad_resolution() {
+        assert!(MapLimits::new(0.0).is_err());
+        assert!(MapLimits::new(-1.0).is_err());
+        assert!(MapLimits::new(f64::NAN).is_err());
+    }
+
+    #[test]
+    fn cell_of_negative_coordinates_floors() {
+        let l = MapLimits::new(0.04).unwrap_or_else(|_| unreachable!());
+        assert_eq!(l.cell_of(Point2::new(-0.01, 0.01)), CellIndex::new(-1, 0));
+        assert_eq!(l.cell_of(Point2::new(0.08, -0.04)), CellIndex::new(2, -1));
+        let c = l.cell_center(CellIndex::new(-1, 0));
+        assert!((c.x + 0.02).abs() < 1e-12 && (c.y - 0.02).abs() < 1e-12);
+        let (gx, gy) = l.to_grid(c);
+        assert!((gx + 1.0).abs() < 1e-12 && gy.abs() < 1e-12);
+    }
+
+    #[test]
+    fn tiled_grid_grows_in_every_direction() {
+        let mut g = TiledGrid::new(0u8);
+        let cells = [
+            CellIndex::new(0, 0),
+            CellIndex::new(-1000, 5),
+            CellIndex::new(70_000, -3),
+            CellIndex::new(-5, -90_000),
+            CellIndex::new(63, 64),
+        ];
+        for (k, c) in cells.iter().enumerate() {
+            g.set(*c, k as u8 + 1);
+        }
+        for (k, c) in cells.iter().enumerate() {
+            assert_eq!(g.get(*c), k as u8 + 1);
+        }
+        assert_eq!(g.get(CellIndex::new(1, 1)), 0);
+        assert_eq!(g.allocated_tiles(), 5);
+        let b = g.bounds_where(|v| v > 0);
+        assert_eq!(
+            b,
+            Some((CellIndex::new(-1000, -90_000), CellIndex::new(70_000, 64)))
+        );
+    }
+
+    #[test]
+    fn quad_matches_single_reads_across_tile_edges() {
+        let mut g = TiledGrid::new(0i32);
+        for y in -70..70 {
+            for x in -70..70 {
+                g.set(CellIndex::new(x, y), x * 1000 + y);
+            }
+        }
+        for (x, y) in [(0, 0), (63, 5), (5, 63), (63, 63), (-1, -1), (-65, 62)] {
+            let c = CellIndex::new(x, y);
+            let q = g.get_quad(c);
+            assert_eq!(
+                q,
+                [
+                    g.get(c),
+                    g.get(CellIndex::new(x + 1, y)),
+                    g.get(CellIndex::new(x, y + 1)),
+                    g.get(CellIndex::new(x + 1, y + 1))
+                ]
+            );
+        }
+    }
+
+    #[test]
+    fn probability_grid_records_changes_and_unknown() {
+        let mut g = ProbabilityGrid::new(&GridOptions::default()).unwrap_or_else(|_| unreachable!());
+        let c = CellIndex::new(3, -4);
+        assert_eq!(g.get(c), UNKNOWN);
+        assert_eq!(g.get_or_zero(c), 0.0);
+        g.set(c, 1.5);
+        assert_eq!(g.get(c), 1.0);
+        g.set(c, 1.0);
+        let mut changed = Vec::new();
+        g.take_changed(&mut changed);
+        assert_eq!(changed, vec![c]);
+        assert_eq!(g.known_bounds(), Some((c, c)));
+    }
+
+    proptest! {
+        #[test]
+        fn cell_center_round_trip(x in -1_000_000i32..1_000_000, y in -1_000_000i32..1_000_000, res in 0.01..0.5f64) {
+            let l = MapLimits::new(res).unwrap_or_else(|_| unreachable!());
+            let c = CellIndex::new(x, y);
+            prop_assert_eq!(l.cell_of(l.cell_center(c)), c);
+        }
+
+        #[test]
+        fn point_lies_in_its_cell(px in -500.0..500.0f64, py in -500.0..500.0f64) {
+            let l = MapLimits::new(0.04).unwrap_or_else(|_| unreachable!());
+            let c = l.cell_of(Point2::new(px, py));
+            let lo = l.cell_corner(c);
+            prop_assert!(px >= lo.x - 1e-9 && px < lo.x + 0.04 + 1e-9);
+            prop_assert!(py >= lo.y - 1e-9 && py < lo.y + 0.04 + 1e-9);
+        }
+
+        #[test]
+        fn key_round_trip(x in any::<i32>(), y in any::<i32>()) {
+            let c = CellIndex::new(x, y);
+            prop_assert_eq!(CellIndex::from_key(c.key()), c);
+        }
+    }
+}

@@ -1,0 +1,556 @@
+//! Scan-to-map matching: the localization step.
+//!
+//! As in Hector SLAM (Kohlbrecher et al. 2011), the pose minimises
+//! `sum_i (1 - M(T(xi) p_i))^2`, where `M` is the map bilinearly interpolated, by
+//! Gauss-Newton steps (with Levenberg-Marquardt damping) from coarse to fine over a map
+//! pyramid. Coarser levels hold the maximum of the finer cells they cover, so a one-cell
+//! lateral-inhibition wall is still a wall 2, 4, 8 times wider, which widens the basin of
+//! convergence. When the result is poor (a fast turn the prediction missed), a
+//! correlative search over a window around the prediction seeds a second refinement.
+
+use crate::grid::{CellIndex, MapLimits, ProbabilityGrid, TiledGrid};
+use crate::pose::{normalize_angle, Point2, Pose2};
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Options of [`ScanMatcher`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MatcherOptions {
+    /// Pyramid levels, finest included (each coarser level doubles the cell size).
+    /// Default 4: 4, 8, 16 and 32 cm for the default grid.
+    pub levels: u32,
+    /// Gauss-Newton iterations per level at most. Default 12.
+    pub max_iterations: u32,
+    /// Stop iterating a level when a step moves less than this (m, and rad scaled by
+    /// 1 m). Default 1e-4.
+    pub convergence: f64,
+    /// Run the correlative search when the quality after refinement is below this.
+    /// Default 0.7.
+    pub search_below_quality: f32,
+    /// Half-width of the search window in x and y (m). Default 0.4.
+    pub search_linear_window: f64,
+    /// Half-width of the search window in heading (rad). Default 0.6 (about 34 deg):
+    /// enough for 1 rad/s of unpredicted turn at 10 Hz several times over.
+    pub search_angular_window: f64,
+    /// Pyramid level the search scores on. Default 2 (16 cm cells).
+    pub search_level: u32,
+    /// At most this many points are scored per search candidate. Default 200.
+    pub search_points: usize,
+    /// A scan whose quality stays below this is not merged into the map. Default 0.45.
+    pub min_quality: f32,
+    /// At least this many points must land in observed cells for the quality to mean
+    /// anything; fewer and the scan is rejected. Default 20.
+    pub min_known_points: usize,
+}
+
+impl Default for MatcherOptions {
+    fn default() -> Self {
+        Self {
+            levels: 4,
+            max_iterations: 12,
+            convergence: 1e-4,
+            search_below_quality: 0.7,
+            search_linear_window: 0.4,
+            search_angular_window: 0.6,
+            search_level: 2,
+            search_points: 200,
+            min_quality: 0.45,
+            min_known_points: 20,
+        }
+    }
+}
+
+/// Coarse copies of the map for multi-resolution matching, kept up to date with only
+/// the cells that changed.
+#[derive(Debug, Clone)]
+pub struct MatchPyramid {
+    /// Level `k` (index `k - 1`) has cells `2^k` times larger than the map's.
+    levels: Vec<(MapLimits, TiledGrid<f32>)>,
+    keys: Vec<u64>,
+    next: Vec<u64>,
+}
+
+impl MatchPyramid {
+    /// An empty pyramid with `levels` levels in total (the map itself is level 0).
+    pub fn new(base: &MapLimits, levels: u32) -> Self {
+        Self {
+            levels: (1..levels.max(1))
+                .map(|k| (base.coarser(k), TiledGrid::new(0.0)))
+                .collect(),
+            keys: Vec::new(),
+            next: Vec::new(),
+        }
+    }
+
+    /// Number of levels including the map itself.
+    pub fn level_count(&self) -> u32 {
+        self.levels.len() as u32 + 1
+    }
+
+    /// Recomputes the coarse cells above the `changed` map cells.
+    pub fn refresh(&mut self, grid: &ProbabilityGrid, changed: &[CellIndex]) {
+        self.keys.clear();
+        self.keys.extend(changed.iter().map(|c| c.parent().key()));
+        for level in 0..self.levels.len() {
+            self.keys.sort_unstable();
+            self.keys.dedup();
+            self.next.clear();
+            for &k in &self.keys {
+                let p = CellIndex::from_key(k);
+                let c0 = CellIndex::new(p.x * 2, p.y * 2);
+                let q = if level == 0 {
+                    let q = grid.cells().get_quad(c0);
+                    [q[0].max(0.0), q[1].max(0.0), q[2].max(0.0), q[3].max(0.0)]
+                } else {
+                    self.levels[level - 1].1.get_quad(c0)
+                };
+                let v = q[0].max(q[1]).max(q[2]).max(q[3]);
+                self.levels[level].1.set(p, v);
+                self.next.push(p.parent().key());
+            }
+            std::mem::swap(&mut self.keys, &mut self.next);
+        }
+    }
+
+    fn level<'a>(&'a self, grid: &'a ProbabilityGrid, k: u32) -> Level<'a> {
+        match k.checked_sub(1).and_then(|i| self.levels.get(i as usize)) {
+            Some((l, g)) => Level::Coarse(*l, g),
+            None => Level::Fine(*grid.limits(), grid),
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
+enum Level<'a> {
+    Fine(MapLimits, &'a ProbabilityGrid),
+    Coarse(MapLimits, &'a TiledGrid<f32>),
+}
+
+impl Level<'_> {
+    fn limits(&self) -> &MapLimits {
+        match self {
+            Level::Fine(l, _) | Level::Coarse(l, _) => l,
+        }
+    }
+
+    #[inline]
+    fn quad(&self, c: CellIndex) -> [f32; 4] {
+        match self {
+            Level::Fine(_, g) => {
+                let q = g.cells().get_quad(c);
+                [q[0].max(0.0), q[1].max(0.0), q[2].max(0.0), q[3].max(0.0)]
+            }
+            Level::Coarse(_, g) => g.get_quad(c),
+        }
+    }
+
+    /// Bilinear value and gradient (per metre) at a world point.
+    #[inline]
+    fn sample(&self, p: Point2) -> (f32, f32, f32) {
+        let l = self.limits();
+        let (u, v) = l.to_grid(p);
+        let (fu, fv) = (u.floor(), v.floor());
+        let c = CellIndex::new(fu as i32, fv as i32);
+        let (a, b) = ((u - fu) as f32, (v - fv) as f32);
+        let q = self.quad(c);
+        let m = (1.0 - b) * ((1.0 - a) * q[0] + a * q[1]) + b * ((1.0 - a) * q[2] + a * q[3]);
+        let du = (1.0 - b) * (q[1] - q[0]) + b * (q[3] - q[2]);
+        let dv = (1.0 - a) * (q[2] - q[0]) + a * (q[3] - q[1]);
+        let s = l.cells_per_metre() as f32;
+        (m, du * s, dv * s)
+    }
+
+    /// Value of the cell containing a world point.
+    #[inline]
+    fn nearest(&self, p: Point2) -> f32 {
+        let c = self.limits().cell_of(p);
+        self.quad(c)[0]
+    }
+}
+
+/// The outcome of matching one scan.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MatchResult {
+    /// The matched pose `world_from_robot`.
+    pub pose: Pose2,
+    /// Fraction of the points landing in observed cells that lie on mapped structure
+    /// (0..1).
+    pub quality: f32,
+    /// Points that landed in observed cells.
+    pub known_points: usize,
+    /// Whether the correlative search ran.
+    pub searched: bool,
+    /// Whether the result is good enough to merge the scan into the map.
+    pub accepted: bool,
+}
+
+/// The scan matcher, with reusable buffers.
+#[derive(Debug, Clone)]
+pub struct ScanMatcher {
+    options: MatcherOptions,
+    evidence: f32,
+    world: Vec<Point2>,
+    search_points: Vec<Point2>,
+}
+
+impl ScanMatcher {
+    /// A matcher with the given options. A point counts as an inlier when the map within
+    /// about one cell of it reaches `evidence` (see
+    /// [`crate::update::MapUpdater::evidence_threshold`]).
+    pub fn new(options: MatcherOptions, evidence: f32) -> Self {
+        Self {
+            options,
+            evidence,
+            world: Vec::new(),
+            search_points: Vec::new(),
+        }
+    }
+
+    /// The options in use.
+    pub fn options(&self) -> &MatcherOptions {
+        &self.options
+    }
+
+    /// Matches `points` (robot frame) against the map, starting from `guess`
+    /// (`world_from_robot`).
+    pub fn match_scan(
+        &mut self,
+        grid: &ProbabilityGrid,
+        pyramid: &MatchPyramid,
+        points: &[Point2],
+        guess: Pose2,
+    ) -> MatchResult {
+        let o = self.options;
+        let levels = pyramid.level_count().min(o.levels.max(1));
+        let refined = self.refine(grid, pyramid, points, guess, levels);
+        let (mut quality, mut known) = self.quality(grid, pyramid, points, refined);
+        let mut pose = refined;
+        let mut searched = false;
+        if quality < o.search_below_quality {
+            searched = true;
+            let seed = self.search(grid, pyramid, points, guess);
+            let candidate = self.refine(grid, pyramid, points, seed, levels.min(o.search_level + 1));
+            let (q2, k2) = self.quality(grid, pyramid, points, candidate);
+            if q2 > quality {
+                pose = candidate;
+                quality = q2;
+                known = k2;
+            }
+        }
+        let accepted = quality >= o.min_quality && known >= o.min_known_points && pose.is_finite();
+        MatchResult {
+            pose,
+            quality,
+            known_points: known,
+            searched,
+            accepted,
+        }
+    }
+
+    /// Multi-resolution Gauss-Newton/LM from `start`, coarsest level first.
+    fn refine(
+        &mut self,
+        grid: &ProbabilityGrid,
+        pyramid: &MatchPyramid,
+        points: &[Point2],
+        start: Pose2,
+        levels: u32,
+    ) -> Pose2 {
+        let mut pose = start;
+        for k in (0..levels).rev() {
+            let level = pyramid.level(grid, k);
+            pose = self.refine_level(level, points, pose);
+        }
+        pose
+    }
+
+    fn refine_level(&self, level: Level<'_>, points: &[Point2], start: Pose2) -> Pose2 {
+        let o = &self.options;
+        let mut pose = start;
+        let (mut cost, mut h, mut g) = normal_equations(level, points, pose);
+        let mut lambda = 1e-3;
+        for _ in 0..o.max_iterations {
+            let mut damped = h;
+            for i in 0..3 {
+                damped[(i, i)] += lambda * h[(i, i)].max(1e-9) + 1e-9;
+            }
+            let Some(step) = damped.lu().solve(&g) else {
+                break;
+            };
+            if !step.iter().all(|v| v.is_finite()) {
+                break;
+            }
+            let candidate = Pose2::new(pose.x + step[0], pose.y + step[1], pose.theta + step[2]);
+            let (c2, h2, g2) = normal_equations(level, points, candidate);
+            if c2 < cost {
+                pose = candidate;
+                cost = c2;
+                h = h2;
+                g = g2;
+                lambda = (lambda * 0.3).max(1e-6);
+                if step[0].hypot(step[1]) + step[2].abs() < o.convergence {
+                    break;
+                }
+            } else {
+                lambda *= 10.0;
+                if lambda > 1e4 {
+                    break;
+                }
+            }
+        }
+        pose
+    }
+
+    /// Fraction of points landing in observed cells that lie on mapped structure.
+    fn quality(
+        &mut self,
+        grid: &ProbabilityGrid,
+        pyramid: &MatchPyramid,
+        points: &[Point2],
+        pose: Pose2,
+    ) -> (f32, usize) {
+        let thr = self.evidence;
+        let coarse = pyramid.level(grid, 1.min(pyramid.level_count() - 1));
+        let limits = *grid.limits();
+        let mut inliers = 0usize;
+        let mut known = 0usize;
+        for p in points {
+            let w = pose.transform(*p);
+            let (u, v) = coarse.limits().to_grid(w);
+            let q = coarse.quad(CellIndex::new(u.floor() as i32, v.floor() as i32));
+            if q[0].max(q[1]).max(q[2]).max(q[3]) >= thr {
+                inliers += 1;
+                known += 1;
+            } else if grid.get(limits.cell_of(w)) >= 0.0 {
+                known += 1;
+            }
+        }
+        if known == 0 {
+            return (0.0, 0);
+        }
+        (inliers as f32 / known as f32, known)
+    }
+
+    /// Exhaustive correlative search around `center` on a coarse level; returns the
+    /// best-scoring pose.
+    fn search(
+        &mut self,
+        grid: &ProbabilityGrid,
+        pyramid: &MatchPyramid,
+        points: &[Point2],
+        center: Pose2,
+    ) -> Pose2 {
+        let o = self.options;
+        let level = pyramid.level(grid, o.search_level.min(pyramid.level_count() - 1));
+        let res = level.limits().resolution();
+        // Subsample evenly.
+        self.search_points.clear();
+        let stride = points.len().div_ceil(o.search_points.max(1)).max(1);
+        self.search_points.extend(points.iter().step_by(stride).copied());
+        // Angular step: a cell at the typical far range.
+        let mut ranges: Vec<f64> = self.search_points.iter().map(|p| p.norm()).collect();
+        ranges.sort_unstable_by(f64::total_cmp);
+        let far = ranges
+            .get(ranges.len() * 9 / 10)
+            .copied()
+            .unwrap_or(1.0)
+            .max(0.5);
+        let dtheta = (res / far).clamp(0.005, 0.05);
+        let na = (o.search_angular_window / dtheta).ceil() as i32;
+        let nl = (o.search_linear_window / res).ceil() as i32;
+        let mut best = (f32::MIN, center);
+        for ia in -na..=na {
+            let theta = normalize_angle(center.theta + f64::from(ia) * dtheta);
+            let rot = Pose2::new(0.0, 0.0, theta);
+            self.world.clear();
+            self.world
+                .extend(self.search_points.iter().map(|p| rot.transform(*p)));
+            for iy in -nl..=nl {
+                for ix in -nl..=nl {
+                    let tx = center.x + f64::from(ix) * res;
+                    let ty = center.y + f64::from(iy) * res;
+                    let mut score = 0.0f32;
+                    for p in &self.world {
+                        score += level.nearest(Point2::new(p.x + tx, p.y + ty));
+                    }
+                    // Prefer candidates near the prediction on ties.
+                    let penalty = 1e-3 * (ix.abs() + iy.abs() + ia.abs()) as f32;
+                    if score - penalty > best.0 {
+                        best = (score - penalty, Pose2::new(tx, ty, theta));
+                    }
+                }
+            }
+        }
+        best.1
+    }
+}
+
+/// Cost, Gauss-Newton Hessian approximation and gradient of the Hector objective at
+/// `pose` (Kohlbrecher et al. 2011, eqs. 7-13).
+fn normal_equations(
+    level: Level<'_>,
+    points: &[Point2],
+    pose: Pose2,
+) -> (f64, Matrix3<f64>, Vector3<f64>) {
+    let (s, c) = pose.theta.sin_cos();
+    let mut h = [0.0f64; 6];
+    let mut g = [0.0f64; 3];
+    let mut cost = 0.0f64;
+    for p in points {
+        let w = Point2::new(c * p.x - s * p.y + pose.x, s * p.x + c * p.y + pose.y);
+        let (m, dx, dy) = level.sample(w);
+        let r = f64::from(1.0 - m);
+        cost += r * r;
+        let (dx, dy) = (f64::from(dx), f64::from(dy));
+        if dx == 0.0 && dy == 0.0 {
+            continue;
+        }
+        let jt = dx * (-s * p.x - c * p.y) + dy * (c * p.x - s * p.y);
+        let j = [dx, dy, jt];
+        h[0] += j[0] * j[0];
+        h[1] += j[0] * j[1];
+        h[2] += j[0] * j[2];
+        h[3] += j[1] * j[1];
+        h[4] += j[1] * j[2];
+        h[5] += j[2] * j[2];
+        g[0] += j[0] * r;
+        g[1] += j[1] * r;
+        g[2] += j[2] * r;
+    }
+    let hm = Matrix3::new(h[0], h[1], h[2], h[1], h[3], h[4], h[2], h[4], h[5]);
+    (cost, hm, Vector3::new(g[0], g[1], g[2]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::GridOptions;
+    use crate::update::{LateralInhibition, LateralInhibitionOptions};
+
+    /// A room 6 x 3.5 m with two boxes, as range data seen from `pose`.
+    fn room_points(pose: Pose2) -> Vec<Point2> {
+        let segs = [
+            (Point2::new(-3.0, -1.75), Point2::new(3.0, -1.75)),
+            (Point2::new(3.0, -1.75), Point2::new(3.0, 1.75)),
+            (Point2::new(3.0, 1.75), Point2::new(-3.0, 1.75)),
+            (Point2::new(-3.0, 1.75), Point2::new(-3.0, -1.75)),
+            (Point2::new(1.0, 0.5), Point2::new(1.5, 0.5)),
+            (Point2::new(1.5, 0.5), Point2::new(1.5, 1.0)),
+            (Point2::new(-1.5, -1.0), Point2::new(-1.0, -0.6)),
+        ];
+        let mut pts = Vec::new();
+        for i in 0..682 {
+            let a = -2.09 + f64::from(i) * 0.006136;
+            let dir = Point2::new((pose.theta + a).cos(), (pose.theta + a).sin());
+            let mut best = f64::INFINITY;
+            for (p, q) in segs {
+                // Ray-segment intersection.
+                let e = Point2::new(q.x - p.x, q.y - p.y);
+                let den = dir.x * e.y - dir.y * e.x;
+                if den.abs() < 1e-12 {
+                    continue;
+                }
+                let w = Point2::new(p.x - pose.x, p.y - pose.y);
+                let t = (w.x * e.y - w.y * e.x) / den;
+                let u = (w.x * dir.y - w.y * dir.x) / den;
+                if t > 0.0 && (0.0..=1.0).contains(&u) && t < best {
+                    best = t;
+                }
+            }
+            if best < 5.6 {
+                pts.push(Point2::new(best * a.cos(), best * a.sin()));
+            }
+        }
+        pts
+    }
+
+    fn build_map() -> (ProbabilityGrid, MatchPyramid) {
+        let mut grid = ProbabilityGrid::new(&GridOptions::default()).unwrap();
+        let mut pyr = MatchPyramid::new(grid.limits(), 4);
+        let mut li = LateralInhibition::new(LateralInhibitionOptions::default());
+        let pts = room_points(Pose2::IDENTITY);
+        let mut changed = Vec::new();
+        for _ in 0..20 {
+            li.insert(&mut grid, Point2::new(0.0, 0.0), &pts);
+            grid.take_changed(&mut changed);
+            pyr.refresh(&grid, &changed);
+        }
+        (grid, pyr)
+    }
+
+    #[test]
+    fn recovers_known_offsets_and_rotations() {
+        let (grid, pyr) = build_map();
+        let mut m = ScanMatcher::new(MatcherOptions::default(), 0.05);
+        for truth in [
+            Pose2::new(0.1, -0.05, 0.03),
+            Pose2::new(-0.15, 0.1, -0.08),
+            Pose2::new(0.3, 0.2, 0.0),
+            Pose2::new(0.0, 0.0, 0.2),
+        ] {
+            let pts = room_points(truth);
+            let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY);
+            assert!(r.accepted, "{truth:?}: {r:?}");
+            assert!(
+                (r.pose.x - truth.x).abs() < 0.02
+                    && (r.pose.y - truth.y).abs() < 0.02
+                    && (r.pose.theta - truth.theta).abs() < 0.01,
+                "{truth:?} -> {r:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn search_recovers_a_fast_turn_that_refinement_alone_misses() {
+        let (grid, pyr) = build_map();
+        let truth = Pose2::new(0.2, -0.1, 0.45);
+        let pts = room_points(truth);
+        // With only the two finest levels the basin of refinement is a few cells wide.
+        let two_levels = MatcherOptions {
+            levels: 2,
+            ..Default::default()
+        };
+        let no_search = MatcherOptions {
+            search_below_quality: 0.0,
+            ..two_levels
+        };
+        let r = ScanMatcher::new(no_search, 0.05).match_scan(&grid, &pyr, &pts, Pose2::IDENTITY);
+        assert!((r.pose.theta - truth.theta).abs() > 0.05, "refinement alone: {r:?}");
+        let mut m = ScanMatcher::new(two_levels, 0.05);
+        let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY);
+        assert!(r.searched && r.accepted, "{r:?}");
+        assert!((r.pose.theta - truth.theta).abs() < 0.01, "{r:?}");
+        assert!(r.pose.translation().distance(truth.translation()) < 0.03, "{r:?}");
+    }
+
+    #[test]
+    fn rejects_a_scan_of_somewhere_else() {
+        let (grid, pyr) = build_map();
+        let mut m = ScanMatcher::new(MatcherOptions::default(), 0.05);
+        // A round room of radius 1.2 m, unlike the rectangular one.
+        let pts: Vec<Point2> = (0..300)
+            .map(|i| {
+                let a = f64::from(i) * std::f64::consts::TAU / 300.0;
+                Point2::new(1.2 * a.cos(), 1.2 * a.sin())
+            })
+            .collect();
+        let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY);
+        assert!(!r.accepted, "{r:?}");
+    }
+
+    #[test]
+    fn pyramid_levels_are_max_of_children() {
+        let (grid, pyr) = build_map();
+        for k in 1..4u32 {
+            let lvl = pyr.level(&grid, k);
+            let prev = pyr.level(&grid, k - 1);
+            for (cx, cy) in [(0, 0), (10, 5), (-12, 3), (37, -21), (18, 10)] {
+                let c = CellIndex::new(cx, cy);
+                let q = prev.quad(CellIndex::new(cx * 2, cy * 2));
+                let expect = q[0].max(q[1]).max(q[2]).max(q[3]);
+                assert_eq!(lvl.quad(c)[0], expect);
+            }
+        }
+    }
+}

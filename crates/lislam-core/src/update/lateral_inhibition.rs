@@ -1,0 +1,340 @@
+//! The lateral-inhibition map update of Fujiki & Toda (AICS 2016).
+//!
+//! Each scan's hits at the matched pose are drawn into a blurred hit map `B_t` (a
+//! Gaussian blob per hit, overlapping blobs combined by maximum), then the 3 x 3 filter
+//! `L` (centre `center_weight`, eight neighbours `neighbor_weight`; the paper's 1 and
+//! -1/20) and a clamp to [0, 1] are applied. The paper's equation did not survive, so both
+//! readings of it are implemented (`../shared/docs/method.md`):
+//!
+//! - [`Reading::FilterMap`] (A): `M_t = clamp01(L * (M_{t-1} + B_t))`
+//! - [`Reading::FilterHits`] (B): `M_t = clamp01(M_{t-1} + L * B_t)`
+//!
+//! Either way the filter is evaluated only on the cells the scan's blobs touch (the
+//! "window" of this scan), plus `filter_margin` cells around them: the cost of a scan does
+//! not depend on the size of the map, and walls out of view keep their value.
+//!
+//! Free space: cells the beams cross before reaching a hit are marked observed (unknown
+//! becomes 0) and lose `miss_decrement`, so a moved object fades out; the last
+//! `miss_margin` metres before a hit are spared so that grazing beams do not erode walls.
+
+use super::ray::for_each_cell_on_segment;
+use crate::grid::{CellIndex, ProbabilityGrid, TiledGrid};
+use crate::pose::Point2;
+use serde::{Deserialize, Serialize};
+
+/// Which reading of the paper's update equation to apply.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Reading {
+    /// (A) filter the map window after adding the blurred hits.
+    FilterMap,
+    /// (B) filter the blurred hits, then add them (a Mexican-hat increment).
+    FilterHits,
+}
+
+/// Options of [`LateralInhibition`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LateralInhibitionOptions {
+    /// Reading of the update equation. Default (A), chosen by measurement: see the README.
+    pub reading: Reading,
+    /// Centre weight of L. Paper: 1.
+    pub center_weight: f32,
+    /// Weight of each of the eight neighbours in L. Paper: -1/20.
+    pub neighbor_weight: f32,
+    /// Peak value of a hit's blob in `B_t`. Default 0.2.
+    pub hit_gain: f32,
+    /// Standard deviation of a hit's blob, in cells. Default 0.7.
+    pub blur_sigma: f32,
+    /// Blob radius in cells (the blob covers `(2r+1)^2` cells). Default 1.
+    pub blur_radius: i32,
+    /// Cells around the blobs that the filter also runs over, so noise just outside a
+    /// wall's blobs is inhibited too. Default 1.
+    pub filter_margin: i32,
+    /// Probability removed from a cell each time a beam passes through it. Default 0.02.
+    pub miss_decrement: f32,
+    /// Length (m) before each hit where beams do not clear cells. Default 0.1.
+    pub miss_margin: f64,
+}
+
+impl Default for LateralInhibitionOptions {
+    fn default() -> Self {
+        Self {
+            reading: Reading::FilterMap,
+            center_weight: 1.0,
+            neighbor_weight: -1.0 / 20.0,
+            hit_gain: 0.2,
+            blur_sigma: 0.7,
+            blur_radius: 1,
+            filter_margin: 1,
+            miss_decrement: 0.02,
+            miss_margin: 0.1,
+        }
+    }
+}
+
+/// Applies L at `c` to the field `value` (Fujiki & Toda's 3 x 3 lateral inhibition).
+#[inline]
+pub fn inhibit_at(value: impl Fn(CellIndex) -> f32, c: CellIndex, center: f32, neighbor: f32) -> f32 {
+    let mut ring = 0.0;
+    for dy in -1..=1 {
+        for dx in -1..=1 {
+            if dx != 0 || dy != 0 {
+                ring += value(CellIndex::new(c.x + dx, c.y + dy));
+            }
+        }
+    }
+    center * value(c) + neighbor * ring
+}
+
+/// The lateral-inhibition updater with its reusable per-scan buffers.
+#[derive(Debug, Clone)]
+pub struct LateralInhibition {
+    options: LateralInhibitionOptions,
+    /// `B_t`, zero outside the current scan's blobs (reset after every scan).
+    blurred: TiledGrid<f32>,
+    /// Marks cells already in `window` this scan.
+    in_window: TiledGrid<bool>,
+    window: Vec<CellIndex>,
+    blob_cells: usize,
+    out: Vec<f32>,
+}
+
+impl LateralInhibition {
+    /// An updater with the given options.
+    pub fn new(options: LateralInhibitionOptions) -> Self {
+        Self {
+            options,
+            blurred: TiledGrid::new(0.0),
+            in_window: TiledGrid::new(false),
+            window: Vec::new(),
+            blob_cells: 0,
+            out: Vec::new(),
+        }
+    }
+
+    /// The options in use.
+    pub fn options(&self) -> &LateralInhibitionOptions {
+        &self.options
+    }
+
+    /// Number of cells the filter ran over in the last scan.
+    pub fn last_window_cells(&self) -> usize {
+        self.window.len()
+    }
+
+    fn add_to_window(&mut self, c: CellIndex) {
+        let flag = self.in_window.get_mut(c);
+        if !*flag {
+            *flag = true;
+            self.window.push(c);
+        }
+    }
+
+    /// Inserts one scan: `origin` is the sensor position and `hits` the beam end points,
+    /// both in world coordinates, at the matched pose.
+    pub fn insert(&mut self, grid: &mut ProbabilityGrid, origin: Point2, hits: &[Point2]) {
+        let o = self.options;
+        let limits = *grid.limits();
+        // Free space along each beam.
+        for h in hits {
+            for_each_cell_on_segment(&limits, origin, *h, o.miss_margin, |c| {
+                let v = grid.get(c);
+                if v < 0.0 {
+                    grid.set(c, 0.0);
+                } else if v > 0.0 && o.miss_decrement > 0.0 {
+                    grid.set(c, v - o.miss_decrement);
+                }
+            });
+        }
+        // B_t: a blob per hit, combined by maximum.
+        self.window.clear();
+        let r = o.blur_radius.max(0);
+        let inv_two_sigma2 = 1.0 / (2.0 * o.blur_sigma.max(1e-3) * o.blur_sigma.max(1e-3));
+        for h in hits {
+            let (gx, gy) = limits.to_grid(*h);
+            let cx = gx.round() as i32;
+            let cy = gy.round() as i32;
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let c = CellIndex::new(cx + dx, cy + dy);
+                    let ex = (f64::from(c.x) - gx) as f32;
+                    let ey = (f64::from(c.y) - gy) as f32;
+                    let b = o.hit_gain * (-(ex * ex + ey * ey) * inv_two_sigma2).exp();
+                    let cell = self.blurred.get_mut(c);
+                    if b > *cell {
+                        *cell = b;
+                    }
+                    self.add_to_window(c);
+                }
+            }
+        }
+        self.blob_cells = self.window.len();
+        // Grow the window by the filter margin (and, for reading B, by the kernel's
+        // support, which reaches one cell beyond the blobs).
+        let margin = match o.reading {
+            Reading::FilterMap => o.filter_margin.max(0),
+            Reading::FilterHits => o.filter_margin.max(1),
+        };
+        for _ in 0..margin {
+            let end = self.window.len();
+            for k in 0..end {
+                let c = self.window[k];
+                for (dx, dy) in [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)] {
+                    self.add_to_window(CellIndex::new(c.x + dx, c.y + dy));
+                }
+            }
+        }
+        // Evaluate the filter on the window against the old map, then write.
+        self.out.clear();
+        let blurred = &self.blurred;
+        let m = |c: CellIndex| grid.get_or_zero(c);
+        for &c in &self.window {
+            let v = match o.reading {
+                Reading::FilterMap => inhibit_at(
+                    |n| m(n) + blurred.get(n),
+                    c,
+                    o.center_weight,
+                    o.neighbor_weight,
+                ),
+                Reading::FilterHits => {
+                    m(c) + inhibit_at(|n| blurred.get(n), c, o.center_weight, o.neighbor_weight)
+                }
+            };
+            self.out.push(v);
+        }
+        for (k, &c) in self.window.iter().enumerate() {
+            let v = self.out[k];
+            // A cell of the margin that was unknown and stays at zero is not observed by
+            // this scan's hits: leave it unknown.
+            if grid.get(c) < 0.0 && v <= 0.0 && self.blurred.get(c) == 0.0 {
+                continue;
+            }
+            grid.set(c, v);
+        }
+        for &c in &self.window {
+            self.blurred.set(c, 0.0);
+            self.in_window.set(c, false);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::GridOptions;
+
+    fn field(cells: &[(i32, i32)], v: f32) -> impl Fn(CellIndex) -> f32 + '_ {
+        move |c| {
+            if cells.contains(&(c.x, c.y)) {
+                v
+            } else {
+                0.0
+            }
+        }
+    }
+
+    #[test]
+    fn filter_gains_match_the_paper() {
+        let l = LateralInhibitionOptions::default();
+        let (cw, nw) = (l.center_weight, l.neighbor_weight);
+        // Uniform area: 1 - 8/20 = 0.6.
+        let uniform = |_c: CellIndex| 1.0f32;
+        assert!((inhibit_at(uniform, CellIndex::new(0, 0), cw, nw) - 0.6).abs() < 1e-6);
+        // One-cell line: 1 - 2/20 = 0.9.
+        let line: Vec<(i32, i32)> = (-5..=5).map(|x| (x, 0)).collect();
+        let f = field(&line, 1.0);
+        assert!((inhibit_at(&f, CellIndex::new(0, 0), cw, nw) - 0.9).abs() < 1e-6);
+        // Cells beside the line are pushed down: 0 - 3/20.
+        assert!((inhibit_at(&f, CellIndex::new(0, 1), cw, nw) + 0.15).abs() < 1e-6);
+        // Isolated point: 1.
+        let point = [(0, 0)];
+        let f = field(&point, 1.0);
+        assert!((inhibit_at(&f, CellIndex::new(0, 0), cw, nw) - 1.0).abs() < 1e-6);
+    }
+
+    /// A straight wall at `x` observed many times from the origin with jittered hits.
+    fn observe_wall_at(x: f64, reading: Reading, frames: usize) -> ProbabilityGrid {
+        let mut grid = ProbabilityGrid::new(&GridOptions::default()).unwrap();
+        let mut li = LateralInhibition::new(LateralInhibitionOptions {
+            reading,
+            ..Default::default()
+        });
+        let mut seed = 12345u64;
+        let mut noise = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((seed >> 33) as f64 / (1u64 << 31) as f64 - 0.5) * 0.02
+        };
+        let mut hits = Vec::new();
+        for _ in 0..frames {
+            hits.clear();
+            for k in -40..=40 {
+                let y = f64::from(k) * 0.02;
+                hits.push(Point2::new(x + noise(), y));
+            }
+            li.insert(&mut grid, Point2::new(0.0, 0.0), &hits);
+        }
+        grid
+    }
+
+    /// The wall on a cell centre (cell 50 spans 2.00..2.04 m).
+    fn observe_wall(reading: Reading, frames: usize) -> ProbabilityGrid {
+        observe_wall_at(2.02, reading, frames)
+    }
+
+    fn wall_width(grid: &ProbabilityGrid) -> usize {
+        // Cells above 0.5 across the wall at y = 0.
+        (30..70)
+            .filter(|x| grid.get(CellIndex::new(*x, 0)) > 0.5)
+            .count()
+    }
+
+    #[test]
+    fn reading_a_keeps_walls_thin_and_saturated() {
+        let g = observe_wall(Reading::FilterMap, 300);
+        let w = wall_width(&g);
+        assert_eq!(w, 1);
+        assert!(g.get(CellIndex::new(50, 0)) > 0.9);
+        // A wall on a cell border is at most two cells thick.
+        let w = wall_width(&observe_wall_at(2.0, Reading::FilterMap, 300));
+        assert!(w <= 2, "border wall width {w}");
+        // Free space in front of the wall is observed and free.
+        assert_eq!(g.get(CellIndex::new(20, 0)), 0.0);
+        // Behind the wall nothing was observed.
+        assert_eq!(g.get(CellIndex::new(60, 0)), crate::grid::UNKNOWN);
+    }
+
+    #[test]
+    fn reading_b_thickens_walls() {
+        let a = wall_width(&observe_wall(Reading::FilterMap, 300));
+        let b = wall_width(&observe_wall(Reading::FilterHits, 300));
+        assert!(b > a, "A {a} vs B {b}");
+    }
+
+    #[test]
+    fn walls_out_of_view_keep_their_value() {
+        let mut g = observe_wall(Reading::FilterMap, 100);
+        let before = g.get(CellIndex::new(50, 0));
+        let mut li = LateralInhibition::new(LateralInhibitionOptions::default());
+        // Now observe only a wall far away, many times.
+        let hits: Vec<Point2> = (0..50).map(|k| Point2::new(-3.0, f64::from(k) * 0.02)).collect();
+        for _ in 0..200 {
+            li.insert(&mut g, Point2::new(-1.0, 0.0), &hits);
+        }
+        assert_eq!(g.get(CellIndex::new(50, 0)), before);
+    }
+
+    #[test]
+    fn window_is_local_to_the_scan() {
+        let mut g = ProbabilityGrid::new(&GridOptions::default()).unwrap();
+        let mut li = LateralInhibition::new(LateralInhibitionOptions::default());
+        let hits: Vec<Point2> = (0..100).map(|k| Point2::new(1.0, f64::from(k) * 0.004)).collect();
+        li.insert(&mut g, Point2::new(0.0, 0.0), &hits);
+        let small = li.last_window_cells();
+        // Far-away structure in the map does not enlarge the window.
+        let far: Vec<Point2> = (0..100).map(|k| Point2::new(500.0, f64::from(k) * 0.04)).collect();
+        li.insert(&mut g, Point2::new(499.0, 0.0), &far);
+        li.insert(&mut g, Point2::new(0.0, 0.0), &hits);
+        assert_eq!(li.last_window_cells(), small);
+    }
+}
