@@ -1,1 +1,12 @@
-//! placeholder
+//! The edges of lislam around its algorithm core: laser log readers (CARMEN, BreezySLAM
+//! `.dat`, ROS 1 bags), map and trajectory writers (map_server PGM + YAML, PNG, TUM),
+//! and trajectory metrics (Kuemmerle relations, error against a reference).
+
+pub mod error;
+pub mod export;
+pub mod log;
+pub mod metrics;
+
+pub use error::{ReadError, Warning, Warnings, WriteError};
+pub use log::{LogFormat, LogReader, LogRecord, ReaderOptions};
+pub use metrics::{Relation, Trajectory};

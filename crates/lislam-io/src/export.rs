@@ -1,0 +1,250 @@
+//! Map and trajectory files: ROS map_server `map.pgm` + `map.yaml`, a grey `map.png`,
+//! and TUM trajectories.
+
+use crate::error::WriteError;
+use lislam_core::{CellIndex, Pose2, ProbabilityGrid, Stamp};
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+use std::io::Write;
+use std::path::Path;
+
+/// Thresholds of the map_server export.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExportOptions {
+    /// Cells at or above this probability are written as occupied. Default 0.65
+    /// (map_server's default `occupied_thresh`).
+    pub occupied_threshold: f32,
+    /// Observed cells at or below this are written as free. Default 0.196 (map_server's
+    /// default `free_thresh`).
+    pub free_threshold: f32,
+}
+
+impl Default for ExportOptions {
+    fn default() -> Self {
+        Self {
+            occupied_threshold: 0.65,
+            free_threshold: 0.196,
+        }
+    }
+}
+
+/// A rendered raster of the map: row 0 is the top (largest y), as in image files.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapRaster {
+    /// Width in cells.
+    pub width: usize,
+    /// Height in cells.
+    pub height: usize,
+    /// World position of the lower-left corner of the lower-left cell (m).
+    pub origin: (f64, f64),
+    /// Cell size (m).
+    pub resolution: f64,
+    /// Probability per cell, row-major from the top; negative = unknown.
+    pub cells: Vec<f32>,
+}
+
+impl MapRaster {
+    /// Renders the observed part of the map, with `margin` unknown cells around it.
+    pub fn from_grid(grid: &ProbabilityGrid, margin: i32) -> Result<Self, WriteError> {
+        let (lo, hi) = grid
+            .known_bounds()
+            .ok_or_else(|| WriteError::Empty("the map is empty: no scan was inserted".into()))?;
+        let lo = CellIndex::new(lo.x - margin, lo.y - margin);
+        let hi = CellIndex::new(hi.x + margin, hi.y + margin);
+        let width = (hi.x - lo.x + 1) as usize;
+        let height = (hi.y - lo.y + 1) as usize;
+        let mut cells = Vec::with_capacity(width * height);
+        for row in 0..height {
+            let y = hi.y - row as i32;
+            for col in 0..width {
+                cells.push(grid.get(CellIndex::new(lo.x + col as i32, y)));
+            }
+        }
+        let corner = grid.limits().cell_corner(lo);
+        Ok(Self {
+            width,
+            height,
+            origin: (corner.x, corner.y),
+            resolution: grid.limits().resolution(),
+            cells,
+        })
+    }
+
+    /// map_server trinary pixels: 0 occupied, 254 free, 205 unknown.
+    pub fn trinary(&self, o: &ExportOptions) -> Vec<u8> {
+        self.cells
+            .iter()
+            .map(|&p| {
+                if p < 0.0 {
+                    205
+                } else if p >= o.occupied_threshold {
+                    0
+                } else if p <= o.free_threshold {
+                    254
+                } else {
+                    205
+                }
+            })
+            .collect()
+    }
+
+    /// RGB pixels: observed cells grey by probability (obstacles dark), unknown cells
+    /// pale blue so they cannot be mistaken for any probability.
+    pub fn rgb(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(self.cells.len() * 3);
+        for &p in &self.cells {
+            if p < 0.0 {
+                out.extend_from_slice(&UNKNOWN_RGB);
+            } else {
+                let g = (255.0 * (1.0 - p.clamp(0.0, 1.0))).round() as u8;
+                out.extend_from_slice(&[g, g, g]);
+            }
+        }
+        out
+    }
+}
+
+/// Colour of unknown cells in `map.png`.
+pub const UNKNOWN_RGB: [u8; 3] = [176, 196, 222];
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> WriteError + '_ {
+    move |source| WriteError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Writes `bytes` to `path` atomically: to a temporary file beside it, then renamed, so
+/// a crash never leaves a half-written file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
+    let tmp = path.with_extension(format!(
+        "{}.tmp",
+        path.extension().and_then(|e| e.to_str()).unwrap_or("")
+    ));
+    let mut f = std::fs::File::create(&tmp).map_err(io_err(&tmp))?;
+    f.write_all(bytes).map_err(io_err(&tmp))?;
+    f.sync_all().map_err(io_err(&tmp))?;
+    drop(f);
+    std::fs::rename(&tmp, path).map_err(io_err(path))
+}
+
+/// Binary PGM (P5) bytes.
+pub fn pgm_bytes(width: usize, height: usize, pixels: &[u8]) -> Vec<u8> {
+    let mut out = format!("P5\n# lislam map\n{width} {height}\n255\n").into_bytes();
+    out.extend_from_slice(pixels);
+    out
+}
+
+/// The map_server YAML for an image written with [`MapRaster::trinary`].
+pub fn map_yaml(image: &str, raster: &MapRaster, o: &ExportOptions) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "image: {image}");
+    let _ = writeln!(s, "mode: trinary");
+    let _ = writeln!(s, "resolution: {}", raster.resolution);
+    let _ = writeln!(s, "origin: [{}, {}, 0.0]", raster.origin.0, raster.origin.1);
+    let _ = writeln!(s, "negate: 0");
+    let _ = writeln!(s, "occupied_thresh: {}", o.occupied_threshold);
+    let _ = writeln!(s, "free_thresh: {}", o.free_threshold);
+    s
+}
+
+/// PNG bytes of an RGB image.
+pub fn png_rgb_bytes(width: usize, height: usize, rgb: &[u8]) -> Result<Vec<u8>, String> {
+    let mut out = Vec::new();
+    {
+        let w = u32::try_from(width).map_err(|e| e.to_string())?;
+        let h = u32::try_from(height).map_err(|e| e.to_string())?;
+        let mut enc = png::Encoder::new(&mut out, w, h);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut wr = enc.write_header().map_err(|e| e.to_string())?;
+        wr.write_image_data(rgb).map_err(|e| e.to_string())?;
+    }
+    Ok(out)
+}
+
+/// Writes `map.pgm`, `map.yaml` and `map.png` into `dir`.
+pub fn write_map(dir: &Path, grid: &ProbabilityGrid, o: &ExportOptions) -> Result<MapRaster, WriteError> {
+    let raster = MapRaster::from_grid(grid, 2)?;
+    let pgm = pgm_bytes(raster.width, raster.height, &raster.trinary(o));
+    write_atomic(&dir.join("map.pgm"), &pgm)?;
+    write_atomic(&dir.join("map.yaml"), map_yaml("map.pgm", &raster, o).as_bytes())?;
+    let png_path = dir.join("map.png");
+    let png = png_rgb_bytes(raster.width, raster.height, &raster.rgb()).map_err(|message| {
+        WriteError::Encode {
+            path: png_path.clone(),
+            message,
+        }
+    })?;
+    write_atomic(&png_path, &png)?;
+    Ok(raster)
+}
+
+/// One TUM line: `stamp x y z qx qy qz qw`.
+pub fn tum_line(stamp: Stamp, pose: Pose2) -> String {
+    let q = pose.quaternion();
+    format!(
+        "{} {:.6} {:.6} 0 {} {} {:.9} {:.9}",
+        stamp, pose.x, pose.y, q[0], q[1], q[2], q[3]
+    )
+}
+
+/// Writes a TUM trajectory file.
+pub fn write_tum(path: &Path, poses: &[(Stamp, Pose2)]) -> Result<(), WriteError> {
+    let mut s = String::with_capacity(poses.len() * 64);
+    for (t, p) in poses {
+        s.push_str(&tum_line(*t, *p));
+        s.push('\n');
+    }
+    write_atomic(path, s.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lislam_core::GridOptions;
+
+    fn grid() -> ProbabilityGrid {
+        let mut g = ProbabilityGrid::new(&GridOptions { resolution: 0.05 }).unwrap();
+        for x in -3..=4 {
+            g.set(CellIndex::new(x, 1), 0.0);
+        }
+        g.set(CellIndex::new(-3, 2), 1.0);
+        g.set(CellIndex::new(4, 2), 0.4);
+        g
+    }
+
+    #[test]
+    fn raster_puts_top_row_first_and_origin_lower_left() {
+        let r = MapRaster::from_grid(&grid(), 0).unwrap();
+        assert_eq!((r.width, r.height), (8, 2));
+        assert!((r.origin.0 + 0.15).abs() < 1e-12 && (r.origin.1 - 0.05).abs() < 1e-12);
+        assert_eq!(r.cells[0], 1.0); // (-3, 2) top-left
+        assert_eq!(r.cells[8], 0.0); // (-3, 1) bottom-left
+        let t = r.trinary(&ExportOptions::default());
+        assert_eq!(t[0], 0);
+        assert_eq!(t[7], 205); // 0.4 is neither occupied nor free
+        assert_eq!(t[1], 205); // unknown
+        assert_eq!(t[8], 254);
+    }
+
+    #[test]
+    fn pgm_is_binary_p5() {
+        let b = pgm_bytes(2, 1, &[0, 254]);
+        assert!(b.starts_with(b"P5\n"));
+        assert_eq!(&b[b.len() - 2..], &[0, 254]);
+    }
+
+    #[test]
+    fn empty_map_is_an_error() {
+        let g = ProbabilityGrid::new(&GridOptions::default()).unwrap();
+        assert!(MapRaster::from_grid(&g, 0).is_err());
+    }
+
+    #[test]
+    fn tum_line_keeps_stamp_digits() {
+        let l = tum_line(Stamp(976_052_905_167_303_000), Pose2::new(1.0, -2.0, std::f64::consts::FRAC_PI_2));
+        assert!(l.starts_with("976052905.167303 1.000000 -2.000000 0 0 0 0.707106781 0.707106781"), "{l}");
+    }
+}

@@ -1,0 +1,470 @@
+//! Trajectory accuracy: the relations metric of Kuemmerle et al. (2009, "On measuring
+//! the accuracy of SLAM algorithms"), reported as Cartographer's
+//! `compute_relations_metrics` does, and the relative/absolute error against a
+//! reference trajectory.
+
+use crate::error::ReadError;
+use lislam_core::{normalize_angle, Pose2, Stamp};
+use std::path::Path;
+
+/// A timed sequence of poses `world_from_robot`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Trajectory {
+    /// Stamp of each pose.
+    pub stamps: Vec<Stamp>,
+    /// The poses.
+    pub poses: Vec<Pose2>,
+}
+
+impl Trajectory {
+    /// Number of poses.
+    pub fn len(&self) -> usize {
+        self.poses.len()
+    }
+
+    /// True when there are no poses.
+    pub fn is_empty(&self) -> bool {
+        self.poses.is_empty()
+    }
+
+    /// True when every stamp is later than the one before.
+    pub fn strictly_increasing(&self) -> bool {
+        self.stamps.windows(2).all(|w| w[0] < w[1])
+    }
+
+    /// The pose whose stamp is nearest `t`, if within `tolerance` seconds. Needs
+    /// increasing stamps.
+    pub fn lookup(&self, t: Stamp, tolerance: f64) -> Option<(usize, Pose2)> {
+        let i = self.stamps.partition_point(|s| *s < t);
+        let mut best: Option<(usize, f64)> = None;
+        for j in [i.wrapping_sub(1), i] {
+            if let Some(s) = self.stamps.get(j) {
+                let d = (s.seconds_since(t)).abs();
+                if d <= tolerance && best.is_none_or(|(_, bd)| d < bd) {
+                    best = Some((j, d));
+                }
+            }
+        }
+        best.and_then(|(j, _)| self.poses.get(j).map(|p| (j, *p)))
+    }
+
+    /// Parses a TUM trajectory (`stamp x y z qx qy qz qw`, `#` comments).
+    pub fn parse_tum(text: &str, path: &Path) -> Result<Self, ReadError> {
+        let mut t = Trajectory::default();
+        for (k, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let err = |message: String| ReadError::Format {
+                path: path.to_path_buf(),
+                line: k + 1,
+                message,
+            };
+            let toks: Vec<&str> = line.split_ascii_whitespace().collect();
+            if toks.len() != 8 {
+                return Err(err(format!(
+                    "expected 8 fields (stamp x y z qx qy qz qw), found {}",
+                    toks.len()
+                )));
+            }
+            let stamp = Stamp::parse_seconds(toks[0]).map_err(|e| err(e.to_string()))?;
+            let mut v = [0.0f64; 7];
+            for (i, x) in v.iter_mut().enumerate() {
+                *x = toks[i + 1]
+                    .parse()
+                    .ok()
+                    .filter(|f: &f64| f.is_finite())
+                    .ok_or_else(|| err(format!("field {}: not a finite number: {:?}", i + 2, toks[i + 1])))?;
+            }
+            let [x, y, _z, qx, qy, qz, qw] = v;
+            let yaw = (2.0 * (qw * qz + qx * qy)).atan2(1.0 - 2.0 * (qy * qy + qz * qz));
+            t.stamps.push(stamp);
+            t.poses.push(Pose2::new(x, y, yaw));
+        }
+        if t.is_empty() {
+            return Err(ReadError::NoScans {
+                path: path.to_path_buf(),
+                message: "no poses in the trajectory file".into(),
+            });
+        }
+        Ok(t)
+    }
+}
+
+/// One benchmark relation: the pose at `t2` in the frame of the pose at `t1`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Relation {
+    /// First stamp.
+    pub t1: Stamp,
+    /// Second stamp.
+    pub t2: Stamp,
+    /// `world_from_robot(t1)^-1 * world_from_robot(t2)`, as measured by the benchmark.
+    pub delta: Pose2,
+}
+
+/// Parses a relations file: `t1 t2 x y z roll pitch yaw` per line.
+pub fn parse_relations(text: &str, path: &Path) -> Result<Vec<Relation>, ReadError> {
+    let mut out = Vec::new();
+    for (k, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let err = |message: String| ReadError::Format {
+            path: path.to_path_buf(),
+            line: k + 1,
+            message,
+        };
+        let toks: Vec<&str> = line.split_ascii_whitespace().collect();
+        if toks.len() < 8 {
+            return Err(err(format!(
+                "expected 8 fields (t1 t2 x y z roll pitch yaw), found {}",
+                toks.len()
+            )));
+        }
+        let t1 = Stamp::parse_seconds(toks[0]).map_err(|e| err(e.to_string()))?;
+        let t2 = Stamp::parse_seconds(toks[1]).map_err(|e| err(e.to_string()))?;
+        let f = |i: usize| -> Result<f64, ReadError> {
+            toks[i]
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| err(format!("field {}: not a finite number: {:?}", i + 1, toks[i])))
+        };
+        out.push(Relation {
+            t1,
+            t2,
+            delta: Pose2::new(f(2)?, f(3)?, f(7)?),
+        });
+    }
+    if out.is_empty() {
+        return Err(ReadError::NoScans {
+            path: path.to_path_buf(),
+            message: "no relations in the file".into(),
+        });
+    }
+    Ok(out)
+}
+
+/// Mean and (population) standard deviation.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct MeanStd {
+    /// Mean.
+    pub mean: f64,
+    /// Standard deviation.
+    pub std: f64,
+}
+
+impl MeanStd {
+    /// Of a set of values (zero for none).
+    pub fn of(values: &[f64]) -> Self {
+        if values.is_empty() {
+            return Self::default();
+        }
+        let n = values.len() as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let var = values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n;
+        Self {
+            mean,
+            std: var.sqrt(),
+        }
+    }
+}
+
+/// Errors of a set of relative motions.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RelativeErrors {
+    /// Pairs evaluated.
+    pub used: usize,
+    /// Relations whose stamps had no pose within the tolerance.
+    pub unmatched: usize,
+    /// Absolute translational error (m).
+    pub translation: MeanStd,
+    /// Squared translational error (m^2).
+    pub translation_sq: MeanStd,
+    /// Absolute rotational error (deg).
+    pub rotation_deg: MeanStd,
+    /// Squared rotational error (deg^2).
+    pub rotation_sq_deg: MeanStd,
+}
+
+impl RelativeErrors {
+    fn from_errors(errors: &[Pose2], unmatched: usize) -> Self {
+        let t: Vec<f64> = errors.iter().map(|e| e.x.hypot(e.y)).collect();
+        let r: Vec<f64> = errors
+            .iter()
+            .map(|e| normalize_angle(e.theta).abs().to_degrees())
+            .collect();
+        let sq = |v: &[f64]| v.iter().map(|x| x * x).collect::<Vec<f64>>();
+        Self {
+            used: errors.len(),
+            unmatched,
+            translation: MeanStd::of(&t),
+            translation_sq: MeanStd::of(&sq(&t)),
+            rotation_deg: MeanStd::of(&r),
+            rotation_sq_deg: MeanStd::of(&sq(&r)),
+        }
+    }
+
+    /// The report in Cartographer's wording.
+    pub fn report(&self) -> String {
+        format!(
+            "Abs translational error {:.5} +/- {:.5} m\n\
+             Sqr translational error {:.5} +/- {:.5} m^2\n\
+             Abs rotational error {:.5} +/- {:.5} deg\n\
+             Sqr rotational error {:.5} +/- {:.5} deg^2\n\
+             Relations used: {} (without a pose within the tolerance: {})",
+            self.translation.mean,
+            self.translation.std,
+            self.translation_sq.mean,
+            self.translation_sq.std,
+            self.rotation_deg.mean,
+            self.rotation_deg.std,
+            self.rotation_sq_deg.mean,
+            self.rotation_sq_deg.std,
+            self.used,
+            self.unmatched
+        )
+    }
+}
+
+/// The relations metric: for each relation with poses at both stamps (after adding
+/// `time_offset` seconds to the trajectory's stamps), the error
+/// `expected^-1 * (pose(t1)^-1 * pose(t2))`.
+pub fn relations_metric(
+    trajectory: &Trajectory,
+    relations: &[Relation],
+    time_offset: f64,
+    tolerance: f64,
+) -> RelativeErrors {
+    let offset = Stamp((time_offset * 1e9).round() as i64);
+    let mut errors = Vec::new();
+    let mut unmatched = 0;
+    for r in relations {
+        let a = trajectory.lookup(Stamp(r.t1.0 - offset.0), tolerance);
+        let b = trajectory.lookup(Stamp(r.t2.0 - offset.0), tolerance);
+        match (a, b) {
+            (Some((_, p1)), Some((_, p2))) => errors.push(r.delta.inverse() * p1.between(p2)),
+            _ => unmatched += 1,
+        }
+    }
+    RelativeErrors::from_errors(&errors, unmatched)
+}
+
+/// How the poses of two trajectories were paired.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Association {
+    /// By stamp, within a tolerance.
+    Stamp,
+    /// By position in the sequence (the stamps are not usable, both have the same length).
+    Index,
+}
+
+/// Accuracy against a reference trajectory.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReferenceReport {
+    /// How poses were paired.
+    pub association: Association,
+    /// Poses paired.
+    pub matched: usize,
+    /// Relative pose error between consecutive paired poses (`delta` apart).
+    pub rpe: RelativeErrors,
+    /// Absolute trajectory error after the best rigid alignment: RMSE of position (m).
+    pub ate_rmse: f64,
+    /// Largest aligned position error (m).
+    pub ate_max: f64,
+}
+
+impl ReferenceReport {
+    /// A human-readable report.
+    pub fn report(&self) -> String {
+        format!(
+            "Poses paired: {} (by {})\n\
+             Relative pose error (consecutive pairs): {:.5} +/- {:.5} m, {:.5} +/- {:.5} deg\n\
+             Absolute trajectory error after alignment: RMSE {:.5} m, max {:.5} m",
+            self.matched,
+            match self.association {
+                Association::Stamp => "stamp",
+                Association::Index => "index",
+            },
+            self.rpe.translation.mean,
+            self.rpe.translation.std,
+            self.rpe.rotation_deg.mean,
+            self.rpe.rotation_deg.std,
+            self.ate_rmse,
+            self.ate_max
+        )
+    }
+}
+
+/// Errors evaluating against a reference.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MetricError {
+    /// Too few poses could be paired.
+    #[error("only {0} poses could be paired with the reference (stamps differ, and the lengths {1} and {2} differ too)")]
+    TooFewPairs(usize, usize, usize),
+}
+
+/// Compares `estimate` with `reference`: pairs poses by stamp (within `tolerance` s)
+/// when both have increasing stamps, else by index when both have the same length.
+/// RPE is over pairs `delta` paired poses apart.
+pub fn reference_metric(
+    estimate: &Trajectory,
+    reference: &Trajectory,
+    tolerance: f64,
+    delta: usize,
+) -> Result<ReferenceReport, MetricError> {
+    let mut pairs: Vec<(Pose2, Pose2)> = Vec::new();
+    let mut association = Association::Stamp;
+    if estimate.strictly_increasing() && reference.strictly_increasing() {
+        for (t, p) in estimate.stamps.iter().zip(&estimate.poses) {
+            if let Some((_, q)) = reference.lookup(*t, tolerance) {
+                pairs.push((*p, q));
+            }
+        }
+    }
+    if pairs.len() < 2 {
+        if estimate.len() == reference.len() {
+            association = Association::Index;
+            pairs = estimate
+                .poses
+                .iter()
+                .copied()
+                .zip(reference.poses.iter().copied())
+                .collect();
+        }
+        if pairs.len() < 2 {
+            return Err(MetricError::TooFewPairs(pairs.len(), estimate.len(), reference.len()));
+        }
+    }
+    let delta = delta.max(1);
+    let errors: Vec<Pose2> = pairs
+        .iter()
+        .zip(pairs.iter().skip(delta))
+        .map(|((e1, r1), (e2, r2))| r1.between(*r2).inverse() * e1.between(*e2))
+        .collect();
+    let rpe = RelativeErrors::from_errors(&errors, 0);
+    let align = align_2d(&pairs);
+    let d: Vec<f64> = pairs
+        .iter()
+        .map(|(e, r)| (align * *e).translation().distance(r.translation()))
+        .collect();
+    let ate_rmse = (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt();
+    let ate_max = d.iter().copied().fold(0.0, f64::max);
+    Ok(ReferenceReport {
+        association,
+        matched: pairs.len(),
+        rpe,
+        ate_rmse,
+        ate_max,
+    })
+}
+
+/// The rigid motion `T` minimising `sum |T * e_i - r_i|^2` over the paired positions
+/// (Horn/Umeyama in 2D, no scale).
+pub fn align_2d(pairs: &[(Pose2, Pose2)]) -> Pose2 {
+    let n = pairs.len().max(1) as f64;
+    let (mut ex, mut ey, mut rx, mut ry) = (0.0, 0.0, 0.0, 0.0);
+    for (e, r) in pairs {
+        ex += e.x;
+        ey += e.y;
+        rx += r.x;
+        ry += r.y;
+    }
+    let (ex, ey, rx, ry) = (ex / n, ey / n, rx / n, ry / n);
+    let (mut sxx, mut sxy) = (0.0, 0.0);
+    for (e, r) in pairs {
+        let (ax, ay) = (e.x - ex, e.y - ey);
+        let (bx, by) = (r.x - rx, r.y - ry);
+        sxx += ax * bx + ay * by;
+        sxy += ax * by - ay * bx;
+    }
+    let th = sxy.atan2(sxx);
+    let (s, c) = th.sin_cos();
+    Pose2::new(rx - (c * ex - s * ey), ry - (s * ex + c * ey), th)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn traj(poses: &[(i64, Pose2)]) -> Trajectory {
+        Trajectory {
+            stamps: poses.iter().map(|(t, _)| Stamp(*t * 1_000_000)).collect(),
+            poses: poses.iter().map(|(_, p)| *p).collect(),
+        }
+    }
+
+    #[test]
+    fn perfect_trajectory_has_zero_relation_error() {
+        let poses: Vec<(i64, Pose2)> = (0..20)
+            .map(|k| (k * 100, Pose2::new(f64::from(k as i32) * 0.3, 0.1, 0.05 * k as f64)))
+            .collect();
+        let t = traj(&poses);
+        let rels: Vec<Relation> = (0..19)
+            .map(|k| Relation {
+                t1: Stamp(poses[k].0 * 1_000_000 + 5_000_000_000),
+                t2: Stamp(poses[k + 1].0 * 1_000_000 + 5_000_000_000),
+                delta: poses[k].1.between(poses[k + 1].1),
+            })
+            .collect();
+        let m = relations_metric(&t, &rels, 5.0, 0.01);
+        assert_eq!(m.used, 19);
+        assert!(m.translation.mean < 1e-9 && m.rotation_deg.mean < 1e-9);
+        // Without the offset nothing matches.
+        assert_eq!(relations_metric(&t, &rels, 0.0, 0.01).used, 0);
+    }
+
+    #[test]
+    fn relation_error_measures_the_difference() {
+        let t = traj(&[(0, Pose2::IDENTITY), (100, Pose2::new(1.1, 0.0, 0.0))]);
+        let rels = [Relation {
+            t1: Stamp(0),
+            t2: Stamp(100_000_000),
+            delta: Pose2::new(1.0, 0.0, 0.01),
+        }];
+        let m = relations_metric(&t, &rels, 0.0, 0.001);
+        assert!((m.translation.mean - 0.1).abs() < 1e-3, "{m:?}");
+        assert!((m.rotation_deg.mean - 0.01f64.to_degrees()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn alignment_removes_a_rigid_offset() {
+        let truth: Vec<Pose2> = (0..30)
+            .map(|k| Pose2::new((k as f64 * 0.2).sin() * 3.0, k as f64 * 0.1, k as f64 * 0.02))
+            .collect();
+        let off = Pose2::new(4.0, -2.0, 0.7);
+        let est: Vec<Pose2> = truth.iter().map(|p| off * *p).collect();
+        let stamps: Vec<Stamp> = (0..30).map(|k| Stamp(k)).collect();
+        let e = Trajectory { stamps: stamps.clone(), poses: est };
+        let r = Trajectory { stamps, poses: truth };
+        let rep = reference_metric(&e, &r, 1e-9, 1).unwrap();
+        assert_eq!(rep.association, Association::Stamp);
+        assert!(rep.ate_rmse < 1e-9 && rep.rpe.translation.mean < 1e-9, "{rep:?}");
+    }
+
+    #[test]
+    fn unusable_stamps_fall_back_to_index() {
+        let p: Vec<Pose2> = (0..5).map(|k| Pose2::new(k as f64, 0.0, 0.0)).collect();
+        let e = Trajectory { stamps: vec![Stamp(0); 5], poses: p.clone() };
+        let r = Trajectory { stamps: vec![Stamp(0); 5], poses: p };
+        let rep = reference_metric(&e, &r, 0.01, 1).unwrap();
+        assert_eq!(rep.association, Association::Index);
+        let short = Trajectory { stamps: vec![Stamp(0); 3], poses: vec![Pose2::IDENTITY; 3] };
+        assert!(reference_metric(&e, &short, 0.01, 1).is_err());
+    }
+
+    #[test]
+    fn parses_tum_and_relations_with_line_errors() {
+        let p = Path::new("x");
+        let t = Trajectory::parse_tum("# c\n1.5 1 2 0 0 0 0.7071067811865476 0.7071067811865476\n", p).unwrap();
+        assert!((t.poses[0].theta - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
+        let e = Trajectory::parse_tum("1 2 3\n", p).unwrap_err();
+        assert!(e.to_string().contains("x:1"), "{e}");
+        let r = parse_relations("976052905.167303 976052911.885496 -0.056990 -0.128430 0 0 0 -1.682210\n", p).unwrap();
+        assert_eq!(r[0].t1, Stamp(976_052_905_167_303_000));
+        assert!((r[0].delta.theta + 1.68221).abs() < 1e-9);
+        assert!(parse_relations("1 2 3 4 5 6 7 nan\n", p).is_err());
+    }
+}
