@@ -28,15 +28,20 @@ pub struct MatcherOptions {
     /// Run the correlative search when the quality after refinement is below this.
     /// Default 0.7.
     pub search_below_quality: f32,
-    /// Half-width of the search window in x and y (m). Default 0.4.
+    /// Half-width of the search window in x and y (m). Default 1.2: logs recorded
+    /// for SLAM benchmarks keep a scan every metre or so of travel.
     pub search_linear_window: f64,
-    /// Half-width of the search window in heading (rad). Default 0.6 (about 34 deg):
-    /// enough for 1 rad/s of unpredicted turn at 10 Hz several times over.
+    /// Half-width of the search window in heading (rad). Default 0.8 (46 deg): 1 rad/s
+    /// of unpredicted turn at 10 Hz eight times over, and the half-radian turns between
+    /// the scans of benchmark logs.
     pub search_angular_window: f64,
-    /// Pyramid level the search scores on. Default 2 (16 cm cells).
+    /// Pyramid level the search scores on. Default 3 (32 cm cells).
     pub search_level: u32,
     /// At most this many points are scored per search candidate. Default 200.
     pub search_points: usize,
+    /// The best this many search candidates (at least a cell apart) are refined.
+    /// Default 6.
+    pub search_candidates: usize,
     /// A scan whose quality stays below this is not merged into the map. Default 0.45.
     pub min_quality: f32,
     /// At least this many points must land in observed cells for the quality to mean
@@ -51,10 +56,11 @@ impl Default for MatcherOptions {
             max_iterations: 12,
             convergence: 1e-4,
             search_below_quality: 0.7,
-            search_linear_window: 0.4,
-            search_angular_window: 0.6,
-            search_level: 2,
+            search_linear_window: 1.2,
+            search_angular_window: 0.8,
+            search_level: 3,
             search_points: 200,
+            search_candidates: 6,
             min_quality: 0.45,
             min_known_points: 20,
         }
@@ -192,6 +198,7 @@ pub struct ScanMatcher {
     evidence: f32,
     world: Vec<Point2>,
     search_points: Vec<Point2>,
+    candidates: Vec<(f32, Pose2)>,
 }
 
 impl ScanMatcher {
@@ -204,6 +211,7 @@ impl ScanMatcher {
             evidence,
             world: Vec::new(),
             search_points: Vec::new(),
+            candidates: Vec::new(),
         }
     }
 
@@ -229,14 +237,20 @@ impl ScanMatcher {
         let mut searched = false;
         if quality < o.search_below_quality {
             searched = true;
-            let seed = self.search(grid, pyramid, points, guess);
-            let candidate = self.refine(grid, pyramid, points, seed, levels.min(o.search_level + 1));
-            let (q2, k2) = self.quality(grid, pyramid, points, candidate);
-            if q2 > quality {
-                pose = candidate;
-                quality = q2;
-                known = k2;
+            self.search(grid, pyramid, points, guess);
+            let seeds = std::mem::take(&mut self.candidates);
+            for (_, seed) in &seeds {
+                let candidate = self.refine(grid, pyramid, points, *seed, levels);
+                let (q2, k2) = self.quality(grid, pyramid, points, candidate);
+                // Prefer the refinement from the prediction unless a candidate is
+                // clearly better: symmetric places score alike.
+                if q2 > quality + 0.02 {
+                    pose = candidate;
+                    quality = q2;
+                    known = k2;
+                }
             }
+            self.candidates = seeds;
         }
         let accepted = quality >= o.min_quality && known >= o.min_known_points && pose.is_finite();
         MatchResult {
@@ -332,15 +346,15 @@ impl ScanMatcher {
         (inliers as f32 / known as f32, known)
     }
 
-    /// Exhaustive correlative search around `center` on a coarse level; returns the
-    /// best-scoring pose.
+    /// Exhaustive correlative search around `center` on a coarse level; leaves the
+    /// best-scoring poses, at least one step apart, in `self.candidates`.
     fn search(
         &mut self,
         grid: &ProbabilityGrid,
         pyramid: &MatchPyramid,
         points: &[Point2],
         center: Pose2,
-    ) -> Pose2 {
+    ) {
         let o = self.options;
         let level = pyramid.level(grid, o.search_level.min(pyramid.level_count() - 1));
         let res = level.limits().resolution();
@@ -359,7 +373,8 @@ impl ScanMatcher {
         let dtheta = (res / far).clamp(0.005, 0.05);
         let na = (o.search_angular_window / dtheta).ceil() as i32;
         let nl = (o.search_linear_window / res).ceil() as i32;
-        let mut best = (f32::MIN, center);
+        let k = o.search_candidates.max(1);
+        self.candidates.clear();
         for ia in -na..=na {
             let theta = normalize_angle(center.theta + f64::from(ia) * dtheta);
             let rot = Pose2::new(0.0, 0.0, theta);
@@ -375,14 +390,33 @@ impl ScanMatcher {
                         score += level.nearest(Point2::new(p.x + tx, p.y + ty));
                     }
                     // Prefer candidates near the prediction on ties.
-                    let penalty = 1e-3 * (ix.abs() + iy.abs() + ia.abs()) as f32;
-                    if score - penalty > best.0 {
-                        best = (score - penalty, Pose2::new(tx, ty, theta));
+                    let score = score - 1e-3 * (ix.abs() + iy.abs() + ia.abs()) as f32;
+                    let worst = self.candidates.last().map_or(f32::MIN, |c| c.0);
+                    if self.candidates.len() < k || score > worst {
+                        let cand = Pose2::new(tx, ty, theta);
+                        let near = |q: &Pose2| {
+                            (q.x - tx).abs() <= res * 1.01
+                                && (q.y - ty).abs() <= res * 1.01
+                                && normalize_angle(q.theta - theta).abs() <= dtheta * 1.01
+                        };
+                        match self.candidates.iter().position(|(_, q)| near(q)) {
+                            Some(i) => {
+                                if score > self.candidates[i].0 {
+                                    self.candidates[i] = (score, cand);
+                                }
+                            }
+                            None => {
+                                if self.candidates.len() >= k {
+                                    self.candidates.pop();
+                                }
+                                self.candidates.push((score, cand));
+                            }
+                        }
+                        self.candidates.sort_by(|a, b| b.0.total_cmp(&a.0));
                     }
                 }
             }
         }
-        best.1
     }
 }
 

@@ -14,8 +14,11 @@ use serde::{Deserialize, Serialize};
 pub struct MotionOptions {
     /// Predict from the log's odometry when scans carry it. Default true.
     pub use_odometry: bool,
-    /// Without odometry, extrapolate the last motion (constant velocity). A gap between
-    /// scans longer than this (s) resets the velocity to zero. Default 1.0.
+    /// Without odometry, extrapolate the last motion (constant velocity), scaled by the
+    /// ratio of the scan intervals (at most 2x), when scans are at most this far apart
+    /// (s). Sparser scans (benchmark logs keep one per metre of travel, seconds apart)
+    /// or unusable stamps predict no motion and leave it to the matcher's search:
+    /// measured on the Radish logs, extrapolating over such gaps does worse. Default 1.
     pub max_gap: f64,
 }
 
@@ -221,15 +224,11 @@ impl Slam {
         match self.velocity {
             Some((delta, dt_prev)) => {
                 let dt = stamp.seconds_since(last.stamp);
-                let ratio = if dt > 0.0 && dt_prev > 0.0 {
-                    if dt > self.options.motion.max_gap {
-                        0.0
-                    } else {
-                        (dt / dt_prev).min(3.0)
-                    }
+                let max_gap = self.options.motion.max_gap;
+                let ratio = if dt > 0.0 && dt_prev > 0.0 && dt <= max_gap && dt_prev <= max_gap {
+                    (dt / dt_prev).min(2.0)
                 } else {
-                    // Unusable stamps (all zero in some logs): assume even spacing.
-                    1.0
+                    0.0
                 };
                 let t = delta.log();
                 last.pose * Pose2::exp([t[0] * ratio, t[1] * ratio, t[2] * ratio])

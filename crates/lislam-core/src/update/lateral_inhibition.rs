@@ -42,7 +42,10 @@ pub struct LateralInhibitionOptions {
     pub center_weight: f32,
     /// Weight of each of the eight neighbours in L. Paper: -1/20.
     pub neighbor_weight: f32,
-    /// Peak value of a hit's blob in `B_t`. Default 0.2.
+    /// Peak value of a hit's blob in `B_t`. Default 0.3: a one-cell line saturates for any
+    /// peak above 0.12 (its gain is 0.9), a wall straddling two cells reaches 3x the peak
+    /// (gain 0.75), and a uniform patch of noise 1.5x the peak (gain 0.6), which stays
+    /// under 0.5 for peaks up to 0.33.
     pub hit_gain: f32,
     /// Standard deviation of a hit's blob, in cells. Default 0.7.
     pub blur_sigma: f32,
@@ -63,7 +66,7 @@ impl Default for LateralInhibitionOptions {
             reading: Reading::FilterMap,
             center_weight: 1.0,
             neighbor_weight: -1.0 / 20.0,
-            hit_gain: 0.2,
+            hit_gain: 0.3,
             blur_sigma: 0.7,
             blur_radius: 1,
             filter_margin: 1,

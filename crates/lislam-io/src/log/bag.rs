@@ -17,6 +17,7 @@ pub const LASER_SCAN: &str = "sensor_msgs/LaserScan";
 
 const OP_MSG_DEF_V12: u8 = 0x01;
 const OP_MSG_DATA: u8 = 0x02;
+const OP_INDEX_DATA: u8 = 0x04;
 const OP_CHUNK: u8 = 0x05;
 const OP_CONNECTION: u8 = 0x07;
 
@@ -227,11 +228,30 @@ impl<R: Read> BagParser<R> {
             let Some(header) = self.read_block()? else {
                 return Ok(None);
             };
-            let data = self
-                .read_block()?
-                .ok_or("the bag ends between a record's header and its data")?;
-            self.record_no += 1;
             let fields = parse_fields(&header)?;
+            self.record_no += 1;
+            let data = if self.version == BagVersion::V20
+                && field(&fields, "op") == Some(&[OP_INDEX_DATA])
+            {
+                // Some early 2.0 writers (the CCNY demo bags among them) put a wrong
+                // data length on index records; their true size is `count` entries of
+                // 12 bytes (time + offset), which is what rosbag itself reads.
+                let count = field(&fields, "count")
+                    .and_then(|mut v| read_u32(&mut v))
+                    .ok_or("index record without count")? as usize;
+                let mut len = [0u8; 4];
+                if !self.read_exact_or_eof(&mut len)? {
+                    return Err("the bag ends between a record's header and its data".into());
+                }
+                let mut buf = vec![0u8; count.saturating_mul(12).min(1 << 30)];
+                if !buf.is_empty() && !self.read_exact_or_eof(&mut buf)? {
+                    return Err("the bag ends in the middle of an index record".into());
+                }
+                buf
+            } else {
+                self.read_block()?
+                    .ok_or("the bag ends between a record's header and its data")?
+            };
             if self.version == BagVersion::V20 && field(&fields, "op") == Some(&[OP_CHUNK]) {
                 let compression = field_str(&fields, "compression").unwrap_or_default();
                 if compression != "none" {

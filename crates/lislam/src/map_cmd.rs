@@ -1,0 +1,311 @@
+//! `lislam map`: offline mapping of a laser log.
+
+use crate::config::RunConfig;
+use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use lislam_core::update::Reading;
+use lislam_core::{Pose2, ScanStatus, Slam, Stamp, UpdaterKind};
+use lislam_io::export::{write_atomic, write_map, write_tum};
+use lislam_io::{LogFormat, LogReader};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Log format names on the command line.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum FormatArg {
+    /// CARMEN text log (plain or gzip).
+    Carmen,
+    /// BreezySLAM/CoreSLAM .dat.
+    Dat,
+    /// ROS 1 bag.
+    Bag,
+}
+
+/// Map updater names on the command line.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum UpdaterArg {
+    /// Fujiki & Toda's lateral inhibition (default).
+    LateralInhibition,
+    /// Classic log-odds occupancy (the paper's baseline).
+    LogOdds,
+}
+
+/// Readings of the lateral-inhibition equation.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ReadingArg {
+    /// (A) filter the map window after adding the blurred hits.
+    A,
+    /// (B) filter the blurred hits before adding them.
+    B,
+}
+
+/// Arguments of `lislam map`.
+#[derive(Debug, Args)]
+pub struct MapArgs {
+    /// The laser log.
+    pub log: PathBuf,
+    /// Output folder (created if needed).
+    #[arg(short, long, default_value = "out/map")]
+    pub output: PathBuf,
+    /// A TOML configuration (as written to config.toml by a previous run); command-line
+    /// options override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Force the log format instead of recognising it.
+    #[arg(long, value_enum)]
+    pub format: Option<FormatArg>,
+    /// Bag topic with the scans (when a bag has several).
+    #[arg(long)]
+    pub topic: Option<String>,
+    /// Ignore the log's odometry; predict with constant velocity.
+    #[arg(long)]
+    pub no_odometry: bool,
+    /// Map updater.
+    #[arg(long, value_enum)]
+    pub updater: Option<UpdaterArg>,
+    /// Reading of the lateral-inhibition update equation.
+    #[arg(long, value_enum)]
+    pub reading: Option<ReadingArg>,
+    /// Cell size in metres (default 0.04).
+    #[arg(long)]
+    pub resolution: Option<f64>,
+    /// Field of view of CARMEN FLASER scans in degrees (default 180).
+    #[arg(long)]
+    pub fov: Option<f64>,
+    /// Process at most this many scans.
+    #[arg(long)]
+    pub max_scans: Option<usize>,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+impl MapArgs {
+    fn config(&self) -> Result<RunConfig> {
+        let mut c = match &self.config {
+            Some(p) => RunConfig::load(p)?,
+            None => RunConfig::default(),
+        };
+        if let Some(f) = self.format {
+            c.reader.format = Some(match f {
+                FormatArg::Carmen => LogFormat::Carmen,
+                FormatArg::Dat => LogFormat::Dat,
+                FormatArg::Bag => LogFormat::Bag,
+            });
+        }
+        if let Some(t) = &self.topic {
+            c.reader.topic = Some(t.clone());
+        }
+        if self.no_odometry {
+            c.slam.motion.use_odometry = false;
+        }
+        if let Some(u) = self.updater {
+            c.slam.updater.kind = match u {
+                UpdaterArg::LateralInhibition => UpdaterKind::LateralInhibition,
+                UpdaterArg::LogOdds => UpdaterKind::LogOdds,
+            };
+        }
+        if let Some(r) = self.reading {
+            c.slam.updater.lateral_inhibition.reading = match r {
+                ReadingArg::A => Reading::FilterMap,
+                ReadingArg::B => Reading::FilterHits,
+            };
+        }
+        if let Some(r) = self.resolution {
+            c.slam.grid.resolution = r;
+        }
+        if let Some(f) = self.fov {
+            c.reader.carmen.fov_deg = f;
+        }
+        Ok(c)
+    }
+}
+
+/// What a mapping run produced.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    /// Scans processed.
+    pub scans: usize,
+    /// Wall-clock seconds.
+    pub wall: f64,
+    /// Seconds of log covered.
+    pub log_seconds: f64,
+    /// The trajectory.
+    pub trajectory: Vec<(Stamp, Pose2)>,
+    /// Pipeline totals.
+    pub stats: lislam_core::SlamStats,
+    /// Mean match quality of matched scans.
+    pub mean_quality: f64,
+    /// Whether Ctrl-C stopped the run early.
+    pub interrupted: bool,
+}
+
+/// Maps a whole log; writes outputs into `out`. The map built so far is written even
+/// when reading fails part-way or the user interrupts.
+pub fn map_log(
+    log: &Path,
+    out: &Path,
+    config: &RunConfig,
+    max_scans: Option<usize>,
+    progress: bool,
+    stop: &AtomicBool,
+) -> Result<RunSummary> {
+    let mut reader = LogReader::open(log, &config.reader)?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create output folder {}", out.display()))?;
+    let mut slam = Slam::new(config.slam).context("invalid SLAM configuration")?;
+    let (_, total) = reader.progress();
+    let bar = if progress {
+        let b = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr_with_hz(10));
+        b.set_style(
+            ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {wide_bar} {bytes}/{total_bytes} {msg}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        b
+    } else {
+        ProgressBar::hidden()
+    };
+    let started = Instant::now();
+    let mut trajectory = Vec::new();
+    let mut quality_sum = 0.0f64;
+    let mut matched = 0usize;
+    let mut first_stamp = None;
+    let mut last_stamp = None;
+    let mut failure = None;
+    let mut interrupted = false;
+    let bytes = reader.progress_counter();
+    for item in reader.by_ref() {
+        if stop.load(Ordering::Relaxed) {
+            interrupted = true;
+            break;
+        }
+        let record = match item {
+            Ok(r) => r,
+            Err(e) => {
+                failure = Some(e);
+                break;
+            }
+        };
+        let outcome = slam.process(&record.scan);
+        if outcome.status == ScanStatus::Rejected {
+            tracing::info!(
+                line = record.line,
+                quality = outcome.quality,
+                "scan could not be matched; not merged into the map"
+            );
+        }
+        if outcome.status == ScanStatus::Inserted {
+            quality_sum += f64::from(outcome.quality);
+            matched += 1;
+        }
+        first_stamp.get_or_insert(outcome.stamp);
+        last_stamp = Some(outcome.stamp);
+        trajectory.push((outcome.stamp, outcome.pose));
+        if trajectory.len() % 16 == 0 {
+            bar.set_position(bytes.load(Ordering::Relaxed));
+            let s = slam.stats();
+            bar.set_message(format!(
+                "{} scans, {} rejected, q {:.2}",
+                s.scans,
+                s.rejected,
+                outcome.quality
+            ));
+        }
+        if max_scans.is_some_and(|m| trajectory.len() >= m) {
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    let w = reader.warnings();
+    if w.count > 0 {
+        eprintln!(
+            "warning: {}: {} warnings ({} lines skipped, {} scans with non-increasing stamps); first ones:",
+            log.display(),
+            w.count,
+            w.skipped_lines,
+            w.non_increasing_stamps
+        );
+        for x in &w.first {
+            eprintln!("  line {}: {}", x.line, x.message);
+        }
+    }
+    if slam.stats().scans > 0 {
+        write_outputs(out, config, &slam, &trajectory)?;
+    }
+    if let Some(e) = failure {
+        return Err(anyhow::Error::new(e).context(format!(
+            "reading stopped part-way; the map and trajectory of the {} scans before it are in {}",
+            trajectory.len(),
+            out.display()
+        )));
+    }
+    let log_seconds = match (first_stamp, last_stamp) {
+        (Some(a), Some(b)) => b.seconds_since(a),
+        _ => 0.0,
+    };
+    Ok(RunSummary {
+        scans: trajectory.len(),
+        wall,
+        log_seconds,
+        trajectory,
+        stats: *slam.stats(),
+        mean_quality: if matched > 0 { quality_sum / matched as f64 } else { 0.0 },
+        interrupted,
+    })
+}
+
+fn write_outputs(out: &Path, config: &RunConfig, slam: &Slam, trajectory: &[(Stamp, Pose2)]) -> Result<()> {
+    write_map(out, slam.map(), &config.export).context("cannot write the map")?;
+    write_tum(&out.join("trajectory.tum"), trajectory).context("cannot write the trajectory")?;
+    write_atomic(&out.join("config.toml"), config.to_toml()?.as_bytes())
+        .context("cannot write config.toml")?;
+    Ok(())
+}
+
+/// Runs `lislam map`.
+pub fn run(args: &MapArgs) -> Result<()> {
+    let config = args.config()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // Without a handler Ctrl-C would kill the process before the map is written.
+        let _ = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed));
+    }
+    let s = map_log(
+        &args.log,
+        &args.output,
+        &config,
+        args.max_scans,
+        !args.quiet,
+        &stop,
+    )?;
+    let st = &s.stats;
+    let rate = s.scans as f64 / s.wall.max(1e-9);
+    println!(
+        "{}{} scans in {:.2} s: {:.0} scans/s, {}",
+        if s.interrupted { "interrupted after " } else { "" },
+        s.scans,
+        s.wall,
+        rate,
+        if s.log_seconds > 0.0 {
+            format!("{:.0}x real time ({:.1} s of log)", s.log_seconds / s.wall.max(1e-9), s.log_seconds)
+        } else {
+            "real-time factor n/a (the log's stamps do not advance)".to_string()
+        }
+    );
+    println!(
+        "merged {}, rejected {}, empty {}, coarse searches {}, mean match quality {:.3}",
+        st.inserted, st.rejected, st.empty, st.searched, s.mean_quality
+    );
+    println!(
+        "wrote {0}/map.pgm, map.yaml, map.png, trajectory.tum, config.toml",
+        args.output.display()
+    );
+    Ok(())
+}
