@@ -262,7 +262,8 @@ impl<T: Copy> TiledGrid<T> {
         if self.tiles[slot].is_none() {
             self.allocated += 1;
         }
-        let tile = self.tiles[slot].get_or_insert_with(|| vec![fill; TILE_CELLS].into_boxed_slice());
+        let tile =
+            self.tiles[slot].get_or_insert_with(|| vec![fill; TILE_CELLS].into_boxed_slice());
         &mut tile[i]
     }
 
@@ -301,7 +302,8 @@ impl<T: Copy> TiledGrid<T> {
         }
         let nw = nx1 - nx0;
         let nh = ny1 - ny0;
-        let mut tiles: Vec<Option<Box<[T]>>> = (0..(nw as usize * nh as usize)).map(|_| None).collect();
+        let mut tiles: Vec<Option<Box<[T]>>> =
+            (0..(nw as usize * nh as usize)).map(|_| None).collect();
         let old = std::mem::take(&mut self.tiles);
         for (k, t) in old.into_iter().enumerate() {
             if let Some(t) = t {
@@ -520,7 +522,8 @@ mod tests {
 
     #[test]
     fn probability_grid_records_changes_and_unknown() {
-        let mut g = ProbabilityGrid::new(&GridOptions::default()).unwrap_or_else(|_| unreachable!());
+        let mut g =
+            ProbabilityGrid::new(&GridOptions::default()).unwrap_or_else(|_| unreachable!());
         let c = CellIndex::new(3, -4);
         assert_eq!(g.get(c), UNKNOWN);
         assert_eq!(g.get_or_zero(c), 0.0);

@@ -361,7 +361,8 @@ impl ScanMatcher {
         // Subsample evenly.
         self.search_points.clear();
         let stride = points.len().div_ceil(o.search_points.max(1)).max(1);
-        self.search_points.extend(points.iter().step_by(stride).copied());
+        self.search_points
+            .extend(points.iter().step_by(stride).copied());
         // Angular step: a cell at the typical far range.
         let mut ranges: Vec<f64> = self.search_points.iter().map(|p| p.norm()).collect();
         ranges.sort_unstable_by(f64::total_cmp);
@@ -550,12 +551,18 @@ mod tests {
             ..two_levels
         };
         let r = ScanMatcher::new(no_search, 0.05).match_scan(&grid, &pyr, &pts, Pose2::IDENTITY);
-        assert!((r.pose.theta - truth.theta).abs() > 0.05, "refinement alone: {r:?}");
+        assert!(
+            (r.pose.theta - truth.theta).abs() > 0.05,
+            "refinement alone: {r:?}"
+        );
         let mut m = ScanMatcher::new(two_levels, 0.05);
         let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY);
         assert!(r.searched && r.accepted, "{r:?}");
         assert!((r.pose.theta - truth.theta).abs() < 0.01, "{r:?}");
-        assert!(r.pose.translation().distance(truth.translation()) < 0.03, "{r:?}");
+        assert!(
+            r.pose.translation().distance(truth.translation()) < 0.03,
+            "{r:?}"
+        );
     }
 
     #[test]

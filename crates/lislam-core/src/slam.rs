@@ -186,7 +186,9 @@ impl Slam {
             outcome.status = ScanStatus::First;
             outcome.quality = 1.0;
         } else {
-            let m = self.matcher.match_scan(&self.grid, &self.pyramid, points, guess);
+            let m = self
+                .matcher
+                .match_scan(&self.grid, &self.pyramid, points, guess);
             outcome.searched = m.searched;
             outcome.quality = m.quality;
             if m.searched {

@@ -9,7 +9,9 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 
 /// A point in time, in integer nanoseconds since the log's epoch.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize,
+)]
 pub struct Stamp(pub i64);
 
 /// Why a decimal timestamp could not be read.
@@ -36,7 +38,10 @@ impl Stamp {
 
     /// From seconds + nanoseconds (a ROS `time`).
     pub fn from_sec_nsec(sec: i64, nsec: u32) -> Self {
-        Stamp(sec.saturating_mul(1_000_000_000).saturating_add(i64::from(nsec)))
+        Stamp(
+            sec.saturating_mul(1_000_000_000)
+                .saturating_add(i64::from(nsec)),
+        )
     }
 
     /// Seconds as a float (for arithmetic where nanoseconds do not matter).

@@ -165,11 +165,18 @@ pub fn png_rgb_bytes(width: usize, height: usize, rgb: &[u8]) -> Result<Vec<u8>,
 }
 
 /// Writes `map.pgm`, `map.yaml` and `map.png` into `dir`.
-pub fn write_map(dir: &Path, grid: &ProbabilityGrid, o: &ExportOptions) -> Result<MapRaster, WriteError> {
+pub fn write_map(
+    dir: &Path,
+    grid: &ProbabilityGrid,
+    o: &ExportOptions,
+) -> Result<MapRaster, WriteError> {
     let raster = MapRaster::from_grid(grid, 2)?;
     let pgm = pgm_bytes(raster.width, raster.height, &raster.trinary(o));
     write_atomic(&dir.join("map.pgm"), &pgm)?;
-    write_atomic(&dir.join("map.yaml"), map_yaml("map.pgm", &raster, o).as_bytes())?;
+    write_atomic(
+        &dir.join("map.yaml"),
+        map_yaml("map.pgm", &raster, o).as_bytes(),
+    )?;
     let png_path = dir.join("map.png");
     let png = png_rgb_bytes(raster.width, raster.height, &raster.rgb()).map_err(|message| {
         WriteError::Encode {
@@ -244,7 +251,13 @@ mod tests {
 
     #[test]
     fn tum_line_keeps_stamp_digits() {
-        let l = tum_line(Stamp(976_052_905_167_303_000), Pose2::new(1.0, -2.0, std::f64::consts::FRAC_PI_2));
-        assert!(l.starts_with("976052905.167303 1.000000 -2.000000 0 0 0 0.707106781 0.707106781"), "{l}");
+        let l = tum_line(
+            Stamp(976_052_905_167_303_000),
+            Pose2::new(1.0, -2.0, std::f64::consts::FRAC_PI_2),
+        );
+        assert!(
+            l.starts_with("976052905.167303 1.000000 -2.000000 0 0 0 0.707106781 0.707106781"),
+            "{l}"
+        );
     }
 }

@@ -75,7 +75,13 @@ impl Trajectory {
                     .parse()
                     .ok()
                     .filter(|f: &f64| f.is_finite())
-                    .ok_or_else(|| err(format!("field {}: not a finite number: {:?}", i + 2, toks[i + 1])))?;
+                    .ok_or_else(|| {
+                        err(format!(
+                            "field {}: not a finite number: {:?}",
+                            i + 2,
+                            toks[i + 1]
+                        ))
+                    })?;
             }
             let [x, y, _z, qx, qy, qz, qw] = v;
             let yaw = (2.0 * (qw * qz + qx * qy)).atan2(1.0 - 2.0 * (qy * qy + qz * qz));
@@ -130,7 +136,13 @@ pub fn parse_relations(text: &str, path: &Path) -> Result<Vec<Relation>, ReadErr
                 .parse::<f64>()
                 .ok()
                 .filter(|v| v.is_finite())
-                .ok_or_else(|| err(format!("field {}: not a finite number: {:?}", i + 1, toks[i])))
+                .ok_or_else(|| {
+                    err(format!(
+                        "field {}: not a finite number: {:?}",
+                        i + 1,
+                        toks[i]
+                    ))
+                })
         };
         out.push(Relation {
             t1,
@@ -335,7 +347,11 @@ pub fn reference_metric(
                 .collect();
         }
         if pairs.len() < 2 {
-            return Err(MetricError::TooFewPairs(pairs.len(), estimate.len(), reference.len()));
+            return Err(MetricError::TooFewPairs(
+                pairs.len(),
+                estimate.len(),
+                reference.len(),
+            ));
         }
     }
     let delta = delta.max(1);
@@ -399,7 +415,12 @@ mod tests {
     #[test]
     fn perfect_trajectory_has_zero_relation_error() {
         let poses: Vec<(i64, Pose2)> = (0..20)
-            .map(|k| (k * 100, Pose2::new(f64::from(k as i32) * 0.3, 0.1, 0.05 * k as f64)))
+            .map(|k| {
+                (
+                    k * 100,
+                    Pose2::new(f64::from(k as i32) * 0.3, 0.1, 0.05 * k as f64),
+                )
+            })
             .collect();
         let t = traj(&poses);
         let rels: Vec<Relation> = (0..19)
@@ -432,37 +453,69 @@ mod tests {
     #[test]
     fn alignment_removes_a_rigid_offset() {
         let truth: Vec<Pose2> = (0..30)
-            .map(|k| Pose2::new((k as f64 * 0.2).sin() * 3.0, k as f64 * 0.1, k as f64 * 0.02))
+            .map(|k| {
+                Pose2::new(
+                    (k as f64 * 0.2).sin() * 3.0,
+                    k as f64 * 0.1,
+                    k as f64 * 0.02,
+                )
+            })
             .collect();
         let off = Pose2::new(4.0, -2.0, 0.7);
         let est: Vec<Pose2> = truth.iter().map(|p| off * *p).collect();
-        let stamps: Vec<Stamp> = (0..30).map(|k| Stamp(k)).collect();
-        let e = Trajectory { stamps: stamps.clone(), poses: est };
-        let r = Trajectory { stamps, poses: truth };
+        let stamps: Vec<Stamp> = (0..30).map(Stamp).collect();
+        let e = Trajectory {
+            stamps: stamps.clone(),
+            poses: est,
+        };
+        let r = Trajectory {
+            stamps,
+            poses: truth,
+        };
         let rep = reference_metric(&e, &r, 1e-9, 1).unwrap();
         assert_eq!(rep.association, Association::Stamp);
-        assert!(rep.ate_rmse < 1e-9 && rep.rpe.translation.mean < 1e-9, "{rep:?}");
+        assert!(
+            rep.ate_rmse < 1e-9 && rep.rpe.translation.mean < 1e-9,
+            "{rep:?}"
+        );
     }
 
     #[test]
     fn unusable_stamps_fall_back_to_index() {
         let p: Vec<Pose2> = (0..5).map(|k| Pose2::new(k as f64, 0.0, 0.0)).collect();
-        let e = Trajectory { stamps: vec![Stamp(0); 5], poses: p.clone() };
-        let r = Trajectory { stamps: vec![Stamp(0); 5], poses: p };
+        let e = Trajectory {
+            stamps: vec![Stamp(0); 5],
+            poses: p.clone(),
+        };
+        let r = Trajectory {
+            stamps: vec![Stamp(0); 5],
+            poses: p,
+        };
         let rep = reference_metric(&e, &r, 0.01, 1).unwrap();
         assert_eq!(rep.association, Association::Index);
-        let short = Trajectory { stamps: vec![Stamp(0); 3], poses: vec![Pose2::IDENTITY; 3] };
+        let short = Trajectory {
+            stamps: vec![Stamp(0); 3],
+            poses: vec![Pose2::IDENTITY; 3],
+        };
         assert!(reference_metric(&e, &short, 0.01, 1).is_err());
     }
 
     #[test]
     fn parses_tum_and_relations_with_line_errors() {
         let p = Path::new("x");
-        let t = Trajectory::parse_tum("# c\n1.5 1 2 0 0 0 0.7071067811865476 0.7071067811865476\n", p).unwrap();
+        let t = Trajectory::parse_tum(
+            "# c\n1.5 1 2 0 0 0 0.7071067811865476 0.7071067811865476\n",
+            p,
+        )
+        .unwrap();
         assert!((t.poses[0].theta - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
         let e = Trajectory::parse_tum("1 2 3\n", p).unwrap_err();
         assert!(e.to_string().contains("x:1"), "{e}");
-        let r = parse_relations("976052905.167303 976052911.885496 -0.056990 -0.128430 0 0 0 -1.682210\n", p).unwrap();
+        let r = parse_relations(
+            "976052905.167303 976052911.885496 -0.056990 -0.128430 0 0 0 -1.682210\n",
+            p,
+        )
+        .unwrap();
         assert_eq!(r[0].t1, Stamp(976_052_905_167_303_000));
         assert!((r[0].delta.theta + 1.68221).abs() < 1e-9);
         assert!(parse_relations("1 2 3 4 5 6 7 nan\n", p).is_err());

@@ -55,8 +55,12 @@ pub fn read_reference(path: &Path) -> Result<Trajectory> {
     if let Ok(t) = read_tum(path) {
         return Ok(t);
     }
-    let reader = LogReader::open(path, &ReaderOptions::default())
-        .with_context(|| format!("{} is neither a TUM trajectory nor a readable log", path.display()))?;
+    let reader = LogReader::open(path, &ReaderOptions::default()).with_context(|| {
+        format!(
+            "{} is neither a TUM trajectory nor a readable log",
+            path.display()
+        )
+    })?;
     let mut t = Trajectory::default();
     for r in reader {
         let r = r?;
@@ -65,7 +69,11 @@ pub fn read_reference(path: &Path) -> Result<Trajectory> {
             t.poses.push(p);
         }
     }
-    anyhow::ensure!(!t.is_empty(), "{}: the log carries no reference poses", path.display());
+    anyhow::ensure!(
+        !t.is_empty(),
+        "{}: the log carries no reference poses",
+        path.display()
+    );
     Ok(t)
 }
 

@@ -133,8 +133,6 @@ pub struct RunSummary {
     pub wall: f64,
     /// Seconds of log covered.
     pub log_seconds: f64,
-    /// The trajectory.
-    pub trajectory: Vec<(Stamp, Pose2)>,
     /// Pipeline totals.
     pub stats: lislam_core::SlamStats,
     /// Mean match quality of matched scans.
@@ -211,9 +209,7 @@ pub fn map_log(
             let s = slam.stats();
             bar.set_message(format!(
                 "{} scans, {} rejected, q {:.2}",
-                s.scans,
-                s.rejected,
-                outcome.quality
+                s.scans, s.rejected, outcome.quality
             ));
         }
         if max_scans.is_some_and(|m| trajectory.len() >= m) {
@@ -253,14 +249,22 @@ pub fn map_log(
         scans: trajectory.len(),
         wall,
         log_seconds,
-        trajectory,
         stats: *slam.stats(),
-        mean_quality: if matched > 0 { quality_sum / matched as f64 } else { 0.0 },
+        mean_quality: if matched > 0 {
+            quality_sum / matched as f64
+        } else {
+            0.0
+        },
         interrupted,
     })
 }
 
-fn write_outputs(out: &Path, config: &RunConfig, slam: &Slam, trajectory: &[(Stamp, Pose2)]) -> Result<()> {
+fn write_outputs(
+    out: &Path,
+    config: &RunConfig,
+    slam: &Slam,
+    trajectory: &[(Stamp, Pose2)],
+) -> Result<()> {
     write_map(out, slam.map(), &config.export).context("cannot write the map")?;
     write_tum(&out.join("trajectory.tum"), trajectory).context("cannot write the trajectory")?;
     write_atomic(&out.join("config.toml"), config.to_toml()?.as_bytes())
@@ -289,12 +293,20 @@ pub fn run(args: &MapArgs) -> Result<()> {
     let rate = s.scans as f64 / s.wall.max(1e-9);
     println!(
         "{}{} scans in {:.2} s: {:.0} scans/s, {}",
-        if s.interrupted { "interrupted after " } else { "" },
+        if s.interrupted {
+            "interrupted after "
+        } else {
+            ""
+        },
         s.scans,
         s.wall,
         rate,
         if s.log_seconds > 0.0 {
-            format!("{:.0}x real time ({:.1} s of log)", s.log_seconds / s.wall.max(1e-9), s.log_seconds)
+            format!(
+                "{:.0}x real time ({:.1} s of log)",
+                s.log_seconds / s.wall.max(1e-9),
+                s.log_seconds
+            )
         } else {
             "real-time factor n/a (the log's stamps do not advance)".to_string()
         }

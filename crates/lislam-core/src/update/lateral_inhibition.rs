@@ -78,7 +78,12 @@ impl Default for LateralInhibitionOptions {
 
 /// Applies L at `c` to the field `value` (Fujiki & Toda's 3 x 3 lateral inhibition).
 #[inline]
-pub fn inhibit_at(value: impl Fn(CellIndex) -> f32, c: CellIndex, center: f32, neighbor: f32) -> f32 {
+pub fn inhibit_at(
+    value: impl Fn(CellIndex) -> f32,
+    c: CellIndex,
+    center: f32,
+    neighbor: f32,
+) -> f32 {
     let mut ring = 0.0;
     for dy in -1..=1 {
         for dx in -1..=1 {
@@ -183,7 +188,16 @@ impl LateralInhibition {
             let end = self.window.len();
             for k in 0..end {
                 let c = self.window[k];
-                for (dx, dy) in [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)] {
+                for (dx, dy) in [
+                    (1, 0),
+                    (-1, 0),
+                    (0, 1),
+                    (0, -1),
+                    (1, 1),
+                    (1, -1),
+                    (-1, 1),
+                    (-1, -1),
+                ] {
                     self.add_to_window(CellIndex::new(c.x + dx, c.y + dy));
                 }
             }
@@ -265,7 +279,9 @@ mod tests {
         });
         let mut seed = 12345u64;
         let mut noise = || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((seed >> 33) as f64 / (1u64 << 31) as f64 - 0.5) * 0.02
         };
         let mut hits = Vec::new();
@@ -320,7 +336,9 @@ mod tests {
         let before = g.get(CellIndex::new(50, 0));
         let mut li = LateralInhibition::new(LateralInhibitionOptions::default());
         // Now observe only a wall far away, many times.
-        let hits: Vec<Point2> = (0..50).map(|k| Point2::new(-3.0, f64::from(k) * 0.02)).collect();
+        let hits: Vec<Point2> = (0..50)
+            .map(|k| Point2::new(-3.0, f64::from(k) * 0.02))
+            .collect();
         for _ in 0..200 {
             li.insert(&mut g, Point2::new(-1.0, 0.0), &hits);
         }
@@ -331,11 +349,15 @@ mod tests {
     fn window_is_local_to_the_scan() {
         let mut g = ProbabilityGrid::new(&GridOptions::default()).unwrap();
         let mut li = LateralInhibition::new(LateralInhibitionOptions::default());
-        let hits: Vec<Point2> = (0..100).map(|k| Point2::new(1.0, f64::from(k) * 0.004)).collect();
+        let hits: Vec<Point2> = (0..100)
+            .map(|k| Point2::new(1.0, f64::from(k) * 0.004))
+            .collect();
         li.insert(&mut g, Point2::new(0.0, 0.0), &hits);
         let small = li.last_window_cells();
         // Far-away structure in the map does not enlarge the window.
-        let far: Vec<Point2> = (0..100).map(|k| Point2::new(500.0, f64::from(k) * 0.04)).collect();
+        let far: Vec<Point2> = (0..100)
+            .map(|k| Point2::new(500.0, f64::from(k) * 0.04))
+            .collect();
         li.insert(&mut g, Point2::new(499.0, 0.0), &far);
         li.insert(&mut g, Point2::new(0.0, 0.0), &hits);
         assert_eq!(li.last_window_cells(), small);

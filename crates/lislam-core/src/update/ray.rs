@@ -17,7 +17,7 @@ pub fn for_each_cell_on_segment(
     let dy = to.y - from.y;
     let len = dx.hypot(dy);
     let travel = len - stop_before;
-    if !(travel > 0.0) || !len.is_finite() {
+    if travel.is_nan() || travel <= 0.0 || !len.is_finite() {
         return 0;
     }
     let res = limits.resolution();
@@ -39,8 +39,16 @@ pub fn for_each_cell_on_segment(
     } else {
         f64::INFINITY
     };
-    let t_dx = if ux != 0.0 { res / ux.abs() } else { f64::INFINITY };
-    let t_dy = if uy != 0.0 { res / uy.abs() } else { f64::INFINITY };
+    let t_dx = if ux != 0.0 {
+        res / ux.abs()
+    } else {
+        f64::INFINITY
+    };
+    let t_dy = if uy != 0.0 {
+        res / uy.abs()
+    } else {
+        f64::INFINITY
+    };
     let mut n = 0;
     let mut t = 0.0;
     // Bounded by the number of cell borders the segment can cross.

@@ -67,7 +67,10 @@ fn parse_fields(mut h: &[u8]) -> Result<Vec<(String, Vec<u8>)>, String> {
             .iter()
             .position(|b| *b == b'=')
             .ok_or("header field without '='")?;
-        out.push((String::from_utf8_lossy(&f[..eq]).into_owned(), f[eq + 1..].to_vec()));
+        out.push((
+            String::from_utf8_lossy(&f[..eq]).into_owned(),
+            f[eq + 1..].to_vec(),
+        ));
     }
     Ok(out)
 }
@@ -101,7 +104,10 @@ pub fn decode_laser_scan(mut b: &[u8]) -> Result<LaserScan, String> {
     let [angle_min, _angle_max, angle_increment, _ti, _st, range_min, range_max] = v;
     let n = read_u32(&mut b).ok_or_else(short)? as usize;
     if n > b.len() / 4 {
-        return Err(format!("LaserScan declares {n} ranges but holds {}", b.len() / 4));
+        return Err(format!(
+            "LaserScan declares {n} ranges but holds {}",
+            b.len() / 4
+        ));
     }
     let mut ranges = Vec::with_capacity(n);
     for _ in 0..n {
@@ -119,7 +125,11 @@ pub fn decode_laser_scan(mut b: &[u8]) -> Result<LaserScan, String> {
             angle_increment: f64::from(angle_increment),
             beams: n,
             range_min: f64::from(range_min).max(0.0),
-            range_max: if range_max > 0.0 { f64::from(range_max) } else { f64::INFINITY },
+            range_max: if range_max > 0.0 {
+                f64::from(range_max)
+            } else {
+                f64::INFINITY
+            },
             robot_from_sensor: Pose2::IDENTITY,
         },
         ranges,
@@ -402,31 +412,55 @@ pub(crate) mod tests {
     /// message on another topic.
     pub(crate) fn bag_v20(n: u32) -> Vec<u8> {
         let mut chunk = Vec::new();
-        let conn_data = [fieldb("type", LASER_SCAN.as_bytes()), fieldb("topic", b"/scan")].concat();
+        let conn_data = [
+            fieldb("type", LASER_SCAN.as_bytes()),
+            fieldb("topic", b"/scan"),
+        ]
+        .concat();
         chunk.extend(record(
-            &[fieldb("op", &[OP_CONNECTION]), fieldb("conn", &0u32.to_le_bytes()), fieldb("topic", b"/scan")],
+            &[
+                fieldb("op", &[OP_CONNECTION]),
+                fieldb("conn", &0u32.to_le_bytes()),
+                fieldb("topic", b"/scan"),
+            ],
             &conn_data,
         ));
         let other = [fieldb("type", b"std_msgs/String")].concat();
         chunk.extend(record(
-            &[fieldb("op", &[OP_CONNECTION]), fieldb("conn", &1u32.to_le_bytes()), fieldb("topic", b"/chatter")],
+            &[
+                fieldb("op", &[OP_CONNECTION]),
+                fieldb("conn", &1u32.to_le_bytes()),
+                fieldb("topic", b"/chatter"),
+            ],
             &other,
         ));
         for k in 0..n {
             let msg = laser_scan_msg(100 + k, &[1.0, 2.0, f32::NAN, 0.01]);
             chunk.extend(record(
-                &[fieldb("op", &[OP_MSG_DATA]), fieldb("conn", &0u32.to_le_bytes()), fieldb("time", &[0; 8])],
+                &[
+                    fieldb("op", &[OP_MSG_DATA]),
+                    fieldb("conn", &0u32.to_le_bytes()),
+                    fieldb("time", &[0; 8]),
+                ],
                 &msg,
             ));
             chunk.extend(record(
-                &[fieldb("op", &[OP_MSG_DATA]), fieldb("conn", &1u32.to_le_bytes()), fieldb("time", &[0; 8])],
+                &[
+                    fieldb("op", &[OP_MSG_DATA]),
+                    fieldb("conn", &1u32.to_le_bytes()),
+                    fieldb("time", &[0; 8]),
+                ],
                 b"\x02\0\0\0hi",
             ));
         }
         let mut bag = b"#ROSBAG V2.0\n".to_vec();
         bag.extend(record(&[fieldb("op", &[0x03])], &[b' '; 16]));
         bag.extend(record(
-            &[fieldb("op", &[OP_CHUNK]), fieldb("compression", b"none"), fieldb("size", &(chunk.len() as u32).to_le_bytes())],
+            &[
+                fieldb("op", &[OP_CHUNK]),
+                fieldb("compression", b"none"),
+                fieldb("size", &(chunk.len() as u32).to_le_bytes()),
+            ],
             &chunk,
         ));
         bag

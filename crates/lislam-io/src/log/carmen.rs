@@ -165,7 +165,10 @@ impl CarmenParser {
             ranges.push(r);
         }
         if bad > 0 {
-            warnings.push(lineno, format!("{bad} NaN/inf/negative readings treated as invalid"));
+            warnings.push(
+                lineno,
+                format!("{bad} NaN/inf/negative readings treated as invalid"),
+            );
         }
         Ok(ranges)
     }
@@ -178,7 +181,7 @@ impl CarmenParser {
         warnings: &mut Warnings,
     ) -> Result<Option<LogRecord>, String> {
         let n = num(toks.next(), "num_readings")?;
-        if !(n >= 1.0 && n <= 100_000.0 && n.fract() == 0.0) {
+        if !((1.0..=100_000.0).contains(&n) && n.fract() == 0.0) {
             return Err(format!("num_readings: expected a beam count, found {n}"));
         }
         let n = n as usize;
@@ -227,13 +230,13 @@ impl CarmenParser {
         num(toks.next(), "accuracy")?;
         num(toks.next(), "remission_mode")?;
         let n = num(toks.next(), "num_readings")?;
-        if !(n >= 1.0 && n <= 100_000.0 && n.fract() == 0.0) {
+        if !((1.0..=100_000.0).contains(&n) && n.fract() == 0.0) {
             return Err(format!("num_readings: expected a beam count, found {n}"));
         }
         let n = n as usize;
         let ranges = Self::ranges(&mut toks, n, lineno, warnings)?;
         let nrem = num(toks.next(), "num_remissions")?;
-        if !(nrem >= 0.0 && nrem <= 100_000.0) {
+        if !(0.0..=100_000.0).contains(&nrem) {
             return Err(format!("num_remissions: found {nrem}"));
         }
         for i in 0..nrem as usize {
@@ -245,7 +248,13 @@ impl CarmenParser {
         let rx = num(toks.next(), "robot_pose_x")?;
         let ry = num(toks.next(), "robot_pose_y")?;
         let rth = num(toks.next(), "robot_pose_theta")?;
-        for what in ["laser_tv", "laser_rv", "forward_safety_dist", "side_safety_dist", "turn_axis"] {
+        for what in [
+            "laser_tv",
+            "laser_rv",
+            "forward_safety_dist",
+            "side_safety_dist",
+            "turn_axis",
+        ] {
             num(toks.next(), what)?;
         }
         let ts = toks.next().ok_or("line ends before timestamp")?;
@@ -258,7 +267,11 @@ impl CarmenParser {
             angle_increment: res,
             beams: n,
             range_min: self.options.range_min,
-            range_max: if max_range > 0.0 { max_range } else { self.options.range_max },
+            range_max: if max_range > 0.0 {
+                max_range
+            } else {
+                self.options.range_max
+            },
             robot_from_sensor: robot.between(laser),
         };
         Ok(Some(LogRecord {
@@ -279,7 +292,9 @@ mod tests {
     use super::*;
 
     fn flaser(n: usize, tail: &str) -> String {
-        let r: Vec<String> = (0..n).map(|i| format!("{}", 1.0 + i as f64 * 0.01)).collect();
+        let r: Vec<String> = (0..n)
+            .map(|i| format!("{}", 1.0 + i as f64 * 0.01))
+            .collect();
         format!("FLASER {n} {} {tail}", r.join(" "))
     }
 
@@ -358,7 +373,8 @@ mod tests {
     fn changing_beam_count_is_reported() {
         let mut p = CarmenParser::new(CarmenOptions::default());
         let mut w = Warnings::default();
-        p.parse_line(&flaser(180, "0 0 0 0 0 0 1 h 1"), 1, &mut w).unwrap();
+        p.parse_line(&flaser(180, "0 0 0 0 0 0 1 h 1"), 1, &mut w)
+            .unwrap();
         let e = p
             .parse_line(&flaser(181, "0 0 0 0 0 0 2 h 2"), 2, &mut w)
             .unwrap_err();

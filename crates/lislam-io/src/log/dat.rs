@@ -132,9 +132,12 @@ impl DatParser {
                 o.beams
             ));
         }
-        let us: i64 = toks[0]
-            .parse()
-            .map_err(|_| format!("timestamp: expected integer microseconds, found {:?}", toks[0]))?;
+        let us: i64 = toks[0].parse().map_err(|_| {
+            format!(
+                "timestamp: expected integer microseconds, found {:?}",
+                toks[0]
+            )
+        })?;
         let tick = |i: usize| -> Result<f64, String> {
             let t = toks.get(i).copied().unwrap_or("");
             t.parse::<f64>()
@@ -155,7 +158,10 @@ impl DatParser {
             ranges.push((mm * 1e-3) as f32);
         }
         if bad > 0 {
-            warnings.push(lineno, format!("{bad} NaN/inf/negative readings treated as invalid"));
+            warnings.push(
+                lineno,
+                format!("{bad} NaN/inf/negative readings treated as invalid"),
+            );
         }
         self.integrate(left, right);
         Ok(Some(LogRecord {
@@ -182,7 +188,8 @@ impl DatParser {
         let dr = (right - r0) * k;
         let d = 0.5 * (dl + dr);
         let dth = (dr - dl) / (2.0 * w.half_axle);
-        self.odometry = self.odometry * Pose2::new(d * (0.5 * dth).cos(), d * (0.5 * dth).sin(), dth);
+        self.odometry =
+            self.odometry * Pose2::new(d * (0.5 * dth).cos(), d * (0.5 * dth).sin(), dth);
     }
 }
 
@@ -191,9 +198,20 @@ mod tests {
     use super::*;
 
     fn line(us: i64, left: i64, right: i64, mm: u32) -> String {
-        let mut t = vec![us.to_string(), "0".into(), left.to_string(), right.to_string()];
+        let mut t = vec![
+            us.to_string(),
+            "0".into(),
+            left.to_string(),
+            right.to_string(),
+        ];
         t.extend((4..24).map(|_| "0".to_string()));
-        t.extend((0..682).map(|i| if i % 2 == 0 { mm.to_string() } else { "0".into() }));
+        t.extend((0..682).map(|i| {
+            if i % 2 == 0 {
+                mm.to_string()
+            } else {
+                "0".into()
+            }
+        }));
         t.push("0".into());
         t.join(" ")
     }
@@ -202,7 +220,10 @@ mod tests {
     fn parses_ranges_and_stamp() {
         let mut p = DatParser::new(DatOptions::default());
         let mut w = Warnings::default();
-        let r = p.parse_line(&line(212387282, 0, 0, 2229), 1, &mut w).unwrap().unwrap();
+        let r = p
+            .parse_line(&line(212387282, 0, 0, 2229), 1, &mut w)
+            .unwrap()
+            .unwrap();
         assert_eq!(r.scan.stamp.to_string(), "212.387282");
         assert_eq!(r.scan.ranges.len(), 682);
         assert!((r.scan.ranges[0] - 2.229).abs() < 1e-6);
@@ -218,12 +239,18 @@ mod tests {
         let mut w = Warnings::default();
         p.parse_line(&line(0, 1000, 1000, 1000), 1, &mut w).unwrap();
         // Both wheels one revolution: straight ahead by 2 pi r.
-        let r = p.parse_line(&line(1, 3000, 3000, 1000), 2, &mut w).unwrap().unwrap();
+        let r = p
+            .parse_line(&line(1, 3000, 3000, 1000), 2, &mut w)
+            .unwrap()
+            .unwrap();
         let o = r.scan.odometry.unwrap();
         assert!((o.x - TAU * 0.077).abs() < 1e-9 && o.y.abs() < 1e-12 && o.theta == 0.0);
         // Right wheel forward, left back, a quarter turn of the wheels: turn in place
         // left by r/half_axle * pi/2.
-        let r = p.parse_line(&line(2, 2500, 3500, 1000), 3, &mut w).unwrap().unwrap();
+        let r = p
+            .parse_line(&line(2, 2500, 3500, 1000), 3, &mut w)
+            .unwrap()
+            .unwrap();
         let o2 = r.scan.odometry.unwrap();
         assert!((o2.theta - 0.077 / 0.165 * std::f64::consts::FRAC_PI_2).abs() < 1e-9);
         assert!((o2.x - o.x).abs() < 1e-9);
@@ -235,13 +262,25 @@ mod tests {
         let mut w = Warnings::default();
         let good = line(0, 0, 0, 1000);
         let truncated: String = good.split(' ').take(300).collect::<Vec<_>>().join(" ");
-        assert!(p.parse_line(&truncated, 1, &mut w).unwrap_err().contains("truncated"));
+        assert!(p
+            .parse_line(&truncated, 1, &mut w)
+            .unwrap_err()
+            .contains("truncated"));
         let longer = format!("{good} 5 6");
-        assert!(p.parse_line(&longer, 1, &mut w).unwrap_err().contains("beam count"));
+        assert!(p
+            .parse_line(&longer, 1, &mut w)
+            .unwrap_err()
+            .contains("beam count"));
         let bad = good.replacen("1000", "x1", 1);
-        assert!(p.parse_line(&bad, 1, &mut w).unwrap_err().contains("range 0"));
+        assert!(p
+            .parse_line(&bad, 1, &mut w)
+            .unwrap_err()
+            .contains("range 0"));
         let bad_stamp = good.replacen('0', "t", 1);
-        assert!(p.parse_line(&bad_stamp, 1, &mut w).unwrap_err().contains("timestamp"));
+        assert!(p
+            .parse_line(&bad_stamp, 1, &mut w)
+            .unwrap_err()
+            .contains("timestamp"));
         assert!(p.parse_line("   ", 1, &mut w).unwrap().is_none());
     }
 }

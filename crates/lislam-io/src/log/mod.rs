@@ -208,7 +208,10 @@ impl LogReader {
             }
         };
         let (parser, text) = match format {
-            LogFormat::Carmen => (Parser::Carmen(CarmenParser::new(options.carmen)), Some(input)),
+            LogFormat::Carmen => (
+                Parser::Carmen(CarmenParser::new(options.carmen)),
+                Some(input),
+            ),
             LogFormat::Dat => (Parser::Dat(DatParser::new(options.dat)), Some(input)),
             LogFormat::Bag => {
                 let version = BagVersion::detect(&start).ok_or_else(|| ReadError::Format {
@@ -222,7 +225,10 @@ impl LogReader {
                 };
                 let mut line = Vec::new();
                 input.read_until(b'\n', &mut line).map_err(io)?;
-                (Parser::Bag(BagParser::new(input, version, Some(topic))), None)
+                (
+                    Parser::Bag(BagParser::new(input, version, Some(topic))),
+                    None,
+                )
             }
         };
         Ok(Self {
@@ -280,7 +286,10 @@ impl LogReader {
                 line: 0,
                 message: format!(
                     "several LaserScan topics ({}); choose one with --topic",
-                    many.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ")
+                    many.iter()
+                        .map(|s| s.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 ),
             }),
         }
@@ -328,7 +337,8 @@ impl LogReader {
             }
             self.line += 1;
             let Ok(line) = std::str::from_utf8(&self.buf) else {
-                self.warnings.skip(self.line, "not text (invalid UTF-8); line skipped");
+                self.warnings
+                    .skip(self.line, "not text (invalid UTF-8); line skipped");
                 continue;
             };
             let parsed = match &mut self.parser {
@@ -339,7 +349,9 @@ impl LogReader {
             match parsed {
                 Ok(Some(r)) => return Ok(Some(r)),
                 Ok(None) => {}
-                Err(msg) => self.warnings.skip(self.line, format!("{msg}; line skipped")),
+                Err(msg) => self
+                    .warnings
+                    .skip(self.line, format!("{msg}; line skipped")),
             }
         }
     }
@@ -422,13 +434,19 @@ mod tests {
 
     fn flaser(n: usize, stamp: &str) -> String {
         let r: Vec<String> = (0..n).map(|_| "1.5".to_string()).collect();
-        format!("FLASER {n} {} 0 0 0 0 0 0 {stamp} host {stamp}\n", r.join(" "))
+        format!(
+            "FLASER {n} {} 0 0 0 0 0 0 {stamp} host {stamp}\n",
+            r.join(" ")
+        )
     }
 
     #[test]
     fn detects_formats() {
         assert_eq!(detect_format(b"#ROSBAG V2.0\nxx"), Some(LogFormat::Bag));
-        assert_eq!(detect_format(b"# comment\nFLASER 3 1 2 3"), Some(LogFormat::Carmen));
+        assert_eq!(
+            detect_format(b"# comment\nFLASER 3 1 2 3"),
+            Some(LogFormat::Carmen)
+        );
         let dat: String = (0..707).map(|i| format!("{i} ")).collect();
         assert_eq!(detect_format(dat.as_bytes()), Some(LogFormat::Dat));
         assert_eq!(detect_format(b"hello world"), None);
@@ -454,8 +472,14 @@ mod tests {
         let w = r.warnings();
         assert_eq!(w.skipped_lines, 2);
         assert_eq!(w.non_increasing_stamps, 1);
-        assert!(w.first.iter().any(|x| x.line == 4 && x.message.contains("truncated")));
-        assert!(w.first.iter().any(|x| x.line == 5 && x.message.contains("181 beams")));
+        assert!(w
+            .first
+            .iter()
+            .any(|x| x.line == 4 && x.message.contains("truncated")));
+        assert!(w
+            .first
+            .iter()
+            .any(|x| x.line == 5 && x.message.contains("181 beams")));
     }
 
     #[test]
@@ -481,7 +505,7 @@ mod tests {
         let p = temp("t.bag", &bag::tests::bag_v20(4));
         let r = LogReader::open(&p, &ReaderOptions::default()).unwrap();
         assert_eq!(r.format(), LogFormat::Bag);
-        let n = r.map(|x| x.unwrap()).count();
+        let n = r.inspect(|x| assert!(x.is_ok())).count();
         assert_eq!(n, 4);
         let opts = ReaderOptions {
             topic: Some("/nope".into()),

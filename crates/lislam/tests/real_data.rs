@@ -1,0 +1,307 @@
+//! End-to-end tests of the `lislam` binary on the real logs in `../shared/data`.
+//!
+//! In CI (`CI=true`) the data must be there; elsewhere the tests skip with a message
+//! when it is absent. Thresholds are measured values with a small margin (see the
+//! README's accuracy table for the commands that reproduce them).
+
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn data_dir() -> Option<PathBuf> {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
+    if d.is_dir() {
+        return Some(d);
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!(
+            "CI=true but the shared data folder {} is missing",
+            d.display()
+        );
+    }
+    eprintln!(
+        "SKIPPED: {} not found (the real-data tests need ../shared/data)",
+        d.display()
+    );
+    None
+}
+
+fn lislam(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_lislam"))
+        .args(args)
+        .output()
+        .expect("run lislam");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("lislam-it-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The first number after `label` in `text`.
+fn number_after(text: &str, label: &str) -> f64 {
+    let i = text
+        .find(label)
+        .unwrap_or_else(|| panic!("{label:?} not in {text}"));
+    text[i + label.len()..]
+        .split_ascii_whitespace()
+        .next()
+        .and_then(|t| t.trim_end_matches(',').parse().ok())
+        .unwrap_or_else(|| panic!("no number after {label:?} in {text}"))
+}
+
+fn map(log: &Path, out: &Path, extra: &[&str]) -> String {
+    let mut args = vec![
+        "map",
+        log.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "-q",
+    ];
+    args.extend_from_slice(extra);
+    let (ok, stdout, stderr) = lislam(&args);
+    assert!(ok, "lislam map failed: {stderr}");
+    stdout
+}
+
+#[test]
+fn maps_exp1_with_odometry_and_writes_every_output() {
+    let Some(d) = data_dir() else { return };
+    let out = temp_dir("exp1");
+    let log = d.join("breezyslam-mines/exp1.dat");
+    let s = map(&log, &out, &[]);
+    assert!(s.contains("756 scans"), "{s}");
+    assert_eq!(number_after(&s, "rejected"), 0.0, "{s}");
+    // map_server files.
+    let pgm = std::fs::read(out.join("map.pgm")).unwrap();
+    assert!(pgm.starts_with(b"P5\n"));
+    let yaml = std::fs::read_to_string(out.join("map.yaml")).unwrap();
+    for key in [
+        "image: map.pgm",
+        "resolution: 0.04",
+        "origin: [",
+        "negate: 0",
+        "occupied_thresh",
+        "free_thresh",
+    ] {
+        assert!(yaml.contains(key), "{key} missing from {yaml}");
+    }
+    assert!(std::fs::read(out.join("map.png"))
+        .unwrap()
+        .starts_with(b"\x89PNG"));
+    // One TUM line per scan, with the log's own stamps.
+    let tum = std::fs::read_to_string(out.join("trajectory.tum")).unwrap();
+    let lines: Vec<&str> = tum.lines().collect();
+    assert_eq!(lines.len(), 756);
+    assert!(lines[0].starts_with("212.387282 "), "{}", lines[0]);
+    assert!(lines.iter().all(|l| l.split(' ').count() == 8));
+    // The configuration used can be fed back in.
+    let cfg = out.join("config.toml");
+    let again = temp_dir("exp1-again");
+    let s2 = map(&log, &again, &["--config", cfg.to_str().unwrap()]);
+    assert!(s2.contains("756 scans"));
+    assert_eq!(
+        std::fs::read_to_string(again.join("trajectory.tum")).unwrap(),
+        tum,
+        "same configuration, same trajectory"
+    );
+}
+
+#[test]
+fn exp1_without_odometry_agrees_with_odometry_run() {
+    let Some(d) = data_dir() else { return };
+    let log = d.join("breezyslam-mines/exp1.dat");
+    let a = temp_dir("exp1-odom");
+    let b = temp_dir("exp1-noodom");
+    map(&log, &a, &[]);
+    let s = map(&log, &b, &["--no-odometry"]);
+    assert_eq!(number_after(&s, "rejected"), 0.0, "{s}");
+    let (ok, rep, err) = lislam(&[
+        "eval",
+        "reference",
+        "--trajectory",
+        b.join("trajectory.tum").to_str().unwrap(),
+        "--reference",
+        a.join("trajectory.tum").to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    // Measured: RPE 0.0075 m, ATE RMSE 0.121 m (the two runs differ mostly in a slow
+    // heading drift, there being no loop closure).
+    assert!(number_after(&rep, "pairs):") < 0.012, "{rep}");
+    assert!(number_after(&rep, "RMSE") < 0.16, "{rep}");
+}
+
+#[test]
+fn radish_logs_without_odometry_track_the_corrected_poses() {
+    let Some(d) = data_dir() else { return };
+    // Measured RPE (consecutive scans, about 1 m apart): edmonton 0.149 m,
+    // fhw 0.145 m, belgioioso 0.158 m (its stamps are unusable: paired by index).
+    for (name, max_rpe) in [("edmonton", 0.17), ("fhw", 0.165), ("belgioioso", 0.18)] {
+        let log = d.join(format!("radish-corrected/{name}-corrected.log.gz"));
+        let out = temp_dir(name);
+        map(&log, &out, &["--no-odometry"]);
+        let (ok, rep, err) = lislam(&[
+            "eval",
+            "reference",
+            "--trajectory",
+            out.join("trajectory.tum").to_str().unwrap(),
+            "--reference",
+            log.to_str().unwrap(),
+        ]);
+        assert!(ok, "{err}");
+        let rpe = number_after(&rep, "pairs):");
+        assert!(rpe < max_rpe, "{name}: {rep}");
+    }
+}
+
+#[test]
+fn intel_relations_metric_of_the_corrected_poses() {
+    let Some(d) = data_dir() else { return };
+    // The corrected poses of the log itself, as a TUM file, score about 0.10 m / 1.9 deg
+    // on the 146 relations the subset covers.
+    let log = d.join("intel/intel.gfs.log");
+    let text = std::fs::read_to_string(&log).unwrap();
+    let mut tum = String::new();
+    for l in text.lines().filter(|l| l.starts_with("FLASER")) {
+        let t: Vec<&str> = l.split_ascii_whitespace().collect();
+        let n: usize = t[1].parse().unwrap();
+        let (x, y, th): (f64, f64, f64) = (
+            t[n + 2].parse().unwrap(),
+            t[n + 3].parse().unwrap(),
+            t[n + 4].parse().unwrap(),
+        );
+        tum += &format!(
+            "{} {x} {y} 0 0 0 {} {}\n",
+            t[n + 8],
+            (th / 2.0).sin(),
+            (th / 2.0).cos()
+        );
+    }
+    let dir = temp_dir("intel-ref");
+    let p = dir.join("ref.tum");
+    std::fs::write(&p, tum).unwrap();
+    let (ok, rep, err) = lislam(&[
+        "eval",
+        "relations",
+        "--trajectory",
+        p.to_str().unwrap(),
+        "--relations",
+        d.join("intel/intel.relations").to_str().unwrap(),
+        "--time-offset",
+        "976052857.337",
+    ]);
+    assert!(ok, "{err}");
+    assert_eq!(number_after(&rep, "Relations used:"), 146.0, "{rep}");
+    let t = number_after(&rep, "Abs translational error");
+    let r = number_after(&rep, "Abs rotational error");
+    assert!(
+        (t - 0.1033).abs() < 0.001 && (r - 1.906).abs() < 0.01,
+        "{rep}"
+    );
+    // Without the offset no relation matches, and the error says what to do.
+    let (ok, _, err) = lislam(&[
+        "eval",
+        "relations",
+        "--trajectory",
+        p.to_str().unwrap(),
+        "--relations",
+        d.join("intel/intel.relations").to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("--time-offset"), "{err}");
+}
+
+#[test]
+fn maps_the_ccny_bags() {
+    let Some(d) = data_dir() else { return };
+    let out = temp_dir("demo-bag");
+    let s = map(&d.join("ccny-scan-tools-urg04lx/demo.bag"), &out, &[]);
+    assert!(s.contains("360 scans"), "{s}");
+    assert_eq!(number_after(&s, "rejected"), 0.0, "{s}");
+    let tum = std::fs::read_to_string(out.join("trajectory.tum")).unwrap();
+    assert!(tum.starts_with("1282836370."), "{}", &tum[..40]);
+    let out = temp_dir("sparsifier-bag");
+    let s = map(
+        &d.join("ccny-scan-tools-urg04lx/demo_sparsifier_v1.2.bag"),
+        &out,
+        &[],
+    );
+    assert!(s.contains("123 scans"), "{s}");
+}
+
+#[test]
+fn corrupt_logs_warn_with_line_numbers_and_keep_the_rest() {
+    let Some(d) = data_dir() else { return };
+    let text = std::fs::read_to_string(d.join("breezyslam-mines/exp1.dat")).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let mut bad = String::new();
+    for (i, l) in lines.iter().take(60).enumerate() {
+        match i {
+            10 => bad += "garbage line",
+            20 => bad += &l.replacen(' ', " nan ", 30),
+            _ => bad += l,
+        }
+        bad.push('\n');
+    }
+    // A truncated last line, as when the recorder was killed.
+    bad += &lines[60][..lines[60].len() / 2];
+    let dir = temp_dir("corrupt");
+    let log = dir.join("bad.dat");
+    std::fs::write(&log, bad).unwrap();
+    let out = dir.join("out");
+    let (ok, stdout, stderr) = lislam(&[
+        "map",
+        log.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "-q",
+        "--format",
+        "dat",
+    ]);
+    assert!(ok, "{stderr}");
+    assert!(stdout.contains("58 scans"), "{stdout}");
+    assert!(
+        stderr.contains("line 11:") && stderr.contains("line 61:") && stderr.contains("truncated"),
+        "{stderr}"
+    );
+    assert!(out.join("map.pgm").exists());
+}
+
+#[test]
+fn interrupted_run_still_writes_the_map() {
+    let Some(d) = data_dir() else { return };
+    let out = temp_dir("interrupt");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lislam"))
+        .args([
+            "map",
+            d.join("radish-corrected/freiburg-campus-corrected.log.gz")
+                .to_str()
+                .unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "-q",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let _ = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
+    let status = child.wait().unwrap();
+    let mut stdout = String::new();
+    std::io::Read::read_to_string(child.stdout.as_mut().unwrap(), &mut stdout).unwrap();
+    assert!(status.success(), "{stdout}");
+    assert!(stdout.contains("interrupted after"), "{stdout}");
+    let tum = std::fs::read_to_string(out.join("trajectory.tum")).unwrap();
+    assert!(tum.lines().count() > 10 && tum.lines().count() < 2008);
+    assert!(out.join("map.yaml").exists() && out.join("map.png").exists());
+}
