@@ -26,7 +26,9 @@ pub struct MatcherOptions {
     /// 1 m). Default 1e-4.
     pub convergence: f64,
     /// Run the correlative search when the quality after refinement is below this.
-    /// Default 0.7.
+    /// Default 0.95: a refinement from a prediction a metre off can slide along a
+    /// corridor into a wrong minimum that still scores 0.8-0.9 (measured on the Intel
+    /// log), while a good match of a 10 Hz scan scores 0.99.
     pub search_below_quality: f32,
     /// Half-width of the search window in x and y (m). Default 1.2: logs recorded
     /// for SLAM benchmarks keep a scan every metre or so of travel.
@@ -40,7 +42,9 @@ pub struct MatcherOptions {
     /// At most this many points are scored per search candidate. Default 200.
     pub search_points: usize,
     /// The best this many search candidates (at least a cell apart) are refined.
-    /// Default 6.
+    /// Default 16: along a corridor the coarse scores of many offsets nearly tie, and
+    /// with 6 the right one was often missed (Intel log: RPE 0.20 m with 6, 0.09 m
+    /// with 16, 0.10 m with 32).
     pub search_candidates: usize,
     /// A scan whose quality stays below this is not merged into the map. Default 0.45.
     pub min_quality: f32,
@@ -55,12 +59,12 @@ impl Default for MatcherOptions {
             levels: 4,
             max_iterations: 12,
             convergence: 1e-4,
-            search_below_quality: 0.7,
+            search_below_quality: 0.95,
             search_linear_window: 1.2,
             search_angular_window: 0.8,
             search_level: 3,
             search_points: 200,
-            search_candidates: 6,
+            search_candidates: 16,
             min_quality: 0.45,
             min_known_points: 20,
         }
@@ -260,6 +264,18 @@ impl ScanMatcher {
             searched,
             accepted,
         }
+    }
+
+    /// The quality (see [`MatchResult::quality`]) of a given pose hypothesis, for
+    /// diagnostics and tests.
+    pub fn quality_at(
+        &mut self,
+        grid: &ProbabilityGrid,
+        pyramid: &MatchPyramid,
+        points: &[Point2],
+        pose: Pose2,
+    ) -> f32 {
+        self.quality(grid, pyramid, points, pose).0
     }
 
     /// Multi-resolution Gauss-Newton/LM from `start`, coarsest level first.

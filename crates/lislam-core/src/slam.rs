@@ -165,6 +165,20 @@ impl Slam {
         &self.stats
     }
 
+    /// Match quality of `scan` at a pose hypothesis `world_from_robot` against the
+    /// current map, without changing anything (diagnostics).
+    pub fn quality_at(&mut self, scan: &LaserScan, pose: Pose2) -> f32 {
+        let points = self.preprocessor.process(scan);
+        self.matcher
+            .quality_at(&self.grid, &self.pyramid, points, pose)
+    }
+
+    /// The pose prediction for the next scan (diagnostics).
+    pub fn predicted(&self, scan: &LaserScan) -> Pose2 {
+        let odometry = scan.odometry.filter(|_| self.options.motion.use_odometry);
+        self.predict(scan.stamp, odometry)
+    }
+
     /// Processes one scan: preprocess, predict, register, update.
     pub fn process(&mut self, scan: &LaserScan) -> ScanOutcome {
         self.stats.scans += 1;

@@ -134,18 +134,18 @@ fn exp1_without_odometry_agrees_with_odometry_run() {
         a.join("trajectory.tum").to_str().unwrap(),
     ]);
     assert!(ok, "{err}");
-    // Measured: RPE 0.0075 m, ATE RMSE 0.121 m (the two runs differ mostly in a slow
+    // Measured: RPE 0.0068 m, ATE RMSE 0.096 m (the two runs differ mostly in a slow
     // heading drift, there being no loop closure).
-    assert!(number_after(&rep, "pairs):") < 0.012, "{rep}");
-    assert!(number_after(&rep, "RMSE") < 0.16, "{rep}");
+    assert!(number_after(&rep, "pairs):") < 0.01, "{rep}");
+    assert!(number_after(&rep, "RMSE") < 0.13, "{rep}");
 }
 
 #[test]
 fn radish_logs_without_odometry_track_the_corrected_poses() {
     let Some(d) = data_dir() else { return };
-    // Measured RPE (consecutive scans, about 1 m apart): edmonton 0.149 m,
-    // fhw 0.145 m, belgioioso 0.158 m (its stamps are unusable: paired by index).
-    for (name, max_rpe) in [("edmonton", 0.17), ("fhw", 0.165), ("belgioioso", 0.18)] {
+    // Measured RPE (consecutive scans, about 1 m apart): edmonton 0.049 m,
+    // fhw 0.074 m, belgioioso 0.044 m (its stamps are unusable: paired by index).
+    for (name, max_rpe) in [("edmonton", 0.06), ("fhw", 0.09), ("belgioioso", 0.055)] {
         let log = d.join(format!("radish-corrected/{name}-corrected.log.gz"));
         let out = temp_dir(name);
         map(&log, &out, &["--no-odometry"]);
