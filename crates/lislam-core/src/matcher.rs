@@ -30,10 +30,17 @@ pub struct MatcherOptions {
     /// corridor into a wrong minimum that still scores 0.8-0.9 (measured on the Intel
     /// log), while a good match of a 10 Hz scan scores 0.99.
     pub search_below_quality: f32,
-    /// Half-width of the search window in x and y (m). Default 1.2: logs recorded
-    /// for SLAM benchmarks keep a scan every metre or so of travel.
+    /// Largest half-width of the search window in x and y (m). Default 1.2: logs
+    /// recorded for SLAM benchmarks keep a scan every metre or so of travel.
     pub search_linear_window: f64,
-    /// Half-width of the search window in heading (rad). Default 0.8 (46 deg): 1 rad/s
+    /// The linear window is `search_max_speed` times the time since the previous scan,
+    /// within [0.3 m, `search_linear_window`] (m/s). Default 3: a brisk walk, with
+    /// margin, so that a 10 Hz sensor searches +-0.3 m, not +-1.2 m.
+    pub search_max_speed: f64,
+    /// The angular window is this rate times the time since the previous scan, within
+    /// [0.4 rad, `search_angular_window`] (rad/s). Default 6.
+    pub search_max_turn_rate: f64,
+    /// Largest half-width of the search window in heading (rad). Default 0.8 (46 deg): 1 rad/s
     /// of unpredicted turn at 10 Hz eight times over, and the half-radian turns between
     /// the scans of benchmark logs.
     pub search_angular_window: f64,
@@ -62,6 +69,8 @@ impl Default for MatcherOptions {
             search_below_quality: 0.95,
             search_linear_window: 1.2,
             search_angular_window: 0.8,
+            search_max_speed: 3.0,
+            search_max_turn_rate: 6.0,
             search_level: 3,
             search_points: 200,
             search_candidates: 16,
@@ -225,13 +234,15 @@ impl ScanMatcher {
     }
 
     /// Matches `points` (robot frame) against the map, starting from `guess`
-    /// (`world_from_robot`).
+    /// (`world_from_robot`). `interval` is the time since the previous scan (s), which
+    /// bounds how far the search looks; `None` searches the largest windows.
     pub fn match_scan(
         &mut self,
         grid: &ProbabilityGrid,
         pyramid: &MatchPyramid,
         points: &[Point2],
         guess: Pose2,
+        interval: Option<f64>,
     ) -> MatchResult {
         let o = self.options;
         let levels = pyramid.level_count().min(o.levels.max(1));
@@ -241,7 +252,7 @@ impl ScanMatcher {
         let mut searched = false;
         if quality < o.search_below_quality {
             searched = true;
-            self.search(grid, pyramid, points, guess);
+            self.search(grid, pyramid, points, guess, interval);
             let seeds = std::mem::take(&mut self.candidates);
             for (_, seed) in &seeds {
                 let candidate = self.refine(grid, pyramid, points, *seed, levels);
@@ -370,6 +381,7 @@ impl ScanMatcher {
         pyramid: &MatchPyramid,
         points: &[Point2],
         center: Pose2,
+        interval: Option<f64>,
     ) {
         let o = self.options;
         let level = pyramid.level(grid, o.search_level.min(pyramid.level_count() - 1));
@@ -388,8 +400,19 @@ impl ScanMatcher {
             .unwrap_or(1.0)
             .max(0.5);
         let dtheta = (res / far).clamp(0.005, 0.05);
-        let na = (o.search_angular_window / dtheta).ceil() as i32;
-        let nl = (o.search_linear_window / res).ceil() as i32;
+        let (linear, angular) = match interval.filter(|dt| *dt > 0.0 && dt.is_finite()) {
+            Some(dt) => (
+                (o.search_max_speed * dt)
+                    .clamp(0.3_f64.min(o.search_linear_window), o.search_linear_window),
+                (o.search_max_turn_rate * dt).clamp(
+                    0.4_f64.min(o.search_angular_window),
+                    o.search_angular_window,
+                ),
+            ),
+            None => (o.search_linear_window, o.search_angular_window),
+        };
+        let na = (angular / dtheta).ceil() as i32;
+        let nl = (linear / res).ceil() as i32;
         let k = o.search_candidates.max(1);
         self.candidates.clear();
         for ia in -na..=na {
@@ -541,7 +564,7 @@ mod tests {
             Pose2::new(0.0, 0.0, 0.2),
         ] {
             let pts = room_points(truth);
-            let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY);
+            let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None);
             assert!(r.accepted, "{truth:?}: {r:?}");
             assert!(
                 (r.pose.x - truth.x).abs() < 0.02
@@ -566,13 +589,14 @@ mod tests {
             search_below_quality: 0.0,
             ..two_levels
         };
-        let r = ScanMatcher::new(no_search, 0.05).match_scan(&grid, &pyr, &pts, Pose2::IDENTITY);
+        let r =
+            ScanMatcher::new(no_search, 0.05).match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None);
         assert!(
             (r.pose.theta - truth.theta).abs() > 0.05,
             "refinement alone: {r:?}"
         );
         let mut m = ScanMatcher::new(two_levels, 0.05);
-        let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY);
+        let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None);
         assert!(r.searched && r.accepted, "{r:?}");
         assert!((r.pose.theta - truth.theta).abs() < 0.01, "{r:?}");
         assert!(
@@ -592,7 +616,7 @@ mod tests {
                 Point2::new(1.2 * a.cos(), 1.2 * a.sin())
             })
             .collect();
-        let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY);
+        let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None);
         assert!(!r.accepted, "{r:?}");
     }
 

@@ -200,9 +200,10 @@ impl Slam {
             outcome.status = ScanStatus::First;
             outcome.quality = 1.0;
         } else {
+            let interval = self.last.map(|l| scan.stamp.seconds_since(l.stamp));
             let m = self
                 .matcher
-                .match_scan(&self.grid, &self.pyramid, points, guess);
+                .match_scan(&self.grid, &self.pyramid, points, guess, interval);
             outcome.searched = m.searched;
             outcome.quality = m.quality;
             if m.searched {

@@ -90,6 +90,7 @@ pub fn trees(wind: f64, seed: u64) -> World {
     for (x, y, r) in [(2.2, 0.8, 0.18), (-1.5, 2.3, 0.22), (-1.2, -2.6, 0.15)] {
         w.circle(x, y, r);
         // Foliage: leaves in a ring around the trunk.
+        let first = w.leaves.len();
         for _ in 0..120 {
             let a = rng.range(0.0, TAU);
             let d = rng.range(r + 0.15, r + 0.9);
@@ -102,6 +103,12 @@ pub fn trees(wind: f64, seed: u64) -> World {
                 omega: rng.range(2.0, 6.0),
             });
         }
+        w.leaf_groups.push(crate::world::LeafGroup {
+            center: Point2::new(x, y),
+            // Outer ring + half a leaf + the sway (2 cm per m/s of wind).
+            radius: r + 0.9 + 0.025 + 0.02 * wind.abs() + 0.01,
+            range: first..w.leaves.len(),
+        });
     }
     // A low garden wall far off on one side.
     w.wall(-5.0, -4.5, 5.0, -4.5);
@@ -320,6 +327,22 @@ mod tests {
                     sc.name
                 );
             }
+        }
+    }
+
+    #[test]
+    fn leaf_groups_only_speed_up_casting() {
+        let w = trees(0.8, 3);
+        let mut plain = w.clone();
+        plain.leaf_groups.clear();
+        for k in 0..2000 {
+            let a = f64::from(k) * TAU / 2000.0;
+            let t = f64::from(k) * 0.05;
+            let mut r1 = Rng::new(k as u64);
+            let mut r2 = Rng::new(k as u64);
+            let h1 = w.cast(Point2::new(0.0, 0.0), a, t, 5.6, &mut r1);
+            let h2 = plain.cast(Point2::new(0.0, 0.0), a, t, 5.6, &mut r2);
+            assert_eq!(h1, h2, "beam {k}");
         }
     }
 

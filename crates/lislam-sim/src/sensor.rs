@@ -191,11 +191,12 @@ impl SensorModel {
             let mut range = r;
             // Mixed pixels: the beam straddles a depth edge.
             let neighbour = |j: Option<usize>| j.and_then(|j| traced.get(j)).copied().flatten();
-            for n in [neighbour(i.checked_sub(1)), neighbour(Some(i + 1))] {
-                if let Some((rn, _)) = n {
-                    if rn - r > 0.2 && rng.chance(self.mixed_pixel * 0.5) {
-                        range = r + rng.uniform() * (rn - r);
-                    }
+            for (rn, _) in [neighbour(i.checked_sub(1)), neighbour(Some(i + 1))]
+                .into_iter()
+                .flatten()
+            {
+                if rn - r > 0.2 && rng.chance(self.mixed_pixel * 0.5) {
+                    range = r + rng.uniform() * (rn - r);
                 }
             }
             range += self.sigma(range) * rng.gaussian();

@@ -21,6 +21,18 @@ pub struct Leaf {
     pub omega: f64,
 }
 
+/// Leaves `range` of [`World::leaves`] lie within `radius` of `center` (sway included):
+/// a beam that misses the circle misses them all.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LeafGroup {
+    /// Centre of the bounding circle.
+    pub center: Point2,
+    /// Radius of the bounding circle (m).
+    pub radius: f64,
+    /// Indices into [`World::leaves`].
+    pub range: std::ops::Range<usize>,
+}
+
 /// A static shape.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Shape {
@@ -154,6 +166,8 @@ pub struct World {
     pub shapes: Vec<Shape>,
     /// Foliage.
     pub leaves: Vec<Leaf>,
+    /// Bounding circles of groups of leaves (optional; speeds up ray casting).
+    pub leaf_groups: Vec<LeafGroup>,
     /// Wind speed (m/s): leaves sway by about 2 cm per m/s.
     pub wind: f64,
     /// Probability that a beam passes through a leaf it meets.
@@ -215,6 +229,7 @@ impl World {
             name: name.to_string(),
             shapes: Vec::new(),
             leaves: Vec::new(),
+            leaf_groups: Vec::new(),
             wind: 0.0,
             leaf_transmission: 0.0,
             raster: None,
@@ -298,11 +313,28 @@ impl World {
             // Leaves in front of the solid hit, nearest first; each may let the beam by.
             let solid = best.map_or(max_range, |b| b.range);
             let mut leaf_hits: Vec<(f64, f64)> = Vec::new();
-            for l in &self.leaves {
+            let mut test = |l: &Leaf| {
                 let (a, b) = self.leaf_segment(l, t);
                 if let Some((tt, inc)) = ray_segment(origin, d, a, b) {
                     if tt < solid {
                         leaf_hits.push((tt, inc));
+                    }
+                }
+            };
+            if self.leaf_groups.is_empty() {
+                self.leaves.iter().for_each(&mut test);
+            } else {
+                for g in &self.leaf_groups {
+                    let (cx, cy) = (g.center.x - origin.x, g.center.y - origin.y);
+                    let along = cx * d.x + cy * d.y;
+                    let across = (cx * d.y - cy * d.x).abs();
+                    let inside = cx * cx + cy * cy <= g.radius * g.radius;
+                    if across <= g.radius && (along >= 0.0 || inside) {
+                        self.leaves
+                            .get(g.range.clone())
+                            .unwrap_or(&[])
+                            .iter()
+                            .for_each(&mut test);
                     }
                 }
             }

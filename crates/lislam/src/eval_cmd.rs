@@ -25,6 +25,29 @@ pub enum EvalCommand {
         #[arg(long, default_value_t = 0.01)]
         tolerance: f64,
     },
+    /// Pose error against a simulator's ground truth, in the paper's form (mean +- std
+    /// of dx, dy, dtheta), the estimate carried into the world by the first true pose.
+    Pose {
+        /// Estimated trajectory (TUM), one pose per scan.
+        #[arg(long)]
+        trajectory: PathBuf,
+        /// True trajectory (TUM, `truth.tum` of `lislam sim`).
+        #[arg(long)]
+        truth: PathBuf,
+    },
+    /// Map quality against a simulator's ground-truth world: wall thickness across true
+    /// walls, precision/recall of occupied cells, spurious cells.
+    Map {
+        /// The map's YAML (map_server format, as `lislam map` writes it).
+        #[arg(long)]
+        map: PathBuf,
+        /// The world's YAML (`world.yaml` of `lislam sim`, or any map_server map).
+        #[arg(long)]
+        world: PathBuf,
+        /// True trajectory (TUM): its first pose places the map in the world.
+        #[arg(long)]
+        truth: PathBuf,
+    },
     /// Relative pose error and aligned absolute error against a reference trajectory.
     Reference {
         /// Trajectory in TUM format.
@@ -77,6 +100,38 @@ pub fn read_reference(path: &Path) -> Result<Trajectory> {
     Ok(t)
 }
 
+/// Reads a map_server map back into a grid: occupied cells 1, free 0, others unknown.
+pub fn load_map_grid(yaml: &Path) -> Result<lislam_core::ProbabilityGrid> {
+    use lislam_sim::mapfile::{parse_map_yaml, read_pgm};
+    let text =
+        std::fs::read_to_string(yaml).with_context(|| format!("cannot read {}", yaml.display()))?;
+    let y = parse_map_yaml(&text, yaml)?;
+    let img = yaml.parent().unwrap_or(Path::new(".")).join(&y.image);
+    let bytes = std::fs::read(&img).with_context(|| format!("cannot read {}", img.display()))?;
+    let (w, h, px) = read_pgm(&bytes, &img)?;
+    let mut g = lislam_core::ProbabilityGrid::new(&lislam_core::GridOptions {
+        resolution: y.resolution,
+    })?;
+    let l = *g.limits();
+    for row in 0..h {
+        for col in 0..w {
+            let p = f64::from(px[row * w + col]) / 255.0;
+            let occ = if y.negate { p } else { 1.0 - p };
+            let centre = lislam_core::Point2::new(
+                y.origin[0] + (col as f64 + 0.5) * y.resolution,
+                y.origin[1] + ((h - 1 - row) as f64 + 0.5) * y.resolution,
+            );
+            let c = l.cell_of(centre);
+            if occ > y.occupied_thresh {
+                g.set(c, 1.0);
+            } else if occ < 0.196 {
+                g.set(c, 0.0);
+            }
+        }
+    }
+    Ok(g)
+}
+
 /// Runs `lislam eval`.
 pub fn run(cmd: &EvalCommand) -> Result<()> {
     match cmd {
@@ -96,7 +151,7 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
                 "no relation has poses at both stamps within {tolerance} s; if the \
                  trajectory's stamps are relative to the log's start, pass --time-offset"
             );
-            println!("{}", m.report());
+            outln!("{}", m.report());
         }
         EvalCommand::Reference {
             trajectory,
@@ -107,7 +162,42 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
             let t = read_tum(trajectory)?;
             let r = read_reference(reference)?;
             let m = reference_metric(&t, &r, *tolerance, *delta)?;
-            println!("{}", m.report());
+            outln!("{}", m.report());
+        }
+        EvalCommand::Pose { trajectory, truth } => {
+            let e = read_tum(trajectory)?;
+            let t = read_tum(truth)?;
+            anyhow::ensure!(
+                e.len() == t.len(),
+                "the trajectory has {} poses and the truth {}: one pose per scan expected in both",
+                e.len(),
+                t.len()
+            );
+            let p = lislam_sim::PoseErrors::compute(&e.poses, &t.poses);
+            outln!(
+                "x {} m\ny {} m\ntheta {} rad\nRMSE {:.5} m, max {:.5} m over {} poses",
+                p.x,
+                p.y,
+                p.theta,
+                p.rmse,
+                p.max,
+                p.count
+            );
+        }
+        EvalCommand::Map { map, world, truth } => {
+            let grid = load_map_grid(map)?;
+            let world = lislam_sim::mapfile::load_map_world(world)?;
+            let t = read_tum(truth)?;
+            let first = t
+                .poses
+                .first()
+                .copied()
+                .unwrap_or(lislam_core::Pose2::IDENTITY);
+            let q = lislam_sim::MapQuality::compute(&grid, first, &world, 0.5);
+            outln!(
+                "wall thickness {:.3} cells\nprecision {:.4}\nrecall {:.4}\nspurious cells {}\noccupied cells {}",
+                q.wall_thickness, q.precision, q.recall, q.spurious, q.occupied
+            );
         }
     }
     Ok(())

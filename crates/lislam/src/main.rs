@@ -1,8 +1,27 @@
 //! `lislam`: 2D laser SLAM with lateral-inhibition map updates, from the terminal.
 
+/// `println!` that ignores a closed stdout (`lislam map ... | head`) instead of
+/// panicking.
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
+
+/// `print!` that ignores a closed stdout.
+macro_rules! out {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout(), $($t)*);
+    }};
+}
+
 mod config;
 mod eval_cmd;
+mod experiment;
 mod map_cmd;
+mod sim_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -18,8 +37,15 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Simulate the hand-carried room-to-corridor walk, map it live and compare with
+    /// the ground truth (no files needed).
+    Demo(sim_cmd::DemoArgs),
     /// Build a map from a laser log (CARMEN, BreezySLAM .dat, ROS 1 bag).
     Map(map_cmd::MapArgs),
+    /// Simulate a laser log with ground truth (built-in worlds or a map_server map).
+    Sim(sim_cmd::SimArgs),
+    /// Reproduce the paper's three experiments with both updaters and print the table.
+    Paper(sim_cmd::PaperArgs),
     /// Evaluate a trajectory.
     #[command(subcommand)]
     Eval(eval_cmd::EvalCommand),
@@ -35,7 +61,10 @@ fn main() -> ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Demo(args) => sim_cmd::run_demo(&args),
         Command::Map(args) => map_cmd::run(&args),
+        Command::Sim(args) => sim_cmd::run_sim(&args),
+        Command::Paper(args) => sim_cmd::run_paper(&args),
         Command::Eval(cmd) => eval_cmd::run(&cmd),
     };
     match result {

@@ -291,7 +291,7 @@ pub fn run(args: &MapArgs) -> Result<()> {
     )?;
     let st = &s.stats;
     let rate = s.scans as f64 / s.wall.max(1e-9);
-    println!(
+    outln!(
         "{}{} scans in {:.2} s: {:.0} scans/s, {}",
         if s.interrupted {
             "interrupted after "
@@ -311,11 +311,15 @@ pub fn run(args: &MapArgs) -> Result<()> {
             "real-time factor n/a (the log's stamps do not advance)".to_string()
         }
     );
-    println!(
+    outln!(
         "merged {}, rejected {}, empty {}, coarse searches {}, mean match quality {:.3}",
-        st.inserted, st.rejected, st.empty, st.searched, s.mean_quality
+        st.inserted,
+        st.rejected,
+        st.empty,
+        st.searched,
+        s.mean_quality
     );
-    println!(
+    outln!(
         "wrote {0}/map.pgm, map.yaml, map.png, trajectory.tum, config.toml",
         args.output.display()
     );

@@ -143,9 +143,9 @@ fn exp1_without_odometry_agrees_with_odometry_run() {
 #[test]
 fn radish_logs_without_odometry_track_the_corrected_poses() {
     let Some(d) = data_dir() else { return };
-    // Measured RPE (consecutive scans, about 1 m apart): edmonton 0.049 m,
-    // fhw 0.074 m, belgioioso 0.044 m (its stamps are unusable: paired by index).
-    for (name, max_rpe) in [("edmonton", 0.06), ("fhw", 0.09), ("belgioioso", 0.055)] {
+    // Measured RPE (consecutive scans, about 1 m apart): edmonton 0.059 m,
+    // fhw 0.070 m, belgioioso 0.050 m (its stamps are unusable: paired by index).
+    for (name, max_rpe) in [("edmonton", 0.07), ("fhw", 0.085), ("belgioioso", 0.06)] {
         let log = d.join(format!("radish-corrected/{name}-corrected.log.gz"));
         let out = temp_dir(name);
         map(&log, &out, &["--no-odometry"]);

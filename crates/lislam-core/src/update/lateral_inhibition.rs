@@ -47,7 +47,11 @@ pub struct LateralInhibitionOptions {
     /// (gain 0.75), and a uniform patch of noise 1.5x the peak (gain 0.6), which stays
     /// under 0.5 for peaks up to 0.33.
     pub hit_gain: f32,
-    /// Standard deviation of a hit's blob, in cells. Default 0.7.
+    /// Standard deviation of a hit's blob, in cells. Default 0.5: in the simulated
+    /// one-hour fixed-sensor run (`lislam paper`), 0.7 let walls thicken from 1.7 to 2.1
+    /// cells and the heading wander (std 8.5 mrad at 60 min); 0.5 keeps them at 1.3-1.5
+    /// cells with a heading std of 1.4 mrad throughout; 0.4 is thinner still but tracks
+    /// the hand-carried walk worse.
     pub blur_sigma: f32,
     /// Blob radius in cells (the blob covers `(2r+1)^2` cells). Default 1.
     pub blur_radius: i32,
@@ -67,7 +71,7 @@ impl Default for LateralInhibitionOptions {
             center_weight: 1.0,
             neighbor_weight: -1.0 / 20.0,
             hit_gain: 0.3,
-            blur_sigma: 0.7,
+            blur_sigma: 0.5,
             blur_radius: 1,
             filter_margin: 1,
             miss_decrement: 0.02,

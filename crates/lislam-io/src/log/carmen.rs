@@ -50,6 +50,8 @@ pub struct CarmenParser {
     front_offset: f64,
     rear_offset: f64,
     beams: Option<(usize, usize)>,
+    /// Set by `PARAM lislam_odometry none`: the pose fields carry no odometry.
+    no_odometry: bool,
 }
 
 fn num(tok: Option<&str>, what: &str) -> Result<f64, String> {
@@ -68,6 +70,7 @@ impl CarmenParser {
             front_offset: 0.0,
             rear_offset: 0.0,
             beams: None,
+            no_odometry: false,
         }
     }
 
@@ -123,6 +126,7 @@ impl CarmenParser {
                 match name {
                     "robot_frontlaser_offset" => self.front_offset = num(value, name)?,
                     "robot_rearlaser_offset" => self.rear_offset = num(value, name)?,
+                    "lislam_odometry" => self.no_odometry = value == Some("none"),
                     _ => {}
                 }
                 Ok(None)
@@ -209,7 +213,7 @@ impl CarmenParser {
                 stamp,
                 geometry,
                 ranges,
-                odometry: Some(odometry),
+                odometry: (!self.no_odometry).then_some(odometry),
             },
             reference: Some(reference),
             line: lineno,
@@ -279,12 +283,42 @@ impl CarmenParser {
                 stamp,
                 geometry,
                 ranges,
-                odometry: Some(robot),
+                odometry: (!self.no_odometry).then_some(robot),
             },
             reference: None,
             line: lineno,
         }))
     }
+}
+
+/// A `ROBOTLASER1` line for `scan`: the laser at `world_from_robot * robot_from_sensor`,
+/// the robot at `odometry` (zeros when `None`; write `PARAM lislam_odometry none` first
+/// so that readers do not take them for odometry).
+pub fn robotlaser1_line(scan: &LaserScan, odometry: Option<Pose2>) -> String {
+    use std::fmt::Write as _;
+    let g = &scan.geometry;
+    let robot = odometry.unwrap_or(Pose2::IDENTITY);
+    let laser = robot * g.robot_from_sensor;
+    let mut s = String::with_capacity(16 + scan.ranges.len() * 6);
+    let fov = g.angle_increment * g.beams.saturating_sub(1) as f64;
+    let _ = write!(
+        s,
+        "ROBOTLASER1 0 {:.9} {:.9} {:.9} {} 0.01 0 {}",
+        g.angle_min,
+        fov,
+        g.angle_increment,
+        g.range_max,
+        scan.ranges.len()
+    );
+    for r in &scan.ranges {
+        let _ = write!(s, " {:.3}", r);
+    }
+    let _ = write!(
+        s,
+        " 0 {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} 0 0 0 0 0 {} lislam {}",
+        laser.x, laser.y, laser.theta, robot.x, robot.y, robot.theta, scan.stamp, scan.stamp
+    );
+    s
 }
 
 #[cfg(test)]
@@ -392,6 +426,39 @@ mod tests {
         assert!((rec.scan.geometry.robot_from_sensor.x - 0.1).abs() < 1e-9);
         assert_eq!(rec.scan.odometry, Some(Pose2::new(1.0, 0.0, 0.0)));
         assert_eq!(rec.scan.stamp, Stamp(12_500_000_000));
+    }
+
+    #[test]
+    fn robotlaser1_round_trip_and_no_odometry_param() {
+        let scan = LaserScan {
+            stamp: Stamp(1_500_000_000),
+            geometry: ScanGeometry {
+                angle_min: -2.0,
+                angle_increment: 0.01,
+                beams: 3,
+                range_min: 0.01,
+                range_max: 5.6,
+                robot_from_sensor: Pose2::new(0.1, 0.0, 0.0),
+            },
+            ranges: vec![1.0, 0.0, 2.5],
+            odometry: None,
+        };
+        let mut w = Warnings::default();
+        let mut p = CarmenParser::new(CarmenOptions::default());
+        let line = robotlaser1_line(&scan, Some(Pose2::new(1.0, 2.0, 0.3)));
+        let r = p.parse_line(&line, 1, &mut w).unwrap().unwrap();
+        assert_eq!(r.scan.ranges, scan.ranges);
+        assert_eq!(r.scan.stamp, scan.stamp);
+        assert!((r.scan.geometry.angle_min + 2.0).abs() < 1e-9);
+        assert!((r.scan.geometry.robot_from_sensor.x - 0.1).abs() < 1e-6);
+        assert!(r.scan.odometry.is_some());
+        p.parse_line("PARAM lislam_odometry none nohost 0", 2, &mut w)
+            .unwrap();
+        let r = p
+            .parse_line(&robotlaser1_line(&scan, None), 3, &mut w)
+            .unwrap()
+            .unwrap();
+        assert!(r.scan.odometry.is_none());
     }
 
     #[test]

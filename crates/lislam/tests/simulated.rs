@@ -1,0 +1,275 @@
+//! The simulator, the demo and the paper's experiments, end to end through the binary.
+//! Thresholds are measured values with a margin (the README's "Measured" section has the
+//! commands).
+
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn lislam(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_lislam"))
+        .args(args)
+        .output()
+        .expect("run lislam");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("lislam-sim-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn number_after(text: &str, label: &str) -> f64 {
+    let i = text
+        .find(label)
+        .unwrap_or_else(|| panic!("{label:?} not in {text}"));
+    text[i + label.len()..]
+        .split_ascii_whitespace()
+        .next()
+        .and_then(|t| t.trim_end_matches([',', ';']).parse().ok())
+        .unwrap_or_else(|| panic!("no number after {label:?} in {text}"))
+}
+
+#[test]
+fn demo_maps_the_walk_and_reports_against_truth() {
+    let out = temp_dir("demo");
+    let (ok, s, err) = lislam(&["demo", "-q", "-o", out.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    // Measured (seed 1): RMSE 0.022 m, max 0.068 m, thickness 1.31 cells, precision
+    // 0.968, recall 0.668, no spurious cells.
+    assert!(number_after(&s, "RMSE") < 0.028, "{s}");
+    assert!(number_after(&s, "wall thickness") < 1.45, "{s}");
+    assert!(number_after(&s, "precision") > 0.94, "{s}");
+    assert!(number_after(&s, "recall") > 0.6, "{s}");
+    let spurious: usize = s
+        .split(" spurious")
+        .next()
+        .and_then(|h| h.split_ascii_whitespace().last())
+        .and_then(|t| t.parse().ok())
+        .unwrap();
+    assert!(spurious <= 3, "{s}");
+    for f in [
+        "map.png",
+        "map.pgm",
+        "map.yaml",
+        "trajectory.tum",
+        "truth.tum",
+    ] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+}
+
+#[test]
+fn simulated_logs_are_seeded_and_mappable() {
+    let a = temp_dir("sim-a");
+    let b = temp_dir("sim-b");
+    let c = temp_dir("sim-c");
+    for (dir, seed) in [(&a, "3"), (&b, "3"), (&c, "4")] {
+        let (ok, _, err) = lislam(&[
+            "sim",
+            "--scenario",
+            "walk",
+            "--seed",
+            seed,
+            "-o",
+            dir.to_str().unwrap(),
+        ]);
+        assert!(ok, "{err}");
+    }
+    let read = |d: &PathBuf| std::fs::read(d.join("scans.log")).unwrap();
+    assert_eq!(read(&a), read(&b), "same seed, same log");
+    assert_ne!(read(&a), read(&c), "another seed, another log");
+    // The log maps, and the metrics commands read the outputs.
+    let m = a.join("map");
+    let (ok, s, err) = lislam(&[
+        "map",
+        a.join("scans.log").to_str().unwrap(),
+        "-o",
+        m.to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(ok && s.contains("rejected 0"), "{s}{err}");
+    let (ok, p, err) = lislam(&[
+        "eval",
+        "pose",
+        "--trajectory",
+        m.join("trajectory.tum").to_str().unwrap(),
+        "--truth",
+        a.join("truth.tum").to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    // Measured (seed 3 and 1 alike): RMSE about 0.02 m.
+    assert!(number_after(&p, "RMSE") < 0.035, "{p}");
+    let (ok, q, err) = lislam(&[
+        "eval",
+        "map",
+        "--map",
+        m.join("map.yaml").to_str().unwrap(),
+        "--world",
+        a.join("world.yaml").to_str().unwrap(),
+        "--truth",
+        a.join("truth.tum").to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    assert!(number_after(&q, "precision") > 0.9, "{q}");
+    assert!(number_after(&q, "wall thickness") < 1.7, "{q}");
+}
+
+#[test]
+fn simulates_a_map_server_floor_plan() {
+    // The world written by one simulation is a map_server map: simulate inside it.
+    let a = temp_dir("plan-src");
+    let (ok, _, err) = lislam(&[
+        "sim",
+        "--scenario",
+        "room",
+        "--minutes",
+        "0.05",
+        "-o",
+        a.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let b = temp_dir("plan");
+    let world = a.join("world.yaml");
+    let (ok, s, err) = lislam(&[
+        "sim",
+        "--world",
+        world.to_str().unwrap(),
+        "--path=-1.0,0.0;1.5,0.0;1.5,-0.9",
+        "--sensor",
+        "utm30lx",
+        "-o",
+        b.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    assert!(s.contains("scans"), "{s}");
+    let m = b.join("map");
+    let (ok, s, err) = lislam(&[
+        "map",
+        b.join("scans.log").to_str().unwrap(),
+        "-o",
+        m.to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(ok && s.contains("rejected 0"), "{s}{err}");
+    // A path through a wall is refused.
+    let (ok, _, err) = lislam(&[
+        "sim",
+        "--world",
+        world.to_str().unwrap(),
+        "--path",
+        "0,0;5,0",
+        "-o",
+        b.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("free space"), "{err}");
+}
+
+#[test]
+fn bad_simulator_input_is_reported() {
+    let d = temp_dir("bad");
+    let y = d.join("w.yaml");
+    std::fs::write(&y, "image: w.pgm\norigin: [0, 0, 0]\n").unwrap();
+    let (ok, _, err) = lislam(&[
+        "sim",
+        "--world",
+        y.to_str().unwrap(),
+        "--path",
+        "0,0;1,0",
+        "-o",
+        d.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("resolution"), "{err}");
+    std::fs::write(&y, "image: w.png\nresolution: 0.05\norigin: [0, 0, 0]\n").unwrap();
+    std::fs::write(d.join("w.png"), b"\x89PNG\r\n\x1a\n").unwrap();
+    let (ok, _, err) = lislam(&[
+        "sim",
+        "--world",
+        y.to_str().unwrap(),
+        "--path",
+        "0,0;1,0",
+        "-o",
+        d.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("PGM"), "{err}");
+    let s = d.join("s.toml");
+    std::fs::write(&s, "range_max = -1.0\n").unwrap();
+    let (ok, _, err) = lislam(&[
+        "sim",
+        "--sensor-config",
+        s.to_str().unwrap(),
+        "-o",
+        d.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("range_max"), "{err}");
+    std::fs::write(&s, "rnage_max = 4.0\n").unwrap();
+    let (ok, _, err) = lislam(&[
+        "sim",
+        "--sensor-config",
+        s.to_str().unwrap(),
+        "-o",
+        d.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("unknown sensor parameter"), "{err}");
+}
+
+/// One row of `lislam paper`'s table: (x std, y std, theta mean, theta std, thickness,
+/// precision, spurious).
+fn row(table: &str, experiment: &str, updater: &str) -> Vec<f64> {
+    let line = table
+        .lines()
+        .find(|l| l.starts_with(experiment) && l.contains(updater))
+        .unwrap_or_else(|| panic!("no row {experiment} {updater} in {table}"));
+    let rest = &line[line.find(updater).unwrap() + updater.len()..];
+    let t: Vec<&str> = rest.split_ascii_whitespace().collect();
+    let f = |s: &str| s.parse::<f64>().unwrap();
+    // x: mean +- std, y: mean +- std, theta: mean +- std, thick, prec, recall, spur
+    vec![
+        f(t[2]),
+        f(t[5]),
+        f(t[6]),
+        f(t[8]),
+        f(t[9]),
+        f(t[10]),
+        f(t[12]),
+    ]
+}
+
+#[test]
+fn short_paper_experiments_favour_lateral_inhibition() {
+    let out = temp_dir("paper");
+    let (ok, table, err) = lislam(&[
+        "paper",
+        "--minutes",
+        "0.5",
+        "-q",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    // Experiment 1, 30 s, seed 1. Measured with lateral inhibition: theta std 1.6e-3,
+    // thickness 1.29; log-odds thickness 2.95 and 205 spurious cells.
+    let li = row(&table, "1 fixed", "lateral-inhibition");
+    let lo = row(&table, "1 fixed", "log-odds");
+    assert!(li[3] < 2.0e-3, "{table}");
+    assert!(li[4] < 1.45 && li[4] < lo[4], "{table}");
+    assert!(li[6] < lo[6], "{table}");
+    // Experiment 2: measured thickness 1.31 (LI) vs 2.69 (log-odds).
+    let li = row(&table, "2 room", "lateral-inhibition");
+    let lo = row(&table, "2 room", "log-odds");
+    assert!(li[4] < 1.45 && li[4] < lo[4], "{table}");
+    // Experiment 3: measured x std 4.3e-3, y std 5.4e-3 m (the paper: 2.5e-3, 6.2e-3).
+    let li = row(&table, "3 trees", "lateral-inhibition");
+    assert!(li[0] < 5e-3 && li[1] < 6.2e-3, "{table}");
+    for f in ["table.txt", "fig4-maps.png", "fig-over-time.svg"] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+}
