@@ -184,6 +184,13 @@ impl MeanStd {
     }
 }
 
+impl std::fmt::Display for MeanStd {
+    /// `mean +- std` in scientific notation, as the paper's table prints them.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:+.1e} +- {:.1e}", self.mean, self.std)
+    }
+}
+
 /// Errors of a set of relative motions.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RelativeErrors {

@@ -4,35 +4,7 @@
 use crate::world::World;
 use lislam_core::{normalize_angle, CellIndex, Point2, Pose2, ProbabilityGrid};
 
-/// Mean and standard deviation.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct MeanStd {
-    /// Mean.
-    pub mean: f64,
-    /// Standard deviation.
-    pub std: f64,
-}
-
-impl MeanStd {
-    fn of(v: &[f64]) -> Self {
-        if v.is_empty() {
-            return Self::default();
-        }
-        let n = v.len() as f64;
-        let mean = v.iter().sum::<f64>() / n;
-        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
-        Self {
-            mean,
-            std: var.sqrt(),
-        }
-    }
-}
-
-impl std::fmt::Display for MeanStd {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{:+.1e} +- {:.1e}", self.mean, self.std)
-    }
-}
+pub use lislam_io::metrics::MeanStd;
 
 /// Pose error over a run, as the paper reports it (mean +- std of dx, dy, dtheta), plus
 /// the RMS position error.

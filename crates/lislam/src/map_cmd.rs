@@ -191,11 +191,23 @@ pub fn map_log(
         };
         let outcome = slam.process(&record.scan);
         if outcome.status == ScanStatus::Rejected {
-            tracing::info!(
-                line = record.line,
-                quality = outcome.quality,
-                "scan could not be matched; not merged into the map"
-            );
+            // The first few in full on the terminal; all are counted in the summary.
+            if slam.stats().rejected <= 3 {
+                bar.suspend(|| {
+                    eprintln!(
+                        "warning: {}: line {}: scan could not be matched (quality {:.2}); not merged into the map",
+                        log.display(),
+                        record.line,
+                        outcome.quality
+                    )
+                });
+            } else {
+                tracing::info!(
+                    line = record.line,
+                    quality = outcome.quality,
+                    "scan not matched"
+                );
+            }
         }
         if outcome.status == ScanStatus::Inserted {
             quality_sum += f64::from(outcome.quality);

@@ -10,6 +10,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+mod common;
+use common::{lislam, number_after, temp_dir};
+
 fn data_dir() -> Option<PathBuf> {
     let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
     if d.is_dir() {
@@ -26,37 +29,6 @@ fn data_dir() -> Option<PathBuf> {
         d.display()
     );
     None
-}
-
-fn lislam(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_lislam"))
-        .args(args)
-        .output()
-        .expect("run lislam");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("lislam-it-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-/// The first number after `label` in `text`.
-fn number_after(text: &str, label: &str) -> f64 {
-    let i = text
-        .find(label)
-        .unwrap_or_else(|| panic!("{label:?} not in {text}"));
-    text[i + label.len()..]
-        .split_ascii_whitespace()
-        .next()
-        .and_then(|t| t.trim_end_matches(',').parse().ok())
-        .unwrap_or_else(|| panic!("no number after {label:?} in {text}"))
 }
 
 fn map(log: &Path, out: &Path, extra: &[&str]) -> String {

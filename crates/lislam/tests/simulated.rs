@@ -6,37 +6,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::path::PathBuf;
-use std::process::Command;
 
-fn lislam(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_lislam"))
-        .args(args)
-        .output()
-        .expect("run lislam");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("lislam-sim-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn number_after(text: &str, label: &str) -> f64 {
-    let i = text
-        .find(label)
-        .unwrap_or_else(|| panic!("{label:?} not in {text}"));
-    text[i + label.len()..]
-        .split_ascii_whitespace()
-        .next()
-        .and_then(|t| t.trim_end_matches([',', ';']).parse().ok())
-        .unwrap_or_else(|| panic!("no number after {label:?} in {text}"))
-}
+mod common;
+use common::{lislam, number_after, temp_dir};
 
 #[test]
 fn demo_maps_the_walk_and_reports_against_truth() {
