@@ -211,6 +211,7 @@ pub struct ScanMatcher {
     evidence: f32,
     world: Vec<Point2>,
     search_points: Vec<Point2>,
+    ranges: Vec<f64>,
     candidates: Vec<(f32, Pose2)>,
 }
 
@@ -224,6 +225,7 @@ impl ScanMatcher {
             evidence,
             world: Vec::new(),
             search_points: Vec::new(),
+            ranges: Vec::new(),
             candidates: Vec::new(),
         }
     }
@@ -392,13 +394,16 @@ impl ScanMatcher {
         self.search_points
             .extend(points.iter().step_by(stride).copied());
         // Angular step: a cell at the typical far range.
-        let mut ranges: Vec<f64> = self.search_points.iter().map(|p| p.norm()).collect();
-        ranges.sort_unstable_by(f64::total_cmp);
-        let far = ranges
-            .get(ranges.len() * 9 / 10)
-            .copied()
-            .unwrap_or(1.0)
-            .max(0.5);
+        self.ranges.clear();
+        self.ranges
+            .extend(self.search_points.iter().map(|p| p.norm()));
+        let far = if self.ranges.is_empty() {
+            1.0
+        } else {
+            let k = (self.ranges.len() * 9 / 10).min(self.ranges.len() - 1);
+            *self.ranges.select_nth_unstable_by(k, f64::total_cmp).1
+        }
+        .max(0.5);
         let dtheta = (res / far).clamp(0.005, 0.05);
         let (linear, angular) = match interval.filter(|dt| *dt > 0.0 && dt.is_finite()) {
             Some(dt) => (
