@@ -278,7 +278,7 @@ impl Reply {
         let timestamp = decode(ts)?;
         let joined: Vec<u8> = rest.concat();
         let w = encoding.width();
-        if joined.len() % w != 0 {
+        if !joined.len().is_multiple_of(w) {
             return Err(ScipError::Malformed(format!(
                 "{} data characters is not a whole number of {w}-character values",
                 joined.len()
