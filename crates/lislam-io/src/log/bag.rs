@@ -137,6 +137,31 @@ pub fn decode_laser_scan(mut b: &[u8]) -> Result<LaserScan, String> {
     })
 }
 
+/// Undoes a chunk's compression (`none`, `bz2`, or `lz4`, the LZ4 frame format that
+/// rosbag writes); `size` is the uncompressed size the chunk header declares.
+fn decompress_chunk(compression: &str, data: Vec<u8>, size: usize) -> Result<Vec<u8>, String> {
+    let limit = size.min(1 << 30);
+    let mut out = Vec::with_capacity(limit);
+    let result = match compression {
+        "none" => return Ok(data),
+        "bz2" => bzip2::read::BzDecoder::new(&data[..])
+            .take(limit as u64 + 1)
+            .read_to_end(&mut out),
+        "lz4" => lz4_flex::frame::FrameDecoder::new(&data[..])
+            .take(limit as u64 + 1)
+            .read_to_end(&mut out),
+        other => return Err(format!("chunk compressed with unknown method {other:?}")),
+    };
+    result.map_err(|e| format!("corrupt {compression} chunk: {e}"))?;
+    if out.len() != size {
+        return Err(format!(
+            "{compression} chunk holds {} bytes, its header says {size}",
+            out.len()
+        ));
+    }
+    Ok(out)
+}
+
 /// One raw record.
 struct Record {
     fields: Vec<(String, Vec<u8>)>,
@@ -264,13 +289,10 @@ impl<R: Read> BagParser<R> {
             };
             if self.version == BagVersion::V20 && field(&fields, "op") == Some(&[OP_CHUNK]) {
                 let compression = field_str(&fields, "compression").unwrap_or_default();
-                if compression != "none" {
-                    return Err(format!(
-                        "chunk compressed with {compression:?}, which this reader does not \
-                         support; decompress the bag first (rosbag decompress)"
-                    ));
-                }
-                self.chunk = data;
+                let size = field(&fields, "size")
+                    .and_then(|mut v| read_u32(&mut v))
+                    .map_or(0, |v| v as usize);
+                self.chunk = decompress_chunk(&compression, data, size)?;
                 self.chunk_pos = 0;
                 continue;
             }
@@ -499,10 +521,14 @@ pub(crate) mod tests {
         // Same length (4 bytes) so only the compression changes.
         let mut bz = bag.clone();
         let at = bz.windows(4).position(|w| w == b"none").unwrap();
-        bz[at..at + 4].copy_from_slice(b"bz2 ");
+        bz[at..at + 4].copy_from_slice(b"zstd");
         let mut p = BagParser::new(&bz[13..], BagVersion::V20, Some("/scan".into()));
         let e = p.next_scan().unwrap_err();
-        assert!(e.contains("compressed"), "{e}");
+        assert!(e.contains("unknown method"), "{e}");
+        // Declared bz2 but not bz2 data.
+        bz[at..at + 4].copy_from_slice(b"bz2\0");
+        let mut p = BagParser::new(&bz[13..], BagVersion::V20, Some("/scan".into()));
+        assert!(p.next_scan().is_err());
     }
 
     #[test]
