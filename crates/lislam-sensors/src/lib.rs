@@ -2,4 +2,5 @@
 //! over bytes (commands out, replies in, checksums verified), with no I/O, so the same
 //! code serves a serial port, a TCP socket or a recorded capture.
 
+pub mod emulator;
 pub mod scip;

@@ -21,6 +21,7 @@ mod config;
 mod eval_cmd;
 mod experiment;
 mod map_cmd;
+mod sensor_cmd;
 mod sim_cmd;
 
 use clap::{Parser, Subcommand};
@@ -46,6 +47,9 @@ enum Command {
     Sim(sim_cmd::SimArgs),
     /// Reproduce the paper's three experiments with both updaters and print the table.
     Paper(sim_cmd::PaperArgs),
+    /// Hokuyo sensors: a SCIP 2.0 emulator for testing clients.
+    #[command(subcommand)]
+    Sensor(sensor_cmd::SensorCommand),
     /// Evaluate a trajectory.
     #[command(subcommand)]
     Eval(eval_cmd::EvalCommand),
@@ -65,6 +69,7 @@ fn main() -> ExitCode {
         Command::Map(args) => map_cmd::run(&args),
         Command::Sim(args) => sim_cmd::run_sim(&args),
         Command::Paper(args) => sim_cmd::run_paper(&args),
+        Command::Sensor(cmd) => sensor_cmd::run(&cmd),
         Command::Eval(cmd) => eval_cmd::run(&cmd),
     };
     match result {
