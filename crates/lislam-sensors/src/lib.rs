@@ -2,5 +2,6 @@
 //! over bytes (commands out, replies in, checksums verified), with no I/O, so the same
 //! code serves a serial port, a TCP socket or a recorded capture.
 
+pub mod client;
 pub mod emulator;
 pub mod scip;

@@ -1,0 +1,402 @@
+//! A SCIP 2.0 client over any byte stream (TCP socket, serial port): handshake, the
+//! sensor's geometry from `PP`, continuous `MD` scans with every checksum verified and
+//! the 24-bit millisecond clock unwrapped.
+
+use crate::scip::{Command, Encoding, Reply, ReplySplitter, ScipError};
+use std::io::{ErrorKind, Read, Write};
+
+/// Errors talking to a sensor.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// The connection failed or was dropped.
+    #[error("connection: {0}")]
+    Io(#[from] std::io::Error),
+    /// The sensor sent something SCIP does not allow.
+    #[error(transparent)]
+    Protocol(#[from] ScipError),
+    /// A command was refused.
+    #[error("{command} was refused with status {status} ({meaning})")]
+    Status {
+        /// The command.
+        command: String,
+        /// The status code.
+        status: String,
+        /// What it means.
+        meaning: &'static str,
+    },
+    /// The reply lacks a parameter the client needs.
+    #[error("the sensor did not report {0} (is this a Hokuyo URG/UTM/UST?)")]
+    MissingParameter(&'static str),
+    /// No reply in time.
+    #[error("no reply from the sensor within {0} ms (is it a SCIP 2.0 device, and powered?)")]
+    Timeout(u64),
+}
+
+/// What status codes mean (SCIP 2.0 specification, common to the URG family).
+pub fn status_meaning(status: &str) -> &'static str {
+    match status {
+        "00" => "success",
+        "01" => "invalid parameter",
+        "02" => "already in that state",
+        "0E" => "command not defined",
+        "0F" => "command not supported",
+        "0L" => "abnormal state",
+        "0M" => "unstable: the motor is not at speed",
+        "10" => "denied (laser off?)",
+        "50" | "51" | "52" | "53" | "54" | "55" | "56" | "57" | "58" | "59" => {
+            "hardware fault (laser or motor)"
+        }
+        "99" => "streamed data",
+        _ => "unknown status",
+    }
+}
+
+/// The sensor's identity and geometry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SensorInfo {
+    /// `VV` fields (VEND, PROD, FIRM, PROT, SERI).
+    pub version: Vec<(String, String)>,
+    /// `PP` fields.
+    pub params: Vec<(String, String)>,
+    /// Shortest range (mm).
+    pub dmin: u32,
+    /// Longest range (mm).
+    pub dmax: u32,
+    /// Steps per revolution.
+    pub ares: u32,
+    /// First step.
+    pub amin: u32,
+    /// Last step.
+    pub amax: u32,
+    /// Front step.
+    pub afrt: u32,
+    /// Motor speed (rpm).
+    pub scan_rpm: u32,
+}
+
+impl SensorInfo {
+    /// Angle of step `s` (rad, counter-clockwise from the front).
+    pub fn angle(&self, step: u32) -> f64 {
+        (f64::from(step) - f64::from(self.afrt)) * std::f64::consts::TAU / f64::from(self.ares)
+    }
+
+    /// A `KEY` of `VV` or `PP`.
+    pub fn get(&self, key: &str) -> Option<&str> {
+        self.version
+            .iter()
+            .chain(&self.params)
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v.as_str())
+    }
+}
+
+/// One scan as received.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SensorScan {
+    /// Sensor time (ms) unwrapped past the 24-bit counter's wrap.
+    pub time_ms: u64,
+    /// One value per step `amin..=amax` (mm; below 20 an error code).
+    pub values: Vec<u32>,
+}
+
+/// Unwraps the sensor's 24-bit millisecond counter (it wraps every 4.66 h).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ClockUnwrapper {
+    last: Option<u32>,
+    wraps: u64,
+}
+
+impl ClockUnwrapper {
+    /// The unwrapped time of a raw 24-bit stamp.
+    pub fn unwrap(&mut self, raw: u32) -> u64 {
+        if let Some(last) = self.last {
+            // A jump back by more than half the range is a wrap.
+            if raw < last && last - raw > (1 << 23) {
+                self.wraps += 1;
+            }
+        }
+        self.last = Some(raw);
+        self.wraps * (1 << 24) + u64::from(raw)
+    }
+}
+
+/// A client on a byte stream.
+pub struct ScipClient<T: Read + Write> {
+    io: T,
+    splitter: ReplySplitter,
+    clock: ClockUnwrapper,
+    /// Scans dropped because a line's checksum failed.
+    pub checksum_errors: u64,
+    timeout_ms: u64,
+}
+
+impl<T: Read + Write> ScipClient<T> {
+    /// A client on `io`, which should have a read timeout set (the client polls).
+    pub fn new(io: T, timeout_ms: u64) -> Self {
+        Self {
+            io,
+            splitter: ReplySplitter::new(),
+            clock: ClockUnwrapper::default(),
+            checksum_errors: 0,
+            timeout_ms,
+        }
+    }
+
+    /// The next complete reply's bytes.
+    fn next_raw(&mut self) -> Result<Vec<u8>, ClientError> {
+        let start = std::time::Instant::now();
+        let mut buf = [0u8; 4096];
+        loop {
+            if let Some(r) = self.splitter.next_reply() {
+                return Ok(r);
+            }
+            match self.io.read(&mut buf) {
+                Ok(0) => {
+                    return Err(ClientError::Io(std::io::Error::new(
+                        ErrorKind::UnexpectedEof,
+                        "the sensor closed the connection",
+                    )))
+                }
+                Ok(n) => self.splitter.feed(&buf[..n]),
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
+                    ) => {}
+                Err(e) => return Err(e.into()),
+            }
+            if start.elapsed().as_millis() as u64 > self.timeout_ms {
+                return Err(ClientError::Timeout(self.timeout_ms));
+            }
+        }
+    }
+
+    /// Sends a command and returns its reply, skipping replies to earlier commands
+    /// (resynchronising at the echo).
+    pub fn request(&mut self, cmd: &Command) -> Result<Reply, ClientError> {
+        let bytes = cmd.to_bytes();
+        self.io.write_all(&bytes)?;
+        self.io.flush()?;
+        let echo = &bytes[..bytes.len() - 1];
+        loop {
+            let raw = self.next_raw()?;
+            match Reply::parse(&raw) {
+                Ok(r) if r.echo == echo => return Ok(r),
+                Ok(_) => {}
+                Err(e) if raw.starts_with(echo) => return Err(e.into()),
+                Err(_) => {}
+            }
+        }
+    }
+
+    fn expect_ok(&mut self, cmd: &Command, accept: &[&str]) -> Result<Reply, ClientError> {
+        let r = self.request(cmd)?;
+        let s = r.status_str();
+        if accept.contains(&s.as_str()) {
+            Ok(r)
+        } else {
+            let name = String::from_utf8_lossy(&cmd.to_bytes()).trim().to_string();
+            Err(ClientError::Status {
+                command: name,
+                meaning: status_meaning(&s),
+                status: s,
+            })
+        }
+    }
+
+    /// `QT` (stop whatever runs), `SCIP2.0`, `VV`, `PP`, `BM`: the sensor's identity and
+    /// geometry, laser on.
+    pub fn handshake(&mut self) -> Result<SensorInfo, ClientError> {
+        // A unit left streaming by a previous client answers with scans first.
+        self.expect_ok(&Command::Qt, &["00"])?;
+        // SCIP 1.1 units answer 0, units already in 2.0 answer 0E.
+        self.expect_ok(&Command::Scip20, &["00", "0E"])?;
+        let version = self.expect_ok(&Command::Vv, &["00"])?.params();
+        let params = self.expect_ok(&Command::Pp, &["00"])?.params();
+        self.expect_ok(&Command::Bm, &["00", "02"])?;
+        let get = |k: &'static str| -> Result<u32, ClientError> {
+            params
+                .iter()
+                .find(|(key, _)| key == k)
+                .and_then(|(_, v)| v.parse().ok())
+                .ok_or(ClientError::MissingParameter(k))
+        };
+        Ok(SensorInfo {
+            dmin: get("DMIN")?,
+            dmax: get("DMAX")?,
+            ares: get("ARES")?,
+            amin: get("AMIN")?,
+            amax: get("AMAX")?,
+            afrt: get("AFRT")?,
+            scan_rpm: get("SCAN")?,
+            version,
+            params,
+        })
+    }
+
+    /// Starts continuous 3-character scanning of all steps.
+    pub fn start_stream(&mut self, info: &SensorInfo) -> Result<(), ClientError> {
+        let cmd = Command::Stream {
+            start: info.amin as u16,
+            end: info.amax as u16,
+            cluster: 1,
+            interval: 0,
+            scans: 0,
+            encoding: Encoding::Three,
+        };
+        self.expect_ok(&cmd, &["00"])?;
+        Ok(())
+    }
+
+    /// The next streamed scan. A scan with a bad checksum is counted and dropped.
+    pub fn next_scan(&mut self) -> Result<SensorScan, ClientError> {
+        loop {
+            let raw = self.next_raw()?;
+            let reply = match Reply::parse(&raw) {
+                Ok(r) => r,
+                Err(ScipError::Checksum { .. }) => {
+                    self.checksum_errors += 1;
+                    continue;
+                }
+                // Garbage or a partial reply: resynchronise at the next one.
+                Err(_) => continue,
+            };
+            if !(reply.echo.starts_with(b"MD") || reply.echo.starts_with(b"MS")) {
+                continue;
+            }
+            match reply.status_str().as_str() {
+                "99" => {}
+                "00" => continue,
+                s => {
+                    return Err(ClientError::Status {
+                        command: "MD".into(),
+                        status: s.to_string(),
+                        meaning: status_meaning(s),
+                    })
+                }
+            }
+            let enc = if reply.echo.starts_with(b"MD") {
+                Encoding::Three
+            } else {
+                Encoding::Two
+            };
+            let scan = reply.scan(enc)?;
+            return Ok(SensorScan {
+                time_ms: self.clock.unwrap(scan.timestamp),
+                values: scan.values,
+            });
+        }
+    }
+
+    /// Stops scanning and turns the laser off (`QT`).
+    pub fn stop(&mut self) -> Result<(), ClientError> {
+        self.expect_ok(&Command::Qt, &["00"]).map(|_| ())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::emulator::{Emulator, Faults, SensorProfile};
+    use std::collections::VecDeque;
+
+    /// An in-memory transport wired to an emulator, advancing 10 ms per read.
+    struct Loopback<F: crate::emulator::ScanFeed> {
+        emu: Emulator<F>,
+        inbox: Vec<u8>,
+        outbox: VecDeque<u8>,
+        now: u32,
+    }
+
+    impl<F: crate::emulator::ScanFeed> Read for Loopback<F> {
+        fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+            self.now += 10;
+            let mut out = Vec::new();
+            self.emu.poll(self.now, &mut out);
+            self.outbox.extend(out);
+            let n = buf.len().min(self.outbox.len());
+            for b in buf.iter_mut().take(n) {
+                *b = self.outbox.pop_front().unwrap_or(0);
+            }
+            if n == 0 {
+                return Err(std::io::Error::new(ErrorKind::WouldBlock, "no data yet"));
+            }
+            Ok(n)
+        }
+    }
+
+    impl<F: crate::emulator::ScanFeed> Write for Loopback<F> {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            self.inbox.extend_from_slice(buf);
+            while let Some(i) = self.inbox.iter().position(|b| *b == b'\n') {
+                let cmd: Vec<u8> = self.inbox.drain(..=i).collect();
+                let mut out = Vec::new();
+                self.emu.handle(&cmd[..cmd.len() - 1], self.now, &mut out);
+                self.outbox.extend(out);
+            }
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    fn client(faults: Faults) -> ScipClient<Loopback<impl crate::emulator::ScanFeed>> {
+        let mut k = 0u32;
+        let feed = move || {
+            k += 1;
+            Some(vec![1000 + k; 682])
+        };
+        let lb = Loopback {
+            emu: Emulator::new(SensorProfile::urg_04lx(), feed, faults),
+            inbox: Vec::new(),
+            outbox: VecDeque::new(),
+            now: 0,
+        };
+        ScipClient::new(lb, 2000)
+    }
+
+    #[test]
+    fn handshake_geometry_and_stream() {
+        let mut c = client(Faults::default());
+        let info = c.handshake().unwrap();
+        assert_eq!(
+            (info.amin, info.amax, info.afrt, info.ares),
+            (44, 725, 384, 1024)
+        );
+        assert!((info.angle(384)).abs() < 1e-12);
+        assert!((info.angle(44).to_degrees() + 119.53).abs() < 0.01);
+        assert_eq!(info.get("PROT"), Some("SCIP 2.0"));
+        c.start_stream(&info).unwrap();
+        let a = c.next_scan().unwrap();
+        let b = c.next_scan().unwrap();
+        assert_eq!(a.values.len(), 682);
+        assert_eq!(b.time_ms - a.time_ms, 100);
+        assert_eq!(b.values[0], a.values[0] + 1);
+        c.stop().unwrap();
+    }
+
+    #[test]
+    fn corrupted_scans_are_counted_and_dropped() {
+        let mut c = client(Faults {
+            bad_checksum_every: 3,
+        });
+        let info = c.handshake().unwrap();
+        c.start_stream(&info).unwrap();
+        let values: Vec<u32> = (0..6).map(|_| c.next_scan().unwrap().values[0]).collect();
+        // Every third scan is dropped: 1, 2, 4, 5, 7, 8 of the feed (after the
+        // handshake took none).
+        assert_eq!(c.checksum_errors, 2);
+        assert_eq!(values, vec![1001, 1002, 1004, 1005, 1007, 1008]);
+    }
+
+    #[test]
+    fn clock_unwraps_past_24_bits() {
+        let mut u = ClockUnwrapper::default();
+        assert_eq!(u.unwrap(16_777_000), 16_777_000);
+        assert_eq!(u.unwrap(100), (1 << 24) + 100);
+        assert_eq!(u.unwrap(50), (1 << 24) + 50); // small jitter back is not a wrap
+        assert_eq!(u.unwrap(16_777_200), (1 << 24) + 16_777_200);
+        assert_eq!(u.unwrap(10), 2 * (1 << 24) + 10);
+    }
+}
