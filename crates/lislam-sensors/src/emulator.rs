@@ -101,6 +101,9 @@ impl<F: FnMut() -> Option<Vec<u32>>> ScanFeed for F {
 pub struct Faults {
     /// Corrupt the checksum of every n-th streamed scan (0 = never).
     pub bad_checksum_every: u32,
+    /// Drop the connection after this many streamed scans (0 = never), as an unplugged
+    /// cable would.
+    pub drop_after: u32,
 }
 
 /// Which steps to send and how.
@@ -135,6 +138,7 @@ pub struct Emulator<F: ScanFeed> {
     stream: Option<Stream>,
     stream_echo: Vec<u8>,
     last_scan: Vec<u32>,
+    streamed: u32,
 }
 
 fn line(out: &mut Vec<u8>, payload: &[u8]) {
@@ -167,6 +171,7 @@ impl<F: ScanFeed> Emulator<F> {
             stream: None,
             stream_echo: Vec::new(),
             last_scan: Vec::new(),
+            streamed: 0,
         }
     }
 
@@ -396,6 +401,11 @@ impl<F: ScanFeed> Emulator<F> {
         (start >= p.amin && end <= p.amax && start <= end).then_some((start, end, cluster.max(1)))
     }
 
+    /// Whether the injected fault says the connection should drop now.
+    pub fn should_drop(&self) -> bool {
+        self.faults.drop_after > 0 && self.streamed >= self.faults.drop_after
+    }
+
     /// Emits the streamed scans due by `now_ms`; returns whether a stream is active.
     pub fn poll(&mut self, now_ms: u32, out: &mut Vec<u8>) -> bool {
         let Some(mut s) = self.stream else {
@@ -409,6 +419,7 @@ impl<F: ScanFeed> Emulator<F> {
             Self::status(out, &echo, b"99");
             let scan = self.scan_values();
             s.sent += 1;
+            self.streamed += 1;
             let corrupt =
                 self.faults.bad_checksum_every > 0 && s.sent % self.faults.bad_checksum_every == 0;
             let w = Window {
@@ -476,6 +487,9 @@ fn serve_connection<F: ScanFeed>(
         if !out.is_empty() {
             stream.write_all(&out)?;
             out.clear();
+        }
+        if emu.should_drop() {
+            return Ok(());
         }
     }
 }

@@ -20,6 +20,7 @@ macro_rules! out {
 mod config;
 mod eval_cmd;
 mod experiment;
+mod live_cmd;
 mod map_cmd;
 mod sensor_cmd;
 mod sim_cmd;
@@ -43,6 +44,8 @@ enum Command {
     Demo(sim_cmd::DemoArgs),
     /// Build a map from a laser log (CARMEN, BreezySLAM .dat, ROS 1 bag).
     Map(map_cmd::MapArgs),
+    /// Map live from a Hokuyo over TCP (SCIP 2.0).
+    Live(live_cmd::LiveArgs),
     /// Simulate a laser log with ground truth (built-in worlds or a map_server map).
     Sim(sim_cmd::SimArgs),
     /// Reproduce the paper's three experiments with both updaters and print the table.
@@ -67,6 +70,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo(args) => sim_cmd::run_demo(&args),
         Command::Map(args) => map_cmd::run(&args),
+        Command::Live(args) => live_cmd::run_live(&args),
         Command::Sim(args) => sim_cmd::run_sim(&args),
         Command::Paper(args) => sim_cmd::run_paper(&args),
         Command::Sensor(cmd) => sensor_cmd::run(&cmd),

@@ -19,6 +19,12 @@ pub enum ModelArg {
 /// `lislam sensor` subcommands.
 #[derive(Debug, Subcommand)]
 pub enum SensorCommand {
+    /// Identify a sensor: VV/PP (model, firmware, serial, geometry).
+    Info {
+        /// The sensor's address.
+        #[arg(long)]
+        tcp: String,
+    },
     /// Serve SCIP 2.0 like a real unit over TCP, playing back a log's scans in a loop.
     Emulate {
         /// Address to listen on (port 10940 is the Ethernet units' default).
@@ -36,18 +42,23 @@ pub enum SensorCommand {
         /// Fault injection: corrupt the checksum of every n-th streamed scan.
         #[arg(long, default_value_t = 0)]
         bad_checksum_every: u32,
+        /// Fault injection: drop each connection after this many streamed scans.
+        #[arg(long, default_value_t = 0)]
+        drop_after: u32,
     },
 }
 
 /// Runs `lislam sensor`.
 pub fn run(cmd: &SensorCommand) -> Result<()> {
     match cmd {
+        SensorCommand::Info { tcp } => crate::live_cmd::run_info(tcp)?,
         SensorCommand::Emulate {
             tcp,
             log,
             model,
             connections,
             bad_checksum_every,
+            drop_after,
         } => {
             let profile = match model {
                 ModelArg::Urg04lx => SensorProfile::urg_04lx(),
@@ -90,6 +101,7 @@ pub fn run(cmd: &SensorCommand) -> Result<()> {
             );
             let faults = Faults {
                 bad_checksum_every: *bad_checksum_every,
+                drop_after: *drop_after,
             };
             serve_tcp(&listener, *connections, || {
                 let scans = scans.clone();

@@ -301,9 +301,10 @@ pub fn robotlaser1_line(scan: &LaserScan, odometry: Option<Pose2>) -> String {
     let laser = robot * g.robot_from_sensor;
     let mut s = String::with_capacity(16 + scan.ranges.len() * 6);
     let fov = g.angle_increment * g.beams.saturating_sub(1) as f64;
+    // Shortest round-trip formatting: a replay reads back exactly these numbers.
     let _ = write!(
         s,
-        "ROBOTLASER1 0 {:.9} {:.9} {:.9} {} 0.01 0 {}",
+        "ROBOTLASER1 0 {} {} {} {} 0.01 0 {}",
         g.angle_min,
         fov,
         g.angle_increment,
@@ -311,7 +312,7 @@ pub fn robotlaser1_line(scan: &LaserScan, odometry: Option<Pose2>) -> String {
         scan.ranges.len()
     );
     for r in &scan.ranges {
-        let _ = write!(s, " {:.3}", r);
+        let _ = write!(s, " {r}");
     }
     let _ = write!(
         s,

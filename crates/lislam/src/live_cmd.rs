@@ -1,0 +1,270 @@
+//! `lislam live` and `lislam sensor info`: mapping from a Hokuyo over TCP (SCIP 2.0).
+
+use crate::config::RunConfig;
+use anyhow::{Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use lislam_core::{LaserScan, Pose2, ScanGeometry, ScanStatus, Slam, Stamp};
+use lislam_io::export::{write_atomic, write_map, write_tum};
+use lislam_io::log::carmen::robotlaser1_line;
+use lislam_sensors::client::{ClientError, ScipClient, SensorInfo};
+use std::io::Write;
+use std::net::{TcpStream, ToSocketAddrs};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// Arguments of `lislam live`.
+#[derive(Debug, Args)]
+pub struct LiveArgs {
+    /// The sensor's address (UTM-30LX-EW, UST-10LX: 192.168.0.10:10940), or the
+    /// emulator's (`lislam sensor emulate`).
+    #[arg(long)]
+    pub tcp: String,
+    /// Output folder.
+    #[arg(short, long, default_value = "out/live")]
+    pub output: PathBuf,
+    /// Also keep the raw scans as a CARMEN log, to replay with `lislam map`.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Write the map and trajectory every this many seconds (and at the end).
+    #[arg(long, default_value_t = 5.0)]
+    pub save_every: f64,
+    /// Stop after this many scans.
+    #[arg(long)]
+    pub max_scans: Option<usize>,
+    /// A TOML configuration (as written to config.toml) for the pipeline.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// No status line.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+fn connect(addr: &str) -> Result<ScipClient<TcpStream>> {
+    let sock = addr
+        .to_socket_addrs()
+        .with_context(|| format!("{addr}: not an address"))?
+        .next()
+        .with_context(|| format!("{addr}: no address"))?;
+    let stream = TcpStream::connect_timeout(&sock, Duration::from_secs(3)).with_context(|| {
+        format!("cannot connect to {addr}: is the sensor powered, cabled, and on this address?")
+    })?;
+    stream.set_read_timeout(Some(Duration::from_millis(50)))?;
+    stream.set_nodelay(true)?;
+    Ok(ScipClient::new(stream, 3000))
+}
+
+fn geometry(info: &SensorInfo) -> ScanGeometry {
+    ScanGeometry {
+        angle_min: info.angle(info.amin),
+        angle_increment: std::f64::consts::TAU / f64::from(info.ares.max(1)),
+        beams: (info.amax.saturating_sub(info.amin) + 1) as usize,
+        range_min: f64::from(info.dmin) / 1000.0,
+        range_max: f64::from(info.dmax) / 1000.0,
+        robot_from_sensor: Pose2::IDENTITY,
+    }
+}
+
+/// Runs `lislam sensor info`.
+pub fn run_info(addr: &str) -> Result<()> {
+    let mut c = connect(addr)?;
+    let info = c
+        .handshake()
+        .with_context(|| format!("{addr}: handshake failed"))?;
+    for (k, v) in info.version.iter().chain(&info.params) {
+        outln!("{k}: {v}");
+    }
+    let g = geometry(&info);
+    outln!(
+        "geometry: {} beams from {:.2} to {:.2} deg, {:.3}-{:.3} m, {:.1} Hz",
+        g.beams,
+        g.angle_min.to_degrees(),
+        g.angle_max().to_degrees(),
+        g.range_min,
+        g.range_max,
+        f64::from(info.scan_rpm) / 60.0
+    );
+    c.stop().ok();
+    Ok(())
+}
+
+fn now_ms() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as i64)
+}
+
+fn save(out: &Path, slam: &Slam, trajectory: &[(Stamp, Pose2)], config: &RunConfig) -> Result<()> {
+    if slam.stats().inserted == 0 {
+        return Ok(());
+    }
+    write_map(out, slam.map(), &config.export)?;
+    write_tum(&out.join("trajectory.tum"), trajectory)?;
+    write_atomic(&out.join("config.toml"), config.to_toml()?.as_bytes())?;
+    Ok(())
+}
+
+/// Runs `lislam live`.
+pub fn run_live(a: &LiveArgs) -> Result<()> {
+    let config = match &a.config {
+        Some(p) => RunConfig::load(p)?,
+        None => RunConfig::default(),
+    };
+    std::fs::create_dir_all(&a.output)
+        .with_context(|| format!("cannot create {}", a.output.display()))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        let _ = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed));
+    }
+    let mut record = match &a.record {
+        Some(p) => {
+            let mut f = std::io::BufWriter::new(
+                std::fs::File::create(p)
+                    .with_context(|| format!("cannot create {}", p.display()))?,
+            );
+            writeln!(f, "PARAM lislam_odometry none nohost 0")?;
+            Some(f)
+        }
+        None => None,
+    };
+    let bar = if a.quiet {
+        ProgressBar::hidden()
+    } else {
+        let b = ProgressBar::with_draw_target(None, ProgressDrawTarget::stderr_with_hz(5));
+        b.set_style(
+            ProgressStyle::with_template("{spinner} [{elapsed_precise}] {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+        );
+        b
+    };
+    let mut slam = Slam::new(config.slam)?;
+    let mut trajectory: Vec<(Stamp, Pose2)> = Vec::new();
+    let mut last_save = Instant::now();
+    let started = Instant::now();
+    // Checksum drops of finished connections, and of the current one.
+    let mut dropped_total = 0u64;
+    let mut dropped_now = 0u64;
+    let mut reconnects = 0u32;
+    // Sensor time -> host time: the offset from the first scan of each connection.
+    'connection: loop {
+        let mut client = match connect(&a.tcp) {
+            Ok(c) => c,
+            Err(e) if reconnects > 0 && reconnects <= 5 => {
+                bar.suspend(|| eprintln!("warning: {e:#}; retrying"));
+                std::thread::sleep(Duration::from_millis(500u64 << reconnects.min(4)));
+                reconnects += 1;
+                continue;
+            }
+            Err(e) => {
+                save(&a.output, &slam, &trajectory, &config)?;
+                return Err(e);
+            }
+        };
+        let info = client
+            .handshake()
+            .with_context(|| format!("{}: handshake failed", a.tcp))?;
+        let g = geometry(&info);
+        client.start_stream(&info)?;
+        let mut offset: Option<i64> = None;
+        loop {
+            if stop.load(Ordering::Relaxed) || a.max_scans.is_some_and(|m| trajectory.len() >= m) {
+                client.stop().ok();
+                break 'connection;
+            }
+            let s = match client.next_scan() {
+                Ok(s) => s,
+                Err(e @ (ClientError::Io(_) | ClientError::Timeout(_))) => {
+                    dropped_total += client.checksum_errors;
+                    dropped_now = 0;
+                    save(&a.output, &slam, &trajectory, &config)?;
+                    bar.suspend(|| {
+                        eprintln!(
+                            "warning: {}: {e}; the map so far is saved, reconnecting",
+                            a.tcp
+                        )
+                    });
+                    reconnects += 1;
+                    if reconnects > 5 {
+                        return Err(anyhow::Error::new(e)
+                            .context(format!("{}: gave up after 5 reconnects", a.tcp)));
+                    }
+                    std::thread::sleep(Duration::from_millis(500u64 << reconnects.min(4)));
+                    continue 'connection;
+                }
+                Err(e) => return Err(e.into()),
+            };
+            dropped_now = client.checksum_errors;
+            let sensor_ms = s.time_ms as i64;
+            let off = *offset.get_or_insert_with(|| {
+                // Keep stamps increasing across reconnects.
+                let host = now_ms().max(trajectory.last().map_or(0, |(t, _)| t.0 / 1_000_000 + 1));
+                host - sensor_ms
+            });
+            let scan = LaserScan {
+                stamp: Stamp::from_nanos((off + sensor_ms) * 1_000_000),
+                geometry: g,
+                ranges: s
+                    .values
+                    .iter()
+                    .map(|v| if *v < 20 { 0.0 } else { *v as f32 / 1000.0 })
+                    .collect(),
+                odometry: None,
+            };
+            if let Some(f) = record.as_mut() {
+                writeln!(f, "{}", robotlaser1_line(&scan, None))?;
+            }
+            let o = slam.process(&scan);
+            trajectory.push((o.stamp, o.pose));
+            let n = trajectory.len();
+            if n % 5 == 0 {
+                let el = started.elapsed().as_secs_f64().max(1e-9);
+                bar.set_message(format!(
+                    "{n} scans, {:.1} scans/s, {} dropped (checksum), {} rejected, q {:.2}, pose {:+.2} {:+.2} {:+.1} deg",
+                    n as f64 / el,
+                    dropped_total + dropped_now,
+                    slam.stats().rejected,
+                    o.quality,
+                    o.pose.x,
+                    o.pose.y,
+                    o.pose.theta.to_degrees()
+                ));
+            }
+            if o.status == ScanStatus::Rejected && slam.stats().rejected <= 3 {
+                bar.suspend(|| {
+                    eprintln!(
+                        "warning: scan {n} could not be matched (quality {:.2}); not merged",
+                        o.quality
+                    )
+                });
+            }
+            if last_save.elapsed().as_secs_f64() >= a.save_every {
+                save(&a.output, &slam, &trajectory, &config)?;
+                last_save = Instant::now();
+            }
+        }
+    }
+    bar.finish_and_clear();
+    if let Some(mut f) = record {
+        f.flush()?;
+    }
+    save(&a.output, &slam, &trajectory, &config)?;
+    let st = slam.stats();
+    outln!(
+        "{} scans in {:.1} s ({:.1} scans/s), {} dropped (checksum), {} reconnects; merged {}, rejected {}",
+        trajectory.len(),
+        started.elapsed().as_secs_f64(),
+        trajectory.len() as f64 / started.elapsed().as_secs_f64().max(1e-9),
+        dropped_total + dropped_now,
+        reconnects,
+        st.inserted,
+        st.rejected
+    );
+    outln!(
+        "wrote {}/map.pgm, map.yaml, map.png, trajectory.tum, config.toml",
+        a.output.display()
+    );
+    Ok(())
+}

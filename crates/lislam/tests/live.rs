@@ -1,0 +1,158 @@
+//! `lislam live` against the SCIP emulator: a live run records a log that replays with
+//! `lislam map` to the same trajectory; a dropped connection is survived; a missing
+//! sensor is a clear error.
+
+// Test code: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+mod common;
+use common::{lislam, number_after, temp_dir};
+
+fn exp1() -> Option<PathBuf> {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/breezyslam-mines/exp1.dat");
+    if d.exists() {
+        return Some(d);
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("CI=true but {} is missing", d.display());
+    }
+    eprintln!("SKIPPED: {} not found", d.display());
+    None
+}
+
+/// Starts the emulator on a free port; returns it and its address.
+fn emulator(log: &Path, extra: &[&str]) -> (Child, String) {
+    let mut args = vec![
+        "sensor",
+        "emulate",
+        "--tcp",
+        "127.0.0.1:0",
+        "--log",
+        log.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lislam"))
+        .args(&args)
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut first)
+        .unwrap();
+    let addr = first
+        .split_ascii_whitespace()
+        .find(|t| t.starts_with("127.0.0.1:"))
+        .unwrap_or_else(|| panic!("no address in {first:?}"))
+        .to_string();
+    (child, addr)
+}
+
+#[test]
+fn live_recording_replays_to_the_same_trajectory() {
+    let Some(log) = exp1() else { return };
+    let (mut emu, addr) = emulator(&log, &["--connections", "2"]);
+    let d = temp_dir("live");
+    let rec = d.join("rec.log");
+    // The sensor as `lislam sensor info` sees it.
+    let (ok, info, err) = lislam(&["sensor", "info", "--tcp", &addr]);
+    assert!(ok, "{err}");
+    assert!(
+        info.contains("AMIN: 44") && info.contains("682 beams"),
+        "{info}"
+    );
+    let (ok, s, err) = lislam(&[
+        "live",
+        "--tcp",
+        &addr,
+        "-o",
+        d.to_str().unwrap(),
+        "--record",
+        rec.to_str().unwrap(),
+        "--max-scans",
+        "40",
+        "-q",
+    ]);
+    let _ = emu.wait();
+    assert!(ok, "{err}");
+    assert!(s.contains("40 scans") && s.contains("rejected 0"), "{s}");
+    let replay = d.join("replay");
+    let (ok, s, err) = lislam(&[
+        "map",
+        rec.to_str().unwrap(),
+        "-o",
+        replay.to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(ok && s.contains("40 scans"), "{s}{err}");
+    assert_eq!(
+        std::fs::read_to_string(d.join("trajectory.tum")).unwrap(),
+        std::fs::read_to_string(replay.join("trajectory.tum")).unwrap(),
+        "the recording replays to the live trajectory"
+    );
+    assert_eq!(
+        std::fs::read(d.join("map.pgm")).unwrap(),
+        std::fs::read(replay.join("map.pgm")).unwrap()
+    );
+}
+
+#[test]
+fn dropped_connections_and_bad_checksums_are_survived() {
+    let Some(log) = exp1() else { return };
+    let (mut emu, addr) = emulator(
+        &log,
+        &[
+            "--connections",
+            "3",
+            "--drop-after",
+            "15",
+            "--bad-checksum-every",
+            "5",
+        ],
+    );
+    let d = temp_dir("live-faults");
+    let (ok, s, err) = lislam(&[
+        "live",
+        "--tcp",
+        &addr,
+        "-o",
+        d.to_str().unwrap(),
+        "--max-scans",
+        "20",
+        "-q",
+    ]);
+    let _ = emu.kill();
+    assert!(ok, "{err}");
+    assert!(err.contains("reconnecting"), "{err}");
+    // Usually one reconnect; two when the close races the last scans in flight.
+    assert!(
+        s.contains("20 scans") && number_after(&s, "(checksum),") >= 1.0,
+        "{s}"
+    );
+    // Every fifth streamed scan was corrupted and dropped: 3 of the first connection's
+    // 15 (12 kept), and at least 1 of those the second needed for the other 8.
+    assert!(number_after(&s, "s/s),") >= 4.0, "{s}");
+    assert!(d.join("map.pgm").exists());
+}
+
+#[test]
+fn a_missing_sensor_is_a_clear_error() {
+    let d = temp_dir("live-none");
+    let (ok, _, err) = lislam(&[
+        "live",
+        "--tcp",
+        "127.0.0.1:1",
+        "-o",
+        d.to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(
+        !ok && err.contains("cannot connect to 127.0.0.1:1") && err.contains("powered"),
+        "{err}"
+    );
+}
