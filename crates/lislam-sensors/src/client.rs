@@ -380,6 +380,7 @@ mod tests {
     fn corrupted_scans_are_counted_and_dropped() {
         let mut c = client(Faults {
             bad_checksum_every: 3,
+            drop_after: 0,
         });
         let info = c.handshake().unwrap();
         c.start_stream(&info).unwrap();

@@ -572,6 +572,7 @@ mod tests {
             || Some((0..682).map(|i| 5000 - i).collect::<Vec<u32>>()),
             Faults {
                 bad_checksum_every: 2,
+                drop_after: 0,
             },
         );
         let mut out = Vec::new();

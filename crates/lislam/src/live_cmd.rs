@@ -219,7 +219,7 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
             let o = slam.process(&scan);
             trajectory.push((o.stamp, o.pose));
             let n = trajectory.len();
-            if n % 5 == 0 {
+            if n.is_multiple_of(5) {
                 let el = started.elapsed().as_secs_f64().max(1e-9);
                 bar.set_message(format!(
                     "{n} scans, {:.1} scans/s, {} dropped (checksum), {} rejected, q {:.2}, pose {:+.2} {:+.2} {:+.1} deg",
