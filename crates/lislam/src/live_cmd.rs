@@ -15,13 +15,66 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+/// Where the sensor is: exactly one of a serial device or a TCP address.
+#[derive(Debug, Args, Clone)]
+#[group(required = true, multiple = false)]
+pub struct SensorAddr {
+    /// Serial device of a USB unit (URG-04LX, UG01: /dev/ttyACM0).
+    #[arg(long)]
+    pub device: Option<String>,
+    /// Address of an Ethernet unit (UTM-30LX-EW, UST-10LX: 192.168.0.10:10940), or of
+    /// `lislam sensor emulate`.
+    #[arg(long)]
+    pub tcp: Option<String>,
+}
+
+impl SensorAddr {
+    fn name(&self) -> String {
+        self.device
+            .clone()
+            .or_else(|| self.tcp.clone())
+            .unwrap_or_default()
+    }
+}
+
+/// A serial port or a TCP socket.
+pub enum Transport {
+    /// USB / serial.
+    Serial(Box<dyn serialport::SerialPort>),
+    /// Ethernet.
+    Tcp(TcpStream),
+}
+
+impl std::io::Read for Transport {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        match self {
+            Self::Serial(p) => p.read(buf),
+            Self::Tcp(s) => s.read(buf),
+        }
+    }
+}
+
+impl Write for Transport {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        match self {
+            Self::Serial(p) => p.write(buf),
+            Self::Tcp(s) => s.write(buf),
+        }
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        match self {
+            Self::Serial(p) => p.flush(),
+            Self::Tcp(s) => s.flush(),
+        }
+    }
+}
+
 /// Arguments of `lislam live`.
 #[derive(Debug, Args)]
 pub struct LiveArgs {
-    /// The sensor's address (UTM-30LX-EW, UST-10LX: 192.168.0.10:10940), or the
-    /// emulator's (`lislam sensor emulate`).
-    #[arg(long)]
-    pub tcp: String,
+    /// The sensor.
+    #[command(flatten)]
+    pub sensor: SensorAddr,
     /// Output folder.
     #[arg(short, long, default_value = "out/live")]
     pub output: PathBuf,
@@ -42,7 +95,28 @@ pub struct LiveArgs {
     pub quiet: bool,
 }
 
-fn connect(addr: &str) -> Result<ScipClient<TcpStream>> {
+fn connect(sensor: &SensorAddr) -> Result<ScipClient<Transport>> {
+    if let Some(dev) = &sensor.device {
+        // USB units ignore the baud rate; 115200 suits the serial ones.
+        let port = serialport::new(dev, 115_200)
+            .timeout(Duration::from_millis(50))
+            .open()
+            .map_err(|e| match e.kind() {
+                serialport::ErrorKind::NoDevice => anyhow::anyhow!(
+                    "{dev}: no such device: is the sensor plugged in? (`ls /dev/ttyACM*`)"
+                ),
+                serialport::ErrorKind::Io(std::io::ErrorKind::NotFound) => anyhow::anyhow!(
+                    "{dev}: no such device: is the sensor plugged in? (`ls /dev/ttyACM*`)"
+                ),
+                serialport::ErrorKind::Io(std::io::ErrorKind::PermissionDenied) => anyhow::anyhow!(
+                    "{dev}: permission denied: add yourself to the `dialout` group \
+                     (`sudo usermod -aG dialout $USER`, then log in again)"
+                ),
+                _ => anyhow::anyhow!("{dev}: {e}"),
+            })?;
+        return Ok(ScipClient::new(Transport::Serial(port), 3000));
+    }
+    let addr = sensor.tcp.as_deref().unwrap_or_default();
     let sock = addr
         .to_socket_addrs()
         .with_context(|| format!("{addr}: not an address"))?
@@ -53,7 +127,7 @@ fn connect(addr: &str) -> Result<ScipClient<TcpStream>> {
     })?;
     stream.set_read_timeout(Some(Duration::from_millis(50)))?;
     stream.set_nodelay(true)?;
-    Ok(ScipClient::new(stream, 3000))
+    Ok(ScipClient::new(Transport::Tcp(stream), 3000))
 }
 
 fn geometry(info: &SensorInfo) -> ScanGeometry {
@@ -68,11 +142,12 @@ fn geometry(info: &SensorInfo) -> ScanGeometry {
 }
 
 /// Runs `lislam sensor info`.
-pub fn run_info(addr: &str) -> Result<()> {
-    let mut c = connect(addr)?;
-    let info = c
-        .handshake()
-        .with_context(|| format!("{addr}: handshake failed"))?;
+pub fn run_info(sensor: &SensorAddr) -> Result<()> {
+    let mut c = connect(sensor)?;
+    let addr = sensor.name();
+    let info = c.handshake().with_context(|| {
+        format!("{addr}: handshake failed: is this a Hokuyo speaking SCIP 2.0?")
+    })?;
     for (k, v) in info.version.iter().chain(&info.params) {
         outln!("{k}: {v}");
     }
@@ -150,7 +225,7 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
     let mut reconnects = 0u32;
     // Sensor time -> host time: the offset from the first scan of each connection.
     'connection: loop {
-        let mut client = match connect(&a.tcp) {
+        let mut client = match connect(&a.sensor) {
             Ok(c) => c,
             Err(e) if reconnects > 0 && reconnects <= 5 => {
                 bar.suspend(|| eprintln!("warning: {e:#}; retrying"));
@@ -165,7 +240,7 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
         };
         let info = client
             .handshake()
-            .with_context(|| format!("{}: handshake failed", a.tcp))?;
+            .with_context(|| format!("{}: handshake failed", a.sensor.name()))?;
         let g = geometry(&info);
         client.start_stream(&info)?;
         let mut offset: Option<i64> = None;
@@ -183,13 +258,13 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
                     bar.suspend(|| {
                         eprintln!(
                             "warning: {}: {e}; the map so far is saved, reconnecting",
-                            a.tcp
+                            a.sensor.name()
                         )
                     });
                     reconnects += 1;
                     if reconnects > 5 {
                         return Err(anyhow::Error::new(e)
-                            .context(format!("{}: gave up after 5 reconnects", a.tcp)));
+                            .context(format!("{}: gave up after 5 reconnects", a.sensor.name())));
                     }
                     std::thread::sleep(Duration::from_millis(500u64 << reconnects.min(4)));
                     continue 'connection;

@@ -21,9 +21,9 @@ pub enum ModelArg {
 pub enum SensorCommand {
     /// Identify a sensor: VV/PP (model, firmware, serial, geometry).
     Info {
-        /// The sensor's address.
-        #[arg(long)]
-        tcp: String,
+        /// The sensor.
+        #[command(flatten)]
+        sensor: crate::live_cmd::SensorAddr,
     },
     /// Serve SCIP 2.0 like a real unit over TCP, playing back a log's scans in a loop.
     Emulate {
@@ -51,7 +51,7 @@ pub enum SensorCommand {
 /// Runs `lislam sensor`.
 pub fn run(cmd: &SensorCommand) -> Result<()> {
     match cmd {
-        SensorCommand::Info { tcp } => crate::live_cmd::run_info(tcp)?,
+        SensorCommand::Info { sensor } => crate::live_cmd::run_info(sensor)?,
         SensorCommand::Emulate {
             tcp,
             log,

@@ -156,3 +156,56 @@ fn a_missing_sensor_is_a_clear_error() {
         "{err}"
     );
 }
+
+#[test]
+fn serial_path_through_a_pseudo_terminal() {
+    let Some(log) = exp1() else { return };
+    if Command::new("socat").arg("-V").output().is_err() {
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("CI=true but socat (Debian socat) is missing");
+        }
+        eprintln!("SKIPPED: socat not installed");
+        return;
+    }
+    let (mut emu, addr) = emulator(&log, &["--connections", "1"]);
+    let d = temp_dir("live-pty");
+    let tty = d.join("ttyURG");
+    // socat plays the USB cable: a pseudo-terminal wired to the emulator's socket.
+    let mut socat = Command::new("socat")
+        .args([
+            format!("pty,raw,echo=0,link={}", tty.display()),
+            format!("tcp:{addr}"),
+        ])
+        .spawn()
+        .unwrap();
+    for _ in 0..50 {
+        if tty.exists() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let (ok, s, err) = lislam(&[
+        "live",
+        "--device",
+        tty.to_str().unwrap(),
+        "-o",
+        d.to_str().unwrap(),
+        "--max-scans",
+        "20",
+        "-q",
+    ]);
+    let _ = socat.kill();
+    let _ = emu.kill();
+    assert!(ok, "{err}");
+    assert!(s.contains("20 scans") && s.contains("rejected 0"), "{s}");
+    // And a device that is not there says so.
+    let (ok, _, err) = lislam(&[
+        "live",
+        "--device",
+        "/dev/ttyNOPE",
+        "-o",
+        d.to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(!ok && err.contains("no such device"), "{err}");
+}
