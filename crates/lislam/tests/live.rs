@@ -127,6 +127,7 @@ fn dropped_connections_and_bad_checksums_are_survived() {
         "-q",
     ]);
     let _ = emu.kill();
+    let _ = emu.wait();
     assert!(ok, "{err}");
     assert!(err.contains("reconnecting"), "{err}");
     // Usually one reconnect; two when the close races the last scans in flight.
@@ -195,7 +196,9 @@ fn serial_path_through_a_pseudo_terminal() {
         "-q",
     ]);
     let _ = socat.kill();
+    let _ = socat.wait();
     let _ = emu.kill();
+    let _ = emu.wait();
     assert!(ok, "{err}");
     assert!(s.contains("20 scans") && s.contains("rejected 0"), "{s}");
     // And a device that is not there says so.
