@@ -88,3 +88,144 @@ fn hokuyolx_reads_what_the_emulator_serves() {
     let streamed = format!(r#""streamed": [{}, {}, {}]"#, scans[1], scans[2], scans[3]);
     assert!(json.contains(&streamed), "MD scans differ");
 }
+
+/// MRPT's separately written Hokuyo driver (CHokuyoURG in `rawlog-grabber`, Debian
+/// `mrpt-apps`) records from the emulator over TCP; `rawlog-edit` exports what it
+/// recorded, which must be exp1.dat's scans in order (ranges to its 1 mm export
+/// precision, error codes as invalid).
+#[test]
+fn mrpt_rawlog_grabber_records_what_the_emulator_serves() {
+    let Some(log) = available() else { return };
+    if Command::new("rawlog-grabber")
+        .arg("--version")
+        .output()
+        .is_err()
+    {
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("CI=true but rawlog-grabber (Debian mrpt-apps) is missing");
+        }
+        eprintln!("SKIPPED: rawlog-grabber (Debian mrpt-apps) not installed");
+        return;
+    }
+    let d = std::env::temp_dir().join(format!("lislam-mrpt-grab-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    let mut emu = Command::new(env!("CARGO_BIN_EXE_lislam"))
+        .args([
+            "sensor",
+            "emulate",
+            "--tcp",
+            "127.0.0.1:0",
+            "--connections",
+            "1",
+            "--log",
+            log.to_str().unwrap(),
+        ])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    BufReader::new(emu.stdout.take().unwrap())
+        .read_line(&mut first)
+        .unwrap();
+    let port = first
+        .split_ascii_whitespace()
+        .find_map(|t| t.strip_prefix("127.0.0.1:"))
+        .unwrap()
+        .to_string();
+    let ini = d.join("grab.ini");
+    std::fs::write(
+        &ini,
+        format!(
+            "[global]\nrawlog_prefix = {}/dataset\ntime_between_launches = 300\n\
+             use_sensory_frames = 0\nGRABBER_PERIOD_MS = 200\n\n[LASER]\ndriver = CHokuyoURG\n\
+             process_rate = 90\nIP_DIR = 127.0.0.1\nPORT_DIR = {port}\nsensorLabel = HOKUYO\n\
+             pose_x = 0\npose_y = 0\npose_z = 0\npose_yaw = 0\npose_pitch = 0\npose_roll = 0\n",
+            d.display()
+        ),
+    )
+    .unwrap();
+    // rawlog-grabber runs until a key is pressed: keep its stdin open for 4 s.
+    let status = Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "sleep 4 | timeout 20 rawlog-grabber {} > {}/grab.log 2>&1",
+            ini.display(),
+            d.display()
+        ))
+        .status()
+        .unwrap();
+    let _ = emu.kill();
+    let _ = emu.wait();
+    assert!(status.success(), "rawlog-grabber failed");
+    let rawlog = std::fs::read_dir(&d)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| p.extension().is_some_and(|x| x == "rawlog"))
+        .expect("a .rawlog file");
+    // Given by file name: rawlog-edit 2.5 joins an absolute input's folder to the output
+    // name without a separator.
+    let out = Command::new("rawlog-edit")
+        .current_dir(&d)
+        .args([
+            "--export-2d-scans-txt",
+            "-i",
+            rawlog.file_name().unwrap().to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let txt = std::fs::read_dir(&d)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| p.to_string_lossy().ends_with("_HOKUYO.txt"))
+        .unwrap_or_else(|| {
+            panic!(
+                "no exported scans: {}",
+                String::from_utf8_lossy(&out.stdout)
+            )
+        });
+    let recorded: Vec<Vec<f64>> = std::fs::read_to_string(&txt)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('%'))
+        .map(|l| {
+            l.split_ascii_whitespace()
+                .map(|v| v.parse().unwrap())
+                .collect()
+        })
+        .collect();
+    assert!(
+        recorded.len() >= 20,
+        "only {} scans recorded",
+        recorded.len()
+    );
+    let text = std::fs::read_to_string(&log).unwrap();
+    for (k, (rec, line)) in recorded.iter().zip(text.lines()).enumerate() {
+        let served: Vec<f64> = line
+            .split_ascii_whitespace()
+            .skip(24)
+            .take(682)
+            .map(|v| v.parse().unwrap())
+            .collect();
+        assert_eq!(rec.len(), 1 + 2 * 682, "scan {k}");
+        for i in 0..682 {
+            let (range, valid, mm) = (rec[1 + i], rec[683 + i] != 0.0, served[i]);
+            if valid {
+                assert!(
+                    (range - mm / 1000.0).abs() < 6e-4,
+                    "scan {k} beam {i}: {range} vs {mm} mm"
+                );
+            } else {
+                assert!(
+                    !(20.0..=5600.0).contains(&mm),
+                    "scan {k} beam {i}: {mm} mm marked invalid"
+                );
+            }
+        }
+    }
+}
