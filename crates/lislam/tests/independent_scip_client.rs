@@ -90,24 +90,22 @@ fn hokuyolx_reads_what_the_emulator_serves() {
 }
 
 /// MRPT's separately written Hokuyo driver (CHokuyoURG in `rawlog-grabber`, Debian
-/// `mrpt-apps`) records from the emulator over TCP; `rawlog-edit` exports what it
+/// `mrpt-apps`) records from the emulator over `transport` (TCP, or a socat
+/// pseudo-terminal standing in for the USB serial port); `rawlog-edit` exports what it
 /// recorded, which must be exp1.dat's scans in order (ranges to its 1 mm export
 /// precision, error codes as invalid).
-#[test]
-fn mrpt_rawlog_grabber_records_what_the_emulator_serves() {
+fn mrpt_records_the_emulator(transport: &str) {
     let Some(log) = available() else { return };
-    if Command::new("rawlog-grabber")
-        .arg("--version")
-        .output()
-        .is_err()
-    {
-        if std::env::var("CI").is_ok_and(|v| v == "true") {
-            panic!("CI=true but rawlog-grabber (Debian mrpt-apps) is missing");
+    for tool in ["rawlog-grabber", "socat"] {
+        if Command::new(tool).arg("-h").output().is_err() {
+            if std::env::var("CI").is_ok_and(|v| v == "true") {
+                panic!("CI=true but {tool} is missing (.ci/run installs mrpt-apps and socat)");
+            }
+            eprintln!("SKIPPED: {tool} not installed");
+            return;
         }
-        eprintln!("SKIPPED: rawlog-grabber (Debian mrpt-apps) not installed");
-        return;
     }
-    let d = std::env::temp_dir().join(format!("lislam-mrpt-grab-{}", std::process::id()));
+    let d = std::env::temp_dir().join(format!("lislam-mrpt-{transport}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     let mut emu = Command::new(env!("CARGO_BIN_EXE_lislam"))
@@ -133,13 +131,36 @@ fn mrpt_rawlog_grabber_records_what_the_emulator_serves() {
         .find_map(|t| t.strip_prefix("127.0.0.1:"))
         .unwrap()
         .to_string();
+    let mut socat = None;
+    let link = match transport {
+        "tcp" => format!("IP_DIR = 127.0.0.1\nPORT_DIR = {port}\n"),
+        _ => {
+            let tty = d.join("ttyURG");
+            socat = Some(
+                Command::new("socat")
+                    .args([
+                        format!("pty,raw,echo=0,link={}", tty.display()),
+                        format!("tcp:127.0.0.1:{port}"),
+                    ])
+                    .spawn()
+                    .unwrap(),
+            );
+            for _ in 0..50 {
+                if tty.exists() {
+                    break;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+            format!("COM_port_LIN = {}\n", tty.display())
+        }
+    };
     let ini = d.join("grab.ini");
     std::fs::write(
         &ini,
         format!(
             "[global]\nrawlog_prefix = {}/dataset\ntime_between_launches = 300\n\
              use_sensory_frames = 0\nGRABBER_PERIOD_MS = 200\n\n[LASER]\ndriver = CHokuyoURG\n\
-             process_rate = 90\nIP_DIR = 127.0.0.1\nPORT_DIR = {port}\nsensorLabel = HOKUYO\n\
+             process_rate = 90\n{link}sensorLabel = HOKUYO\n\
              pose_x = 0\npose_y = 0\npose_z = 0\npose_yaw = 0\npose_pitch = 0\npose_roll = 0\n",
             d.display()
         ),
@@ -155,6 +176,10 @@ fn mrpt_rawlog_grabber_records_what_the_emulator_serves() {
         ))
         .status()
         .unwrap();
+    if let Some(mut s) = socat {
+        let _ = s.kill();
+        let _ = s.wait();
+    }
     let _ = emu.kill();
     let _ = emu.wait();
     assert!(status.success(), "rawlog-grabber failed");
@@ -199,8 +224,9 @@ fn mrpt_rawlog_grabber_records_what_the_emulator_serves() {
                 .collect()
         })
         .collect();
+    // Measured: about 40 scans over TCP and 13 over the pty in the 4 s.
     assert!(
-        recorded.len() >= 20,
+        recorded.len() >= 5,
         "only {} scans recorded",
         recorded.len()
     );
@@ -228,4 +254,14 @@ fn mrpt_rawlog_grabber_records_what_the_emulator_serves() {
             }
         }
     }
+}
+
+#[test]
+fn mrpt_rawlog_grabber_over_tcp() {
+    mrpt_records_the_emulator("tcp");
+}
+
+#[test]
+fn mrpt_rawlog_grabber_over_a_pseudo_terminal() {
+    mrpt_records_the_emulator("pty");
 }
