@@ -120,6 +120,75 @@ impl ClockUnwrapper {
     }
 }
 
+/// Maps the sensor's clock to host time, so that stamps stay right over hours.
+///
+/// Each scan gives `host receive time - sensor time`: the true clock offset plus a
+/// transport delay that is never negative. The smallest such value within each
+/// 10-second window is taken as the offset then, and a straight line through the last
+/// hour of window minima gives offset and drift (crystal clocks drift by tens of ppm,
+/// which is 0.1 s per hour).
+#[derive(Debug, Clone, Default)]
+pub struct ClockMapper {
+    window: Option<(f64, f64)>,
+    minima: std::collections::VecDeque<(f64, f64)>,
+    fit: Option<(f64, f64)>,
+}
+
+impl ClockMapper {
+    /// Seconds of sensor time per window.
+    const WINDOW: f64 = 10.0;
+    /// Windows kept for the fit (one hour).
+    const KEEP: usize = 360;
+
+    /// The host time (s) at which the scan stamped `sensor_ms` was taken, given that it
+    /// arrived at `host_s`.
+    pub fn map(&mut self, sensor_ms: u64, host_s: f64) -> f64 {
+        let t = sensor_ms as f64 / 1000.0;
+        let offset = host_s - t;
+        match &mut self.window {
+            Some((start, min)) if t - *start < Self::WINDOW => *min = min.min(offset),
+            w => {
+                if let Some((start, min)) = *w {
+                    self.minima.push_back((start + 0.5 * Self::WINDOW, min));
+                    if self.minima.len() > Self::KEEP {
+                        self.minima.pop_front();
+                    }
+                    self.fit = Self::line(&self.minima);
+                }
+                *w = Some((t, offset));
+            }
+        }
+        let current = self.window.map_or(offset, |(_, m)| m);
+        match self.fit {
+            // The fit, unless the current window shows a smaller offset (the line can
+            // only be as good as the minima it was fitted to).
+            Some((a, b)) => t + (a + b * t).min(current),
+            None => t + current,
+        }
+    }
+
+    /// Least-squares line `offset = a + b * t`, once two windows are known.
+    fn line(pts: &std::collections::VecDeque<(f64, f64)>) -> Option<(f64, f64)> {
+        if pts.len() < 2 {
+            return None;
+        }
+        let n = pts.len() as f64;
+        let (mt, mo) = pts
+            .iter()
+            .fold((0.0, 0.0), |(a, b), (t, o)| (a + t / n, b + o / n));
+        let (mut stt, mut sto) = (0.0, 0.0);
+        for (t, o) in pts {
+            stt += (t - mt) * (t - mt);
+            sto += (t - mt) * (o - mo);
+        }
+        if stt <= 0.0 {
+            return None;
+        }
+        let b = sto / stt;
+        Some((mo - b * mt, b))
+    }
+}
+
 /// A client on a byte stream.
 pub struct ScipClient<T: Read + Write> {
     io: T,
@@ -389,6 +458,35 @@ mod tests {
         // handshake took none).
         assert_eq!(c.checksum_errors, 2);
         assert_eq!(values, vec![1001, 1002, 1004, 1005, 1007, 1008]);
+    }
+
+    #[test]
+    fn clock_mapper_follows_drift_through_jittery_delays() {
+        // A sensor clock 100 ppm fast and 5 s behind the host, scans every 100 ms for an
+        // hour, each arriving 1-20 ms after it was taken.
+        let mut m = ClockMapper::default();
+        let mut seed = 7u64;
+        let mut worst_mapped: f64 = 0.0;
+        let mut worst_naive: f64 = 0.0;
+        let mut first_offset = None;
+        for k in 0..36_000u64 {
+            let host_true = 1000.0 + k as f64 * 0.1;
+            let sensor_ms = ((host_true - 1000.0 + 5.0) * (1.0 + 100e-6) * 1000.0).round() as u64;
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let delay = 0.001 + 0.019 * ((seed >> 33) as f64 / (1u64 << 31) as f64);
+            let arrival = host_true + delay;
+            let mapped = m.map(sensor_ms, arrival);
+            let naive = sensor_ms as f64 / 1000.0
+                + *first_offset.get_or_insert(arrival - sensor_ms as f64 / 1000.0);
+            if k > 600 {
+                worst_mapped = worst_mapped.max((mapped - host_true).abs());
+            }
+            worst_naive = worst_naive.max((naive - host_true).abs());
+        }
+        assert!(worst_mapped < 0.004, "mapped off by {worst_mapped} s");
+        assert!(worst_naive > 0.3, "naive off by only {worst_naive} s");
     }
 
     #[test]

@@ -223,7 +223,7 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
     let mut dropped_total = 0u64;
     let mut dropped_now = 0u64;
     let mut reconnects = 0u32;
-    // Sensor time -> host time: the offset from the first scan of each connection.
+    // Sensor time -> host time, per connection (a reconnected unit may have reset).
     'connection: loop {
         let mut client = match connect(&a.sensor) {
             Ok(c) => c,
@@ -243,7 +243,7 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
             .with_context(|| format!("{}: handshake failed", a.sensor.name()))?;
         let g = geometry(&info);
         client.start_stream(&info)?;
-        let mut offset: Option<i64> = None;
+        let mut clock = lislam_sensors::client::ClockMapper::default();
         loop {
             if stop.load(Ordering::Relaxed) || a.max_scans.is_some_and(|m| trajectory.len() >= m) {
                 client.stop().ok();
@@ -272,14 +272,15 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
                 Err(e) => return Err(e.into()),
             };
             dropped_now = client.checksum_errors;
-            let sensor_ms = s.time_ms as i64;
-            let off = *offset.get_or_insert_with(|| {
-                // Keep stamps increasing across reconnects.
-                let host = now_ms().max(trajectory.last().map_or(0, |(t, _)| t.0 / 1_000_000 + 1));
-                host - sensor_ms
-            });
+            let host = now_ms() as f64 / 1000.0;
+            // Whole milliseconds (the sensor's own resolution), increasing across
+            // reconnects.
+            let mapped_ms = (clock.map(s.time_ms, host) * 1000.0).round() as i64;
+            let after_last = trajectory
+                .last()
+                .map_or(i64::MIN, |(t, _)| t.0 / 1_000_000 + 1);
             let scan = LaserScan {
-                stamp: Stamp::from_nanos((off + sensor_ms) * 1_000_000),
+                stamp: Stamp::from_nanos(mapped_ms.max(after_last) * 1_000_000),
                 geometry: g,
                 ranges: s
                     .values
