@@ -6,9 +6,11 @@
 // Test code: a failed unwrap is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
+
+mod common;
+use common::emulator;
 
 fn available() -> Option<std::path::PathBuf> {
     let data = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -31,29 +33,8 @@ fn available() -> Option<std::path::PathBuf> {
 #[test]
 fn hokuyolx_reads_what_the_emulator_serves() {
     let Some(log) = available() else { return };
-    let mut emu = Command::new(env!("CARGO_BIN_EXE_lislam"))
-        .args([
-            "sensor",
-            "emulate",
-            "--tcp",
-            "127.0.0.1:0",
-            "--connections",
-            "1",
-            "--log",
-            log.to_str().unwrap(),
-        ])
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut first = String::new();
-    BufReader::new(emu.stdout.take().unwrap())
-        .read_line(&mut first)
-        .unwrap();
-    let port = first
-        .split_ascii_whitespace()
-        .find_map(|t| t.strip_prefix("127.0.0.1:"))
-        .unwrap_or_else(|| panic!("no address in {first:?}"))
-        .to_string();
+    let (mut emu, addr) = emulator(&log, &["--connections", "1"]);
+    let port = addr.trim_start_matches("127.0.0.1:").to_string();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/checkers/hokuyolx_client.py");
     let out = Command::new("timeout")
         .args(["60", "python3", script.to_str().unwrap(), &port, "3"])
@@ -108,29 +89,8 @@ fn mrpt_records_the_emulator(transport: &str) {
     let d = std::env::temp_dir().join(format!("lislam-mrpt-{transport}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    let mut emu = Command::new(env!("CARGO_BIN_EXE_lislam"))
-        .args([
-            "sensor",
-            "emulate",
-            "--tcp",
-            "127.0.0.1:0",
-            "--connections",
-            "1",
-            "--log",
-            log.to_str().unwrap(),
-        ])
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut first = String::new();
-    BufReader::new(emu.stdout.take().unwrap())
-        .read_line(&mut first)
-        .unwrap();
-    let port = first
-        .split_ascii_whitespace()
-        .find_map(|t| t.strip_prefix("127.0.0.1:"))
-        .unwrap()
-        .to_string();
+    let (mut emu, addr) = emulator(&log, &["--connections", "1"]);
+    let port = addr.trim_start_matches("127.0.0.1:").to_string();
     let mut socat = None;
     let link = match transport {
         "tcp" => format!("IP_DIR = 127.0.0.1\nPORT_DIR = {port}\n"),

@@ -5,12 +5,11 @@
 // Test code: a failed unwrap is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 
 mod common;
-use common::{lislam, number_after, temp_dir};
+use common::{emulator, lislam, number_after, temp_dir};
 
 fn exp1() -> Option<PathBuf> {
     let d = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -23,34 +22,6 @@ fn exp1() -> Option<PathBuf> {
     }
     eprintln!("SKIPPED: {} not found", d.display());
     None
-}
-
-/// Starts the emulator on a free port; returns it and its address.
-fn emulator(log: &Path, extra: &[&str]) -> (Child, String) {
-    let mut args = vec![
-        "sensor",
-        "emulate",
-        "--tcp",
-        "127.0.0.1:0",
-        "--log",
-        log.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_lislam"))
-        .args(&args)
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut first = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut first)
-        .unwrap();
-    let addr = first
-        .split_ascii_whitespace()
-        .find(|t| t.starts_with("127.0.0.1:"))
-        .unwrap_or_else(|| panic!("no address in {first:?}"))
-        .to_string();
-    (child, addr)
 }
 
 #[test]

@@ -39,3 +39,33 @@ pub fn number_after(text: &str, label: &str) -> f64 {
         .and_then(|t| t.trim_end_matches([',', ';']).parse().ok())
         .unwrap_or_else(|| panic!("no number after {label:?} in {text}"))
 }
+
+/// Starts `lislam sensor emulate` on a free port serving `log`; returns the child and
+/// its address (`127.0.0.1:PORT`).
+pub fn emulator(log: &std::path::Path, extra: &[&str]) -> (std::process::Child, String) {
+    use std::io::BufRead;
+    let mut args = vec![
+        "sensor",
+        "emulate",
+        "--tcp",
+        "127.0.0.1:0",
+        "--log",
+        log.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lislam"))
+        .args(&args)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    std::io::BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut first)
+        .unwrap();
+    let addr = first
+        .split_ascii_whitespace()
+        .find(|t| t.starts_with("127.0.0.1:"))
+        .unwrap_or_else(|| panic!("no address in {first:?}"))
+        .to_string();
+    (child, addr)
+}
