@@ -191,28 +191,40 @@ fn mrpt_records_the_emulator(transport: &str) {
         recorded.len()
     );
     let text = std::fs::read_to_string(&log).unwrap();
-    for (k, (rec, line)) in recorded.iter().zip(text.lines()).enumerate() {
-        let served: Vec<f64> = line
-            .split_ascii_whitespace()
-            .skip(24)
-            .take(682)
-            .map(|v| v.parse().unwrap())
-            .collect();
-        assert_eq!(rec.len(), 1 + 2 * 682, "scan {k}");
-        for i in 0..682 {
-            let (range, valid, mm) = (rec[1 + i], rec[683 + i] != 0.0, served[i]);
-            if valid {
-                assert!(
-                    (range - mm / 1000.0).abs() < 6e-4,
-                    "scan {k} beam {i}: {range} vs {mm} mm"
-                );
-            } else {
-                assert!(
-                    !(20.0..=5600.0).contains(&mm),
-                    "scan {k} beam {i}: {mm} mm marked invalid"
-                );
-            }
-        }
+    let served: Vec<Vec<f64>> = text
+        .lines()
+        .take(200)
+        .map(|l| {
+            l.split_ascii_whitespace()
+                .skip(24)
+                .take(682)
+                .map(|v| v.parse().unwrap())
+                .collect()
+        })
+        .collect();
+    let agrees = |rec: &[f64], mm: &[f64]| {
+        rec.len() == 1 + 2 * 682
+            && (0..682).all(|i| {
+                let (range, valid) = (rec[1 + i], rec[683 + i] != 0.0);
+                if valid {
+                    (range - mm[i] / 1000.0).abs() < 6e-4
+                } else {
+                    !(20.0..=5600.0).contains(&mm[i])
+                }
+            })
+    };
+    // The driver may discard a scan or two while it starts streaming (it does, now and
+    // then, over the pty): what it records must be served scans, consecutive and in
+    // order, from where it began.
+    let start = (0..5)
+        .find(|j| agrees(&recorded[0], &served[*j]))
+        .unwrap_or_else(|| panic!("the first recorded scan is none of the first five served"));
+    for (k, rec) in recorded.iter().enumerate() {
+        assert!(
+            agrees(rec, &served[start + k]),
+            "recorded scan {k} is not served scan {}",
+            start + k
+        );
     }
 }
 
