@@ -215,14 +215,17 @@ impl Reply {
                 )))
             }
         };
+        let param_reply = matches!(echo.get(..2), Some(b"VV" | b"PP" | b"II"));
         let mut data = Vec::new();
         for (k, line) in it.enumerate() {
             let Some((sum, payload)) = line.split_last() else {
                 return Err(ScipError::Malformed("empty line inside a reply".into()));
             };
-            // Parameter lines: the sum covers KEY:VALUE, not the ';' before it.
+            // Parameter lines (replies to VV, PP, II): the sum covers KEY:VALUE, not the
+            // ';' before it. Scan data may end in ';' and hold ':' too, so the reply's
+            // command decides, not the line's look.
             let covered = match payload.split_last() {
-                Some((b';', kv)) if kv.contains(&b':') => kv,
+                Some((b';', kv)) if param_reply => kv,
                 _ => payload,
             };
             let expected = checksum(covered);
@@ -373,6 +376,26 @@ mod tests {
         let e = Reply::parse(b"BM\n02Q\n\n").unwrap_err();
         assert!(matches!(e, ScipError::Checksum { line: 2, .. }));
         assert!(Reply::parse(b"BM\n").is_err());
+    }
+
+    #[test]
+    fn scan_data_ending_in_semicolon_is_not_a_parameter_line() {
+        // A data line that contains ':' and ends in ';' is still summed whole.
+        let payload = b"0:0;";
+        let mut bytes = b"GD0044004501\n00P\n".to_vec();
+        bytes.extend(encode(1234, 4));
+        bytes.push(checksum(&encode(1234, 4)));
+        bytes.push(b'\n');
+        bytes.extend_from_slice(payload);
+        bytes.push(checksum(payload));
+        bytes.extend_from_slice(b"\n\n");
+        let r = Reply::parse(&bytes).unwrap();
+        assert_eq!(r.lines[1], payload.to_vec());
+        // And in a VV reply the ';' is left out of the sum.
+        let mut vv = b"VV\n00P\nPROT:SCIP 2.0;".to_vec();
+        vv.push(checksum(b"PROT:SCIP 2.0"));
+        vv.extend_from_slice(b"\n\n");
+        assert!(Reply::parse(&vv).is_ok());
     }
 
     #[test]

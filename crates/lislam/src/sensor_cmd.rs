@@ -31,8 +31,18 @@ pub enum SensorCommand {
         #[arg(long, default_value = "127.0.0.1:10940")]
         tcp: String,
         /// The log whose scans to serve (its beam count must match the model).
-        #[arg(long)]
-        log: PathBuf,
+        #[arg(
+            long,
+            conflicts_with = "scenario",
+            required_unless_present = "scenario"
+        )]
+        log: Option<PathBuf>,
+        /// Serve a simulated scenario instead of a log (seed 1, the model's sensor).
+        #[arg(long, value_enum)]
+        scenario: Option<crate::sim_cmd::ScenarioArg>,
+        /// Seed of the simulated scenario.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
         /// The model whose VV/PP to report.
         #[arg(long, value_enum, default_value = "urg04lx")]
         model: ModelArg,
@@ -55,6 +65,8 @@ pub fn run(cmd: &SensorCommand) -> Result<()> {
         SensorCommand::Emulate {
             tcp,
             log,
+            scenario,
+            seed,
             model,
             connections,
             bad_checksum_every,
@@ -64,9 +76,44 @@ pub fn run(cmd: &SensorCommand) -> Result<()> {
                 ModelArg::Urg04lx => SensorProfile::urg_04lx(),
                 ModelArg::Utm30lx => SensorProfile::utm_30lx(),
             };
+            let to_mm = |ranges: &[f32]| -> Vec<u32> {
+                ranges
+                    .iter()
+                    .map(|m| {
+                        if m.is_finite() && *m > 0.0 {
+                            (f64::from(*m) * 1000.0).round().min(262_143.0) as u32
+                        } else {
+                            0
+                        }
+                    })
+                    .collect()
+            };
             let mut scans: Vec<Vec<u32>> = Vec::new();
-            for r in LogReader::open(log, &ReaderOptions::default())? {
+            let source = match (log, scenario) {
+                (_, Some(sc)) => {
+                    let mut sc = crate::sim_cmd::builtin_scenario(*sc, 1.0, 0.8, *seed);
+                    sc.sensor = match model {
+                        ModelArg::Urg04lx => lislam_sim::SensorModel::urg_04lx(),
+                        ModelArg::Utm30lx => lislam_sim::SensorModel::utm_30lx(),
+                    };
+                    let name = sc.name.clone();
+                    for s in lislam_sim::Simulator::new(sc, *seed, None) {
+                        scans.push(to_mm(&s.scan.ranges));
+                    }
+                    format!("the simulated scenario {name:?} (seed {seed})")
+                }
+                (Some(l), None) => l.display().to_string(),
+                (None, None) => anyhow::bail!("give --log or --scenario"),
+            };
+            let from_log = log.as_deref().filter(|_| scenario.is_none());
+            for r in from_log
+                .map(|l| LogReader::open(l, &ReaderOptions::default()))
+                .transpose()?
+                .into_iter()
+                .flatten()
+            {
                 let r = r?;
+                let log = from_log.unwrap_or(std::path::Path::new(""));
                 anyhow::ensure!(
                     r.scan.ranges.len() == profile.steps(),
                     "{}:{}: the scan has {} beams; the {} serves {} steps (choose another --model)",
@@ -76,19 +123,7 @@ pub fn run(cmd: &SensorCommand) -> Result<()> {
                     profile.model,
                     profile.steps()
                 );
-                scans.push(
-                    r.scan
-                        .ranges
-                        .iter()
-                        .map(|m| {
-                            if m.is_finite() && *m > 0.0 {
-                                (f64::from(*m) * 1000.0).round().min(262_143.0) as u32
-                            } else {
-                                0
-                            }
-                        })
-                        .collect(),
-                );
+                scans.push(to_mm(&r.scan.ranges));
             }
             let listener =
                 TcpListener::bind(tcp).with_context(|| format!("cannot listen on {tcp}"))?;
@@ -97,7 +132,7 @@ pub fn run(cmd: &SensorCommand) -> Result<()> {
                 profile.model,
                 listener.local_addr().map_or(tcp.clone(), |a| a.to_string()),
                 scans.len(),
-                log.display()
+                source
             );
             let faults = Faults {
                 bad_checksum_every: *bad_checksum_every,

@@ -77,7 +77,8 @@ pub struct SimArgs {
     pub output: PathBuf,
 }
 
-fn builtin(s: ScenarioArg, minutes: f64, wind: f64, seed: u64) -> Scenario {
+/// The built-in scenario `s`.
+pub fn builtin_scenario(s: ScenarioArg, minutes: f64, wind: f64, seed: u64) -> Scenario {
     match s {
         ScenarioArg::Room => scenario::experiment_fixed(minutes),
         ScenarioArg::Walk => scenario::experiment_walk(),
@@ -163,7 +164,7 @@ fn truth_grid(world: &World, resolution: f64, extent: (Point2, Point2)) -> Resul
 
 /// Runs `lislam sim`.
 pub fn run_sim(a: &SimArgs) -> Result<()> {
-    let mut sc = builtin(a.scenario, a.minutes, a.wind, a.seed);
+    let mut sc = builtin_scenario(a.scenario, a.minutes, a.wind, a.seed);
     let mut sensor = match a.sensor {
         SensorArg::Urg04lx => SensorModel::urg_04lx(),
         SensorArg::Utm30lx => SensorModel::utm_30lx(),

@@ -183,3 +183,82 @@ fn serial_path_through_a_pseudo_terminal() {
     ]);
     assert!(!ok && err.contains("no such device"), "{err}");
 }
+
+#[test]
+fn live_mapping_of_the_simulated_walk_tracks_the_truth() {
+    // The emulator serves the simulator: the hand-carried walk, seed 1.
+    let (mut emu, addr) = {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_lislam"))
+            .args([
+                "sensor",
+                "emulate",
+                "--tcp",
+                "127.0.0.1:0",
+                "--connections",
+                "1",
+                "--scenario",
+                "walk",
+            ])
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut first = String::new();
+        std::io::BufRead::read_line(
+            &mut std::io::BufReader::new(child.stdout.take().unwrap()),
+            &mut first,
+        )
+        .unwrap();
+        let addr = first
+            .split_ascii_whitespace()
+            .find(|t| t.starts_with("127.0.0.1:"))
+            .unwrap()
+            .to_string();
+        (child, addr)
+    };
+    let d = temp_dir("live-sim");
+    let (ok, s, err) = lislam(&[
+        "live",
+        "--tcp",
+        &addr,
+        "-o",
+        d.to_str().unwrap(),
+        "--max-scans",
+        "150",
+        "-q",
+    ]);
+    let _ = emu.kill();
+    let _ = emu.wait();
+    assert!(
+        ok && s.contains("150 scans") && s.contains("rejected 0"),
+        "{s}{err}"
+    );
+    let sim = d.join("sim");
+    let (ok, _, err) = lislam(&[
+        "sim",
+        "--scenario",
+        "walk",
+        "--seed",
+        "1",
+        "-o",
+        sim.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let truth: String = std::fs::read_to_string(sim.join("truth.tum"))
+        .unwrap()
+        .lines()
+        .take(150)
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(d.join("truth150.tum"), truth).unwrap();
+    let (ok, p, err) = lislam(&[
+        "eval",
+        "pose",
+        "--trajectory",
+        d.join("trajectory.tum").to_str().unwrap(),
+        "--truth",
+        d.join("truth150.tum").to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    // Measured: RMSE 0.023 m over the first 150 scans, as mapping the walk from its log.
+    assert!(number_after(&p, "RMSE") < 0.035, "{p}");
+}
