@@ -303,15 +303,20 @@ impl<T: Read + Write> ScipClient<T> {
         })
     }
 
-    /// Starts continuous 3-character scanning of all steps.
-    pub fn start_stream(&mut self, info: &SensorInfo) -> Result<(), ClientError> {
+    /// Starts continuous scanning of all steps: `MD` (3-character values) or `MS`
+    /// (2-character, values above 4095 mm clipped, a third less data).
+    pub fn start_stream(
+        &mut self,
+        info: &SensorInfo,
+        encoding: Encoding,
+    ) -> Result<(), ClientError> {
         let cmd = Command::Stream {
             start: info.amin as u16,
             end: info.amax as u16,
             cluster: 1,
             interval: 0,
             scans: 0,
-            encoding: Encoding::Three,
+            encoding,
         };
         self.expect_ok(&cmd, &["00"])?;
         Ok(())
@@ -355,6 +360,26 @@ impl<T: Read + Write> ScipClient<T> {
                 values: scan.values,
             });
         }
+    }
+
+    /// One scan on request: `GD` (3-character) or `GS` (2-character).
+    pub fn poll_scan(
+        &mut self,
+        info: &SensorInfo,
+        encoding: Encoding,
+    ) -> Result<SensorScan, ClientError> {
+        let cmd = Command::Get {
+            start: info.amin as u16,
+            end: info.amax as u16,
+            cluster: 1,
+            encoding,
+        };
+        let reply = self.expect_ok(&cmd, &["00"])?;
+        let scan = reply.scan(encoding)?;
+        Ok(SensorScan {
+            time_ms: self.clock.unwrap(scan.timestamp),
+            values: scan.values,
+        })
     }
 
     /// Stops scanning and turns the laser off (`QT`).
@@ -436,7 +461,7 @@ mod tests {
         assert!((info.angle(384)).abs() < 1e-12);
         assert!((info.angle(44).to_degrees() + 119.53).abs() < 0.01);
         assert_eq!(info.get("PROT"), Some("SCIP 2.0"));
-        c.start_stream(&info).unwrap();
+        c.start_stream(&info, Encoding::Three).unwrap();
         let a = c.next_scan().unwrap();
         let b = c.next_scan().unwrap();
         assert_eq!(a.values.len(), 682);
@@ -446,13 +471,26 @@ mod tests {
     }
 
     #[test]
+    fn polling_and_two_character_streaming() {
+        let mut c = client(Faults::default());
+        let info = c.handshake().unwrap();
+        let a = c.poll_scan(&info, Encoding::Three).unwrap();
+        let b = c.poll_scan(&info, Encoding::Two).unwrap();
+        assert_eq!((a.values[0], b.values[0]), (1001, 1002));
+        assert_eq!(b.values.len(), 682);
+        c.start_stream(&info, Encoding::Two).unwrap();
+        let s = c.next_scan().unwrap();
+        assert_eq!(s.values[0], 1003);
+    }
+
+    #[test]
     fn corrupted_scans_are_counted_and_dropped() {
         let mut c = client(Faults {
             bad_checksum_every: 3,
             drop_after: 0,
         });
         let info = c.handshake().unwrap();
-        c.start_stream(&info).unwrap();
+        c.start_stream(&info, Encoding::Three).unwrap();
         let values: Vec<u32> = (0..6).map(|_| c.next_scan().unwrap().values[0]).collect();
         // Every third scan is dropped: 1, 2, 4, 5, 7, 8 of the feed (after the
         // handshake took none).

@@ -8,6 +8,7 @@ use lislam_core::{LaserScan, Pose2, ScanGeometry, ScanStatus, Slam, Stamp};
 use lislam_io::export::{write_atomic, write_map, write_tum};
 use lislam_io::log::carmen::robotlaser1_line;
 use lislam_sensors::client::{ClientError, ScipClient, SensorInfo};
+use lislam_sensors::scip::Encoding;
 use std::io::Write;
 use std::net::{TcpStream, ToSocketAddrs};
 use std::path::{Path, PathBuf};
@@ -90,9 +91,26 @@ pub struct LiveArgs {
     /// A TOML configuration (as written to config.toml) for the pipeline.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// How to acquire: continuous `md` (3-character values) or `ms` (2-character,
+    /// ranges clipped at 4.095 m), or polled `gd`/`gs` (one request per scan).
+    #[arg(long, value_enum, default_value = "md")]
+    pub mode: ModeArg,
     /// No status line.
     #[arg(long, short)]
     pub quiet: bool,
+}
+
+/// SCIP acquisition commands.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum ModeArg {
+    /// Continuous, 3-character values.
+    Md,
+    /// Continuous, 2-character values.
+    Ms,
+    /// Polled, 3-character values.
+    Gd,
+    /// Polled, 2-character values.
+    Gs,
 }
 
 fn connect(sensor: &SensorAddr) -> Result<ScipClient<Transport>> {
@@ -242,14 +260,27 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
             .handshake()
             .with_context(|| format!("{}: handshake failed", a.sensor.name()))?;
         let g = geometry(&info);
-        client.start_stream(&info)?;
+        let (polling, encoding) = match a.mode {
+            ModeArg::Md => (false, Encoding::Three),
+            ModeArg::Ms => (false, Encoding::Two),
+            ModeArg::Gd => (true, Encoding::Three),
+            ModeArg::Gs => (true, Encoding::Two),
+        };
+        if !polling {
+            client.start_stream(&info, encoding)?;
+        }
         let mut clock = lislam_sensors::client::ClockMapper::default();
         loop {
             if stop.load(Ordering::Relaxed) || a.max_scans.is_some_and(|m| trajectory.len() >= m) {
                 client.stop().ok();
                 break 'connection;
             }
-            let s = match client.next_scan() {
+            let got = if polling {
+                client.poll_scan(&info, encoding)
+            } else {
+                client.next_scan()
+            };
+            let s = match got {
                 Ok(s) => s,
                 Err(e @ (ClientError::Io(_) | ClientError::Timeout(_))) => {
                     dropped_total += client.checksum_errors;

@@ -262,3 +262,31 @@ fn live_mapping_of_the_simulated_walk_tracks_the_truth() {
     // Measured: RMSE 0.023 m over the first 150 scans, as mapping the walk from its log.
     assert!(number_after(&p, "RMSE") < 0.035, "{p}");
 }
+
+#[test]
+fn polled_and_two_character_acquisition() {
+    let Some(log) = exp1() else { return };
+    for mode in ["gd", "gs", "ms"] {
+        let (mut emu, addr) = emulator(&log, &["--connections", "1"]);
+        let d = temp_dir(&format!("live-{mode}"));
+        let (ok, s, err) = lislam(&[
+            "live",
+            "--tcp",
+            &addr,
+            "--mode",
+            mode,
+            "-o",
+            d.to_str().unwrap(),
+            "--max-scans",
+            "15",
+            "-q",
+        ]);
+        let _ = emu.kill();
+        let _ = emu.wait();
+        assert!(ok, "{mode}: {err}");
+        assert!(
+            s.contains("15 scans") && s.contains("rejected 0"),
+            "{mode}: {s}"
+        );
+    }
+}
