@@ -1,5 +1,5 @@
-//! Per-scan cost of the pipeline (matcher + lateral-inhibition update) on a URG-04LX-like
-//! scan, in a small map and in one that also spans 2 km: the cost must be the same.
+//! Per-scan cost of the pipeline (matcher + lateral-inhibition update) on a URG-04LX
+//! scan of a box room, in a small map and in one that also spans 2 km: the cost must be the same.
 //!
 //! `cargo bench -p lislam-core` (real data: `cargo run --release -- map
 //! ../shared/data/breezyslam-mines/exp1.dat` prints the throughput of a whole log).
@@ -8,58 +8,12 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use lislam_core::{LaserScan, Pose2, ScanGeometry, SlamOptions, Stamp};
-use std::hint::black_box;
+use lislam_core::{LaserScan, Pose2, SlamOptions};
 
-/// A 682-beam scan of a 6 x 3.5 m room with a few boxes, seen from `pose`.
-fn urg_scan(pose: Pose2, k: i64) -> LaserScan {
-    let geometry = ScanGeometry {
-        angle_min: (44.0 - 384.0) * std::f64::consts::TAU / 1024.0,
-        angle_increment: std::f64::consts::TAU / 1024.0,
-        beams: 682,
-        range_min: 0.02,
-        range_max: 5.6,
-        robot_from_sensor: Pose2::IDENTITY,
-    };
-    let boxes = [
-        (-3.0, -1.75, 3.0, 1.75, true),
-        (1.0, 0.3, 1.6, 0.9, false),
-        (-2.0, -1.2, -1.4, -0.8, false),
-    ];
-    let ranges = (0..682)
-        .map(|i| {
-            let a = pose.theta + geometry.angle(i);
-            let (dx, dy) = (a.cos(), a.sin());
-            let mut best = f64::INFINITY;
-            for (x0, y0, x1, y1, inside) in boxes {
-                // Slab intersection with the box's boundary.
-                for (o, d, lo, hi, oo, od, olo, ohi) in [
-                    (pose.x, dx, x0, x1, pose.y, dy, y0, y1),
-                    (pose.y, dy, y0, y1, pose.x, dx, x0, x1),
-                ] {
-                    if d.abs() < 1e-12 {
-                        continue;
-                    }
-                    for edge in [lo, hi] {
-                        let t = (edge - o) / d;
-                        let q = oo + t * od;
-                        if t > 0.0 && q >= olo && q <= ohi && t < best {
-                            best = t;
-                        }
-                    }
-                }
-                let _ = inside;
-            }
-            best as f32
-        })
-        .collect();
-    LaserScan {
-        stamp: Stamp::from_micros(k * 100_000),
-        geometry,
-        ranges,
-        odometry: None,
-    }
-}
+#[path = "../tests/support/mod.rs"]
+mod support;
+use std::hint::black_box;
+use support::urg_box_scan as urg_scan;
 
 /// Matcher + lateral-inhibition update, the per-scan path, run
 /// on components so that the map can be given a 2 km extent first

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 mod common;
-use common::{emulator, lislam, number_after, temp_dir};
+use common::{emulator, emulator_with, lislam, number_after, temp_dir};
 
 fn exp1() -> Option<PathBuf> {
     let d = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -187,34 +187,7 @@ fn serial_path_through_a_pseudo_terminal() {
 #[test]
 fn live_mapping_of_the_simulated_walk_tracks_the_truth() {
     // The emulator serves the simulator: the hand-carried walk, seed 1.
-    let (mut emu, addr) = {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_lislam"))
-            .args([
-                "sensor",
-                "emulate",
-                "--tcp",
-                "127.0.0.1:0",
-                "--connections",
-                "1",
-                "--scenario",
-                "walk",
-            ])
-            .stdout(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut first = String::new();
-        std::io::BufRead::read_line(
-            &mut std::io::BufReader::new(child.stdout.take().unwrap()),
-            &mut first,
-        )
-        .unwrap();
-        let addr = first
-            .split_ascii_whitespace()
-            .find(|t| t.starts_with("127.0.0.1:"))
-            .unwrap()
-            .to_string();
-        (child, addr)
-    };
+    let (mut emu, addr) = emulator_with(&["--connections", "1", "--scenario", "walk"]);
     let d = temp_dir("live-sim");
     let (ok, s, err) = lislam(&[
         "live",

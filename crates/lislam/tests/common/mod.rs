@@ -43,15 +43,16 @@ pub fn number_after(text: &str, label: &str) -> f64 {
 /// Starts `lislam sensor emulate` on a free port serving `log`; returns the child and
 /// its address (`127.0.0.1:PORT`).
 pub fn emulator(log: &std::path::Path, extra: &[&str]) -> (std::process::Child, String) {
+    let mut args = vec!["--log", log.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    emulator_with(&args)
+}
+
+/// Starts `lislam sensor emulate --tcp 127.0.0.1:0 ARGS...`; returns the child and its
+/// address.
+pub fn emulator_with(extra: &[&str]) -> (std::process::Child, String) {
     use std::io::BufRead;
-    let mut args = vec![
-        "sensor",
-        "emulate",
-        "--tcp",
-        "127.0.0.1:0",
-        "--log",
-        log.to_str().unwrap(),
-    ];
+    let mut args = vec!["sensor", "emulate", "--tcp", "127.0.0.1:0"];
     args.extend_from_slice(extra);
     let mut child = Command::new(env!("CARGO_BIN_EXE_lislam"))
         .args(&args)
