@@ -7,6 +7,15 @@ use crate::error::ReadError;
 use lislam_core::{normalize_angle, Pose2, Stamp};
 use std::path::Path;
 
+/// The non-blank, non-`#` lines of a text file as (1-based line number, fields).
+fn data_lines(text: &str) -> impl Iterator<Item = (usize, Vec<&str>)> {
+    text.lines().enumerate().filter_map(|(k, line)| {
+        let line = line.trim();
+        (!line.is_empty() && !line.starts_with('#'))
+            .then(|| (k + 1, line.split_ascii_whitespace().collect()))
+    })
+}
+
 /// A timed sequence of poses `world_from_robot`.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Trajectory {
@@ -51,17 +60,12 @@ impl Trajectory {
     /// Parses a TUM trajectory (`stamp x y z qx qy qz qw`, `#` comments).
     pub fn parse_tum(text: &str, path: &Path) -> Result<Self, ReadError> {
         let mut t = Trajectory::default();
-        for (k, line) in text.lines().enumerate() {
-            let line = line.trim();
-            if line.is_empty() || line.starts_with('#') {
-                continue;
-            }
+        for (lineno, toks) in data_lines(text) {
             let err = |message: String| ReadError::Format {
                 path: path.to_path_buf(),
-                line: k + 1,
+                line: lineno,
                 message,
             };
-            let toks: Vec<&str> = line.split_ascii_whitespace().collect();
             if toks.len() != 8 {
                 return Err(err(format!(
                     "expected 8 fields (stamp x y z qx qy qz qw), found {}",
@@ -112,17 +116,12 @@ pub struct Relation {
 /// Parses a relations file: `t1 t2 x y z roll pitch yaw` per line.
 pub fn parse_relations(text: &str, path: &Path) -> Result<Vec<Relation>, ReadError> {
     let mut out = Vec::new();
-    for (k, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
+    for (lineno, toks) in data_lines(text) {
         let err = |message: String| ReadError::Format {
             path: path.to_path_buf(),
-            line: k + 1,
+            line: lineno,
             message,
         };
-        let toks: Vec<&str> = line.split_ascii_whitespace().collect();
         if toks.len() < 8 {
             return Err(err(format!(
                 "expected 8 fields (t1 t2 x y z roll pitch yaw), found {}",
