@@ -6,6 +6,7 @@
 //! [`grid::ProbabilityGrid`]. The per-scan path is [`slam::Slam::process`]:
 //! preprocess, predict, register ([`matcher`]), update ([`update`]).
 
+pub mod graph;
 pub mod grid;
 pub mod matcher;
 pub mod pose;

@@ -1,0 +1,558 @@
+//! The pose graph: poses as nodes, relative-pose measurements as edges, and a sparse
+//! Levenberg-Marquardt optimiser with a robust (Huber) loss for loop closures that
+//! slipped past the checks.
+//!
+//! An edge from `i` to `j` measures `z = x_i^-1 x_j`; its residual is
+//! `e = (R_z^T (R_i^T (t_j - t_i) - t_z), theta_j - theta_i - theta_z)` weighted by the
+//! edge's square-root information, the form used by Cartographer's 2D optimisation
+//! problem and Konolige et al.'s SPA (2010). Poses are updated additively in
+//! `(x, y, theta)`, which for SE(2) is exact enough for a Gauss-Newton step.
+
+pub mod sparse;
+
+use crate::pose::{normalize_angle, Pose2};
+use nalgebra::{Matrix2x3, Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+use sparse::{BlockCholesky, SparseError, Symbolic};
+
+/// Options of [`PoseGraph::optimize`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OptimizerOptions {
+    /// Levenberg-Marquardt iterations at most. Default 20.
+    pub max_iterations: u32,
+    /// Stop when the cost decreases by less than this fraction. Default 1e-6.
+    pub relative_tolerance: f64,
+    /// Huber threshold of robust edges, in standard deviations of the edge's own noise.
+    /// Default 2: a loop closure within two sigma pulls with its full weight, one
+    /// further away with a weight falling as 1/error.
+    pub huber: f64,
+}
+
+impl Default for OptimizerOptions {
+    fn default() -> Self {
+        Self {
+            max_iterations: 20,
+            relative_tolerance: 1e-6,
+            huber: 2.0,
+        }
+    }
+}
+
+/// A relative-pose measurement between two nodes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Edge {
+    /// The node the measurement is expressed in.
+    pub from: usize,
+    /// The node measured.
+    pub to: usize,
+    /// `from_T_to`: the pose of `to` in the frame of `from`.
+    pub measurement: Pose2,
+    /// Standard deviations of the measurement's x, y (m, in `from`'s frame) and heading
+    /// (rad); the square-root information is their inverse.
+    pub sigma: [f64; 3],
+    /// Whether the Huber loss applies (loop closures) or the plain square (frontend).
+    pub robust: bool,
+}
+
+/// Errors of the pose graph.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum GraphError {
+    /// An edge names a node that does not exist.
+    #[error("edge {0} -> {1} names a node that does not exist ({2} nodes)")]
+    NoSuchNode(usize, usize, usize),
+    /// A standard deviation is not positive and finite.
+    #[error("edge {0} -> {1} has a non-positive or non-finite sigma")]
+    BadSigma(usize, usize),
+    /// The linear system could not be solved.
+    #[error(transparent)]
+    Sparse(#[from] SparseError),
+}
+
+/// What an optimisation did.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct OptimizeReport {
+    /// Iterations run.
+    pub iterations: u32,
+    /// Cost (half the sum of squared, robustified residuals) before.
+    pub initial_cost: f64,
+    /// Cost after.
+    pub final_cost: f64,
+}
+
+/// A pose graph over SE(2).
+#[derive(Debug, Clone, Default)]
+pub struct PoseGraph {
+    poses: Vec<Pose2>,
+    fixed: Vec<bool>,
+    edges: Vec<Edge>,
+}
+
+impl PoseGraph {
+    /// An empty graph.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds a node with an initial estimate; returns its index.
+    pub fn add_node(&mut self, pose: Pose2) -> usize {
+        self.poses.push(pose);
+        self.fixed.push(false);
+        self.poses.len() - 1
+    }
+
+    /// Holds a node where it is (the gauge: one fixed node pins the whole graph).
+    pub fn set_fixed(&mut self, node: usize, fixed: bool) {
+        if let Some(f) = self.fixed.get_mut(node) {
+            *f = fixed;
+        }
+    }
+
+    /// Adds an edge, checking its nodes and noise.
+    pub fn add_edge(&mut self, edge: Edge) -> Result<(), GraphError> {
+        let n = self.poses.len();
+        if edge.from >= n || edge.to >= n || edge.from == edge.to {
+            return Err(GraphError::NoSuchNode(edge.from, edge.to, n));
+        }
+        if !edge.sigma.iter().all(|s| s.is_finite() && *s > 0.0) || !edge.measurement.is_finite() {
+            return Err(GraphError::BadSigma(edge.from, edge.to));
+        }
+        self.edges.push(edge);
+        Ok(())
+    }
+
+    /// Number of nodes.
+    pub fn len(&self) -> usize {
+        self.poses.len()
+    }
+
+    /// True when there are no nodes.
+    pub fn is_empty(&self) -> bool {
+        self.poses.is_empty()
+    }
+
+    /// The current estimate of a node.
+    pub fn pose(&self, node: usize) -> Option<Pose2> {
+        self.poses.get(node).copied()
+    }
+
+    /// All current estimates, by node.
+    pub fn poses(&self) -> &[Pose2] {
+        &self.poses
+    }
+
+    /// Overwrites a node's estimate (a new node's initial guess after others moved).
+    pub fn set_pose(&mut self, node: usize, pose: Pose2) {
+        if let Some(p) = self.poses.get_mut(node) {
+            *p = pose;
+        }
+    }
+
+    /// The edges.
+    pub fn edges(&self) -> &[Edge] {
+        &self.edges
+    }
+
+    /// Removes the edges for which `keep` is false.
+    pub fn retain_edges(&mut self, keep: impl FnMut(&Edge) -> bool) {
+        self.edges.retain(keep);
+    }
+
+    /// The weighted residual of an edge at the current estimates, and its Huber weight.
+    pub fn residual(&self, edge: &Edge, huber: f64) -> Option<(Vector3<f64>, f64)> {
+        let (a, b) = (self.poses.get(edge.from)?, self.poses.get(edge.to)?);
+        let (r, _, _) = linearise(edge, *a, *b);
+        let norm = r.norm();
+        let w = if edge.robust && norm > huber {
+            huber / norm
+        } else {
+            1.0
+        };
+        Some((r, w))
+    }
+
+    fn cost(&self, poses: &[Pose2], huber: f64) -> f64 {
+        self.edges
+            .iter()
+            .map(|e| {
+                let (r, _, _) = linearise(e, poses[e.from], poses[e.to]);
+                huber_cost(
+                    r.norm_squared(),
+                    if e.robust { huber } else { f64::INFINITY },
+                )
+            })
+            .sum()
+    }
+
+    /// Optimises all free nodes by Levenberg-Marquardt on the sparse normal equations.
+    pub fn optimize(&mut self, options: &OptimizerOptions) -> Result<OptimizeReport, GraphError> {
+        let n = self.poses.len();
+        // Free nodes get consecutive variable indices.
+        let mut var = vec![usize::MAX; n];
+        let mut free = 0;
+        for (i, f) in self.fixed.iter().enumerate() {
+            if !f {
+                var[i] = free;
+                free += 1;
+            }
+        }
+        let initial = self.cost(&self.poses, options.huber);
+        let mut report = OptimizeReport {
+            iterations: 0,
+            initial_cost: initial,
+            final_cost: initial,
+        };
+        if free == 0 || self.edges.is_empty() {
+            return Ok(report);
+        }
+        let pairs: Vec<(usize, usize)> = self
+            .edges
+            .iter()
+            .filter(|e| var[e.from] != usize::MAX && var[e.to] != usize::MAX)
+            .map(|e| (var[e.from], var[e.to]))
+            .collect();
+        let mut system = BlockCholesky::new(Symbolic::analyse(free, &pairs)?);
+        let mut gradient = vec![Vector3::zeros(); free];
+        let mut cost = initial;
+        let mut lambda = 1e-4;
+        let mut trial = self.poses.clone();
+        while report.iterations < options.max_iterations {
+            report.iterations += 1;
+            system.clear();
+            gradient.iter_mut().for_each(|g| *g = Vector3::zeros());
+            for e in &self.edges {
+                let (r, ja, jb) = linearise(e, self.poses[e.from], self.poses[e.to]);
+                let norm = r.norm();
+                let w = if e.robust && norm > options.huber {
+                    options.huber / norm
+                } else {
+                    1.0
+                };
+                let (va, vb) = (var[e.from], var[e.to]);
+                if va != usize::MAX {
+                    system.add(va, va, &(w * ja.transpose() * ja))?;
+                    gradient[va] -= w * ja.transpose() * r;
+                }
+                if vb != usize::MAX {
+                    system.add(vb, vb, &(w * jb.transpose() * jb))?;
+                    gradient[vb] -= w * jb.transpose() * r;
+                }
+                if va != usize::MAX && vb != usize::MAX {
+                    system.add(va, vb, &(w * ja.transpose() * jb))?;
+                }
+            }
+            let undamped = system.clone();
+            let mut improved = false;
+            for _ in 0..10 {
+                system.damp(lambda, 1e-9);
+                let step = match system.factorise() {
+                    Ok(()) => system.solve(&gradient),
+                    Err(_) => {
+                        lambda *= 10.0;
+                        system = undamped.clone();
+                        continue;
+                    }
+                };
+                for (i, p) in self.poses.iter().enumerate() {
+                    trial[i] = match var[i] {
+                        usize::MAX => *p,
+                        v => Pose2::new(p.x + step[v][0], p.y + step[v][1], p.theta + step[v][2]),
+                    };
+                }
+                let c = self.cost(&trial, options.huber);
+                if c.is_finite() && c <= cost {
+                    improved = true;
+                    std::mem::swap(&mut self.poses, &mut trial);
+                    let done = cost - c <= options.relative_tolerance * cost;
+                    cost = c;
+                    lambda = (lambda * 0.1).max(1e-9);
+                    if done {
+                        report.final_cost = cost;
+                        return Ok(report);
+                    }
+                    break;
+                }
+                lambda *= 10.0;
+                system = undamped.clone();
+            }
+            if !improved {
+                break;
+            }
+        }
+        report.final_cost = cost;
+        Ok(report)
+    }
+}
+
+/// Huber cost of a squared residual `s` with threshold `k` (half the square inside).
+fn huber_cost(s: f64, k: f64) -> f64 {
+    if s <= k * k {
+        0.5 * s
+    } else {
+        k * s.sqrt() - 0.5 * k * k
+    }
+}
+
+/// Weighted residual of an edge and its Jacobians with respect to `(x, y, theta)` of
+/// both ends.
+fn linearise(e: &Edge, a: Pose2, b: Pose2) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
+    let (sa, ca) = a.theta.sin_cos();
+    let (sz, cz) = e.measurement.theta.sin_cos();
+    let (dx, dy) = (b.x - a.x, b.y - a.y);
+    // R_a^T d and its derivative with respect to theta_a.
+    let (lx, ly) = (ca * dx + sa * dy, -sa * dx + ca * dy);
+    let (dlx, dly) = (-sa * dx + ca * dy, -ca * dx - sa * dy);
+    let (ux, uy) = (lx - e.measurement.x, ly - e.measurement.y);
+    // R_z^T applied.
+    let ex = cz * ux + sz * uy;
+    let ey = -sz * ux + cz * uy;
+    let et = normalize_angle(b.theta - a.theta - e.measurement.theta);
+    let rzt_rat = Matrix2x3::new(
+        cz * ca - sz * sa,
+        cz * sa + sz * ca,
+        0.0,
+        -sz * ca + cz * -sa,
+        -sz * sa + cz * ca,
+        0.0,
+    );
+    let (tx, ty) = (cz * dlx + sz * dly, -sz * dlx + cz * dly);
+    let w = [1.0 / e.sigma[0], 1.0 / e.sigma[1], 1.0 / e.sigma[2]];
+    let mut ja = Matrix3::zeros();
+    let mut jb = Matrix3::zeros();
+    for r in 0..2 {
+        for c in 0..2 {
+            ja[(r, c)] = -rzt_rat[(r, c)] * w[r];
+            jb[(r, c)] = rzt_rat[(r, c)] * w[r];
+        }
+    }
+    ja[(0, 2)] = tx * w[0];
+    ja[(1, 2)] = ty * w[1];
+    ja[(2, 2)] = -w[2];
+    jb[(2, 2)] = w[2];
+    (Vector3::new(ex * w[0], ey * w[1], et * w[2]), ja, jb)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A PCG step for test noise.
+    struct Rng(u64);
+    impl Rng {
+        fn gauss(&mut self) -> f64 {
+            let mut u = || {
+                self.0 = self
+                    .0
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+            };
+            let (a, b) = (u(), u());
+            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+        }
+    }
+
+    #[test]
+    fn jacobians_match_finite_differences() {
+        let e = Edge {
+            from: 0,
+            to: 1,
+            measurement: Pose2::new(0.4, -0.2, 0.7),
+            sigma: [0.1, 0.2, 0.05],
+            robust: false,
+        };
+        let a = Pose2::new(1.0, 2.0, -2.5);
+        let b = Pose2::new(1.5, 1.0, 2.9);
+        let (r0, ja, jb) = linearise(&e, a, b);
+        let h = 1e-6;
+        for k in 0..3 {
+            let mut d = [0.0; 3];
+            d[k] = h;
+            let a2 = Pose2::new(a.x + d[0], a.y + d[1], a.theta + d[2]);
+            let b2 = Pose2::new(b.x + d[0], b.y + d[1], b.theta + d[2]);
+            let (ra, _, _) = linearise(&e, a2, b);
+            let (rb, _, _) = linearise(&e, a, b2);
+            for r in 0..3 {
+                assert!(((ra[r] - r0[r]) / h - ja[(r, k)]).abs() < 1e-4, "ja {r}{k}");
+                assert!(((rb[r] - r0[r]) / h - jb[(r, k)]).abs() < 1e-4, "jb {r}{k}");
+            }
+        }
+    }
+
+    /// Two laps of a 5 m square, 40 poses a lap, with noisy odometry and loop closures
+    /// between the same places on both laps: optimisation must bring the trajectory far
+    /// closer to the truth than odometry, and leave a zero gradient.
+    #[test]
+    fn a_noisy_loop_converges_to_the_truth() {
+        let mut truth = Vec::new();
+        for _lap in 0..2 {
+            for side in 0..4 {
+                for k in 0..10 {
+                    let t = f64::from(side) * std::f64::consts::FRAC_PI_2;
+                    let along = f64::from(k) * 0.5;
+                    let corner = [(0.0, 0.0), (5.0, 0.0), (5.0, 5.0), (0.0, 5.0)][side as usize];
+                    truth.push(Pose2::new(
+                        corner.0 + along * t.cos(),
+                        corner.1 + along * t.sin(),
+                        t,
+                    ));
+                }
+            }
+        }
+        let mut rng = Rng(42);
+        let mut graph = PoseGraph::new();
+        let mut dead = Pose2::IDENTITY;
+        graph.add_node(dead);
+        graph.set_fixed(0, true);
+        for i in 1..truth.len() {
+            let z = truth[i - 1].between(truth[i]);
+            let noisy = Pose2::new(
+                z.x + 0.02 * rng.gauss(),
+                z.y + 0.02 * rng.gauss(),
+                z.theta + 0.02 * rng.gauss(),
+            );
+            dead = dead * noisy;
+            graph.add_node(dead);
+            graph
+                .add_edge(Edge {
+                    from: i - 1,
+                    to: i,
+                    measurement: noisy,
+                    sigma: [0.02, 0.02, 0.02],
+                    robust: false,
+                })
+                .unwrap();
+        }
+        let rms = |g: &PoseGraph| {
+            let s: f64 = (0..truth.len())
+                .map(|i| {
+                    g.pose(i)
+                        .unwrap()
+                        .translation()
+                        .distance(truth[i].translation())
+                        .powi(2)
+                })
+                .sum();
+            (s / truth.len() as f64).sqrt()
+        };
+        let before = rms(&graph);
+        for i in (0..40).step_by(4) {
+            let z = truth[i].between(truth[i + 40]);
+            let noisy = Pose2::new(
+                z.x + 0.01 * rng.gauss(),
+                z.y + 0.01 * rng.gauss(),
+                z.theta + 0.005 * rng.gauss(),
+            );
+            graph
+                .add_edge(Edge {
+                    from: i,
+                    to: i + 40,
+                    measurement: noisy,
+                    sigma: [0.01, 0.01, 0.005],
+                    robust: true,
+                })
+                .unwrap();
+        }
+        let report = graph.optimize(&OptimizerOptions::default()).unwrap();
+        assert!(report.final_cost < report.initial_cost);
+        let after = rms(&graph);
+        assert!(before > 0.5, "the test needs drift to remove: {before}");
+        assert!(after < before / 4.0, "rms {after} vs {before} before");
+        // First-order optimality: no free coordinate can lower the cost.
+        let cost = graph.cost(graph.poses(), OptimizerOptions::default().huber);
+        for i in 1..graph.len() {
+            for k in 0..3 {
+                let mut poses = graph.poses().to_vec();
+                let mut d = [0.0; 3];
+                d[k] = 1e-5;
+                poses[i] = Pose2::new(poses[i].x + d[0], poses[i].y + d[1], poses[i].theta + d[2]);
+                let slope = (graph.cost(&poses, 2.0) - cost) / 1e-5;
+                assert!(slope.abs() < 1.0, "node {i} coordinate {k}: slope {slope}");
+            }
+        }
+    }
+
+    /// A wrong loop closure (5 m off) among good ones must not wreck the graph: the
+    /// Huber loss lets the consistent edges win.
+    #[test]
+    fn the_robust_loss_limits_a_wrong_loop_closure() {
+        let n = 30;
+        let truth: Vec<Pose2> = (0..n)
+            .map(|i| Pose2::new(0.3 * f64::from(i), 0.0, 0.0))
+            .collect();
+        let build = |wrong: bool, robust: bool| {
+            let mut g = PoseGraph::new();
+            for p in &truth {
+                g.add_node(*p);
+            }
+            g.set_fixed(0, true);
+            for i in 1..n as usize {
+                g.add_edge(Edge {
+                    from: i - 1,
+                    to: i,
+                    measurement: truth[i - 1].between(truth[i]),
+                    sigma: [0.02, 0.02, 0.01],
+                    robust: false,
+                })
+                .unwrap();
+            }
+            for i in (5..n as usize).step_by(5) {
+                g.add_edge(Edge {
+                    from: 0,
+                    to: i,
+                    measurement: truth[0].between(truth[i]),
+                    sigma: [0.05, 0.05, 0.02],
+                    robust,
+                })
+                .unwrap();
+            }
+            if wrong {
+                let z = Pose2::new(truth[20].x + 5.0, 0.0, 0.0);
+                g.add_edge(Edge {
+                    from: 0,
+                    to: 20,
+                    measurement: z,
+                    sigma: [0.05, 0.05, 0.02],
+                    robust,
+                })
+                .unwrap();
+            }
+            g.optimize(&OptimizerOptions::default()).unwrap();
+            (0..n as usize)
+                .map(|i| {
+                    g.pose(i)
+                        .unwrap()
+                        .translation()
+                        .distance(truth[i].translation())
+                })
+                .fold(0.0, f64::max)
+        };
+        let robust = build(true, true);
+        let plain = build(true, false);
+        assert!(robust < 0.15, "robust worst {robust}");
+        assert!(plain > 2.0 * robust, "plain {plain} robust {robust}");
+    }
+
+    #[test]
+    fn bad_edges_are_errors() {
+        let mut g = PoseGraph::new();
+        g.add_node(Pose2::IDENTITY);
+        g.add_node(Pose2::IDENTITY);
+        let e = Edge {
+            from: 0,
+            to: 2,
+            measurement: Pose2::IDENTITY,
+            sigma: [1.0; 3],
+            robust: false,
+        };
+        assert!(g.add_edge(e).is_err());
+        assert!(g
+            .add_edge(Edge {
+                to: 1,
+                sigma: [0.0, 1.0, 1.0],
+                ..e
+            })
+            .is_err());
+        assert!(g.add_edge(Edge { to: 1, ..e }).is_ok());
+    }
+}
