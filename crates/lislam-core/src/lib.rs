@@ -6,8 +6,10 @@
 //! [`grid::ProbabilityGrid`]. The per-scan path is [`slam::Slam::process`]:
 //! preprocess, predict, register ([`matcher`]), update ([`update`]).
 
+pub mod global;
 pub mod graph;
 pub mod grid;
+pub mod loop_search;
 pub mod matcher;
 pub mod pose;
 pub mod scan;

@@ -291,6 +291,33 @@ impl ScanMatcher {
         self.quality(grid, pyramid, points, pose).0
     }
 
+    /// Refinement from `start` without the search: the pose, its quality and the
+    /// number of points on observed cells.
+    pub fn refine_only(
+        &mut self,
+        grid: &ProbabilityGrid,
+        pyramid: &MatchPyramid,
+        points: &[Point2],
+        start: Pose2,
+    ) -> (Pose2, f32, usize) {
+        let levels = pyramid.level_count().min(self.options.levels.max(1));
+        let pose = self.refine(grid, pyramid, points, start, levels);
+        let (q, k) = self.quality(grid, pyramid, points, pose);
+        (pose, q, k)
+    }
+
+    /// The Gauss-Newton Hessian `sum J^T J` of the matching objective at `pose` on the
+    /// finest level: how well the map pins each direction of the pose (small along a
+    /// featureless corridor).
+    pub fn hessian_at(
+        &self,
+        grid: &ProbabilityGrid,
+        points: &[Point2],
+        pose: Pose2,
+    ) -> Matrix3<f64> {
+        normal_equations(Level::Fine(*grid.limits(), grid), points, pose).1
+    }
+
     /// Multi-resolution Gauss-Newton/LM from `start`, coarsest level first.
     fn refine(
         &mut self,

@@ -123,6 +123,11 @@ impl Preprocessor {
         &self.options
     }
 
+    /// The points of the last [`Preprocessor::process`].
+    pub fn points(&self) -> &[Point2] {
+        &self.points
+    }
+
     /// Valid beams as points in the robot frame (`robot_from_sensor` applied), thinned
     /// to `min_point_spacing` while keeping edge points. The returned slice lives until
     /// the next call.

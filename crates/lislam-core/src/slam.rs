@@ -31,6 +31,39 @@ impl Default for MotionOptions {
     }
 }
 
+/// Options of the frontend's submaps (the local maps that loop closure aligns).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SubmapOptions {
+    /// Nodes (scans that passed the motion filter) per submap; 0 keeps one map for the
+    /// whole run, as the paper does. A new submap starts when the newest has half this
+    /// many, so that the scan matcher always matches against a map of at least half a
+    /// submap (Hess et al. 2016, Sect. IV). Default 0; global SLAM sets its own.
+    pub nodes: usize,
+    /// A scan is a new node when the sensor moved at least this far since the last node
+    /// (m). Default 0.1.
+    pub min_distance: f64,
+    /// ... or turned at least this much (rad). Default 0.035 (2 deg).
+    pub min_angle: f64,
+    /// With submaps, still track against one map of the whole run (the paper's) and
+    /// keep the submaps for loop closure only. Default false: the submaps then see
+    /// the frontend's own map again and loop closure has nothing to correct (measured:
+    /// no change of ATE on any benchmark log), while tracking against submaps of 60
+    /// nodes and closing loops took the Intel relations error from 0.88 to 0.17 m.
+    pub match_whole_map: bool,
+}
+
+impl Default for SubmapOptions {
+    fn default() -> Self {
+        Self {
+            nodes: 0,
+            min_distance: 0.1,
+            min_angle: 0.035,
+            match_whole_map: false,
+        }
+    }
+}
+
 /// All options of the pipeline, one struct per component.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
@@ -45,6 +78,8 @@ pub struct SlamOptions {
     pub matcher: MatcherOptions,
     /// The map update.
     pub updater: UpdaterOptions,
+    /// Local submaps (for global SLAM) or one map.
+    pub submaps: SubmapOptions,
 }
 
 /// Errors building the pipeline.
@@ -84,6 +119,9 @@ pub struct ScanOutcome {
     pub status: ScanStatus,
     /// Points used after preprocessing.
     pub points: usize,
+    /// Whether the scan passed the motion filter (see [`SubmapOptions`]): a node of the
+    /// pose graph. The first inserted scan is always one.
+    pub node: bool,
 }
 
 /// Running totals of a mapping run.
@@ -101,6 +139,39 @@ pub struct SlamStats {
     pub searched: usize,
 }
 
+/// A local map the frontend matches against and inserts into.
+#[derive(Debug, Clone)]
+pub struct Submap {
+    /// Sequence number, from 0.
+    pub id: usize,
+    /// `local_from_submap`: the frontend pose of the first node inserted; `None` until
+    /// then.
+    pub origin: Option<Pose2>,
+    /// The map, in the frontend's (local) frame.
+    pub grid: ProbabilityGrid,
+    /// Its coarse levels for matching.
+    pub pyramid: MatchPyramid,
+    /// Nodes inserted.
+    pub nodes: usize,
+    /// Scans inserted.
+    pub scans: usize,
+}
+
+impl Submap {
+    fn new(id: usize, options: &SlamOptions) -> Result<Self, SlamError> {
+        let grid = ProbabilityGrid::new(&options.grid)?;
+        let pyramid = MatchPyramid::new(grid.limits(), options.matcher.levels);
+        Ok(Self {
+            id,
+            origin: None,
+            grid,
+            pyramid,
+            nodes: 0,
+            scans: 0,
+        })
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 struct Motion {
     pose: Pose2,
@@ -113,8 +184,17 @@ struct Motion {
 #[derive(Debug, Clone)]
 pub struct Slam {
     options: SlamOptions,
-    grid: ProbabilityGrid,
-    pyramid: MatchPyramid,
+    /// Active maps, oldest (the matching target) first: one, or with submaps two.
+    active: Vec<Submap>,
+    /// Submaps finished and not yet taken.
+    finished: Vec<Submap>,
+    /// With submaps and `match_whole_map`: the map of the whole run, tracked against.
+    whole: Option<Submap>,
+    next_id: usize,
+    /// Pose of the last node.
+    last_node: Option<Pose2>,
+    /// The submaps the last inserted scan went into (id, origin).
+    inserted_into: [Option<(usize, Pose2)>; 2],
     preprocessor: Preprocessor,
     matcher: ScanMatcher,
     updater: MapUpdater,
@@ -132,13 +212,20 @@ const MIN_POINTS: usize = 10;
 impl Slam {
     /// A pipeline with an empty map.
     pub fn new(options: SlamOptions) -> Result<Self, SlamError> {
-        let grid = ProbabilityGrid::new(&options.grid)?;
-        let pyramid = MatchPyramid::new(grid.limits(), options.matcher.levels);
+        let first = Submap::new(0, &options)?;
         let updater = MapUpdater::new(&options.updater);
         Ok(Self {
             options,
-            pyramid,
-            grid,
+            whole: if options.submaps.nodes > 0 && options.submaps.match_whole_map {
+                Some(Submap::new(usize::MAX, &options)?)
+            } else {
+                None
+            },
+            active: vec![first],
+            finished: Vec::new(),
+            next_id: 1,
+            last_node: None,
+            inserted_into: [None; 2],
             preprocessor: Preprocessor::new(options.preprocess),
             matcher: ScanMatcher::new(options.matcher, updater.evidence_threshold()),
             updater,
@@ -155,9 +242,58 @@ impl Slam {
         &self.options
     }
 
-    /// The map built so far.
+    /// The map built so far (with submaps: the one the next scan is matched against).
     pub fn map(&self) -> &ProbabilityGrid {
-        &self.grid
+        &self.target().grid
+    }
+
+    fn target(&self) -> &Submap {
+        // `active` is never empty: a finished submap is only removed once its
+        // successor exists.
+        self.whole.as_ref().unwrap_or(&self.active[0])
+    }
+
+    /// The active submaps, oldest first.
+    pub fn active_submaps(&self) -> &[Submap] {
+        &self.active
+    }
+
+    /// Takes the submaps finished since the last call, oldest first.
+    pub fn take_finished(&mut self) -> Vec<Submap> {
+        std::mem::take(&mut self.finished)
+    }
+
+    /// The submaps (id, `local_from_submap`) the last inserted scan went into.
+    pub fn inserted_into(&self) -> impl Iterator<Item = (usize, Pose2)> + '_ {
+        self.inserted_into.iter().flatten().copied()
+    }
+
+    /// The points (robot frame) of the last scan processed.
+    pub fn last_points(&self) -> &[Point2] {
+        self.preprocessor.points()
+    }
+
+    /// The matching Hessian of `points` in a submap at `pose` (see
+    /// [`ScanMatcher::hessian_at`]).
+    pub fn hessian_in(
+        &self,
+        submap: &Submap,
+        points: &[Point2],
+        pose: Pose2,
+    ) -> nalgebra::Matrix3<f64> {
+        self.matcher.hessian_at(&submap.grid, points, pose)
+    }
+
+    /// Match `points` (robot frame) against a submap from `guess` (`submap grid from
+    /// robot`) by the frontend's refinement only, no search: loop-closure refinement.
+    pub fn refine_in(
+        &mut self,
+        submap: &Submap,
+        points: &[Point2],
+        guess: Pose2,
+    ) -> (Pose2, f32, usize) {
+        self.matcher
+            .refine_only(&submap.grid, &submap.pyramid, points, guess)
     }
 
     /// Running totals.
@@ -169,8 +305,8 @@ impl Slam {
     /// current map, without changing anything (diagnostics).
     pub fn quality_at(&mut self, scan: &LaserScan, pose: Pose2) -> f32 {
         let points = self.preprocessor.process(scan);
-        self.matcher
-            .quality_at(&self.grid, &self.pyramid, points, pose)
+        let t = self.whole.as_ref().unwrap_or(&self.active[0]);
+        self.matcher.quality_at(&t.grid, &t.pyramid, points, pose)
     }
 
     /// The pose prediction for the next scan (diagnostics).
@@ -193,6 +329,7 @@ impl Slam {
             searched: false,
             status: ScanStatus::Empty,
             points: n,
+            node: false,
         };
         if n < MIN_POINTS {
             self.stats.empty += 1;
@@ -201,9 +338,10 @@ impl Slam {
             outcome.quality = 1.0;
         } else {
             let interval = self.last.map(|l| scan.stamp.seconds_since(l.stamp));
+            let t = self.whole.as_ref().unwrap_or(&self.active[0]);
             let m = self
                 .matcher
-                .match_scan(&self.grid, &self.pyramid, points, guess, interval);
+                .match_scan(&t.grid, &t.pyramid, points, guess, interval);
             outcome.searched = m.searched;
             outcome.quality = m.quality;
             if m.searched {
@@ -223,12 +361,60 @@ impl Slam {
             self.hits.clear();
             self.hits.extend(points.iter().map(|p| pose.transform(*p)));
             let origin = pose.transform(scan.geometry.robot_from_sensor.translation());
-            self.updater.insert(&mut self.grid, origin, &self.hits);
-            self.grid.take_changed(&mut self.changed);
-            self.pyramid.refresh(&self.grid, &self.changed);
+            let o = self.options.submaps;
+            outcome.node = self.last_node.is_none_or(|l| {
+                let d = l.between(pose);
+                d.translation().norm() >= o.min_distance || d.theta.abs() >= o.min_angle
+            });
+            if outcome.node {
+                self.last_node = Some(pose);
+            }
+            self.inserted_into = [None; 2];
+            if let Some(whole) = self.whole.as_mut() {
+                self.updater.insert(&mut whole.grid, origin, &self.hits);
+                whole.grid.take_changed(&mut self.changed);
+                whole.pyramid.refresh(&whole.grid, &self.changed);
+            }
+            for (k, submap) in self.active.iter_mut().enumerate() {
+                self.updater.insert(&mut submap.grid, origin, &self.hits);
+                submap.grid.take_changed(&mut self.changed);
+                submap.pyramid.refresh(&submap.grid, &self.changed);
+                // A submap's frame is its first node's pose, so that the pose graph
+                // can hold it as that node.
+                if outcome.node && submap.origin.is_none() {
+                    submap.origin = Some(pose);
+                }
+                submap.scans += 1;
+                submap.nodes += usize::from(outcome.node);
+                if let (Some(slot), Some(origin)) = (self.inserted_into.get_mut(k), submap.origin) {
+                    *slot = Some((submap.id, origin));
+                }
+            }
+            self.roll_submaps();
         }
         self.remember(outcome.pose, scan.stamp, odometry, outcome.status);
         outcome
+    }
+
+    /// With submaps: finishes the oldest when full and starts a new one when the newest
+    /// is half full.
+    fn roll_submaps(&mut self) {
+        let k = self.options.submaps.nodes;
+        if k == 0 {
+            return;
+        }
+        if self.active.len() >= 2 && self.active[0].nodes >= k {
+            let done = self.active.remove(0);
+            self.finished.push(done);
+        }
+        let newest_half_full = self.active.last().is_some_and(|s| s.nodes >= k.div_ceil(2));
+        if newest_half_full && self.active.len() < 2 {
+            // The options were validated by the first submap.
+            if let Ok(s) = Submap::new(self.next_id, &self.options) {
+                self.next_id += 1;
+                self.active.push(s);
+            }
+        }
     }
 
     fn predict(&self, stamp: Stamp, odometry: Option<Pose2>) -> Pose2 {

@@ -2,6 +2,7 @@
 //! read with `--config` and written next to every output as `config.toml`.
 
 use anyhow::{Context, Result};
+use lislam_core::global::LoopClosureOptions;
 use lislam_core::SlamOptions;
 use lislam_io::export::ExportOptions;
 use lislam_io::ReaderOptions;
@@ -14,8 +15,10 @@ use std::path::Path;
 pub struct RunConfig {
     /// Log reading.
     pub reader: ReaderOptions,
-    /// The SLAM pipeline.
+    /// The SLAM pipeline (with loop closure: its frontend).
     pub slam: SlamOptions,
+    /// Submaps, loop closure and the pose graph.
+    pub loop_closure: LoopClosureOptions,
     /// Map export.
     pub export: ExportOptions,
 }

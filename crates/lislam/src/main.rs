@@ -17,6 +17,7 @@ macro_rules! out {
     }};
 }
 
+mod bench_cmd;
 mod config;
 mod eval_cmd;
 mod experiment;
@@ -56,6 +57,9 @@ enum Command {
     /// Evaluate a trajectory.
     #[command(subcommand)]
     Eval(eval_cmd::EvalCommand),
+    /// Benchmarks: every log in ../shared/data with and without loop closure.
+    #[command(subcommand)]
+    Bench(bench_cmd::BenchCommand),
 }
 
 fn main() -> ExitCode {
@@ -75,6 +79,7 @@ fn main() -> ExitCode {
         Command::Paper(args) => sim_cmd::run_paper(&args),
         Command::Sensor(cmd) => sensor_cmd::run(&cmd),
         Command::Eval(cmd) => eval_cmd::run(&cmd),
+        Command::Bench(cmd) => bench_cmd::run(&cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -4,8 +4,11 @@ use crate::config::RunConfig;
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use lislam_core::global::{GlobalSlam, LoopStats};
 use lislam_core::update::Reading;
-use lislam_core::{Pose2, ScanStatus, Slam, Stamp, UpdaterKind};
+use lislam_core::{
+    LaserScan, Pose2, ProbabilityGrid, ScanOutcome, ScanStatus, Slam, SlamStats, Stamp, UpdaterKind,
+};
 use lislam_io::export::{write_atomic, write_map, write_tum};
 use lislam_io::{LogFormat, LogReader};
 use std::path::{Path, PathBuf};
@@ -75,6 +78,11 @@ pub struct MapArgs {
     /// Field of view of CARMEN FLASER scans in degrees (default 180).
     #[arg(long)]
     pub fov: Option<f64>,
+    /// Global SLAM: submaps, branch-and-bound loop closure and a pose graph; the map is
+    /// redrawn from the optimised poses. Without it, the paper's system maps with one
+    /// lateral-inhibition map (see the README for when each does better).
+    #[arg(long)]
+    pub loop_closure: bool,
     /// Process at most this many scans.
     #[arg(long)]
     pub max_scans: Option<usize>,
@@ -120,6 +128,9 @@ impl MapArgs {
         if let Some(f) = self.fov {
             c.reader.carmen.fov_deg = f;
         }
+        if self.loop_closure {
+            c.loop_closure.enabled = true;
+        }
         Ok(c)
     }
 }
@@ -139,6 +150,57 @@ pub struct RunSummary {
     pub mean_quality: f64,
     /// Whether Ctrl-C stopped the run early.
     pub interrupted: bool,
+    /// Backend totals, with loop closure.
+    pub loops: Option<LoopStats>,
+}
+
+/// The frontend alone or global SLAM over it.
+enum Mapper {
+    Frontend(Box<Slam>),
+    Global(Box<GlobalSlam>),
+}
+
+impl Mapper {
+    fn new(config: &RunConfig) -> Result<Self> {
+        Ok(if config.loop_closure.enabled {
+            Mapper::Global(Box::new(
+                GlobalSlam::new(config.slam, config.loop_closure)
+                    .context("invalid SLAM configuration")?,
+            ))
+        } else {
+            Mapper::Frontend(Box::new(
+                Slam::new(config.slam).context("invalid SLAM configuration")?,
+            ))
+        })
+    }
+
+    fn process(&mut self, scan: &LaserScan) -> Result<ScanOutcome> {
+        match self {
+            Mapper::Frontend(s) => Ok(s.process(scan)),
+            Mapper::Global(g) => g.process(scan).context("pose graph failure"),
+        }
+    }
+
+    fn stats(&self) -> &SlamStats {
+        match self {
+            Mapper::Frontend(s) => s.stats(),
+            Mapper::Global(g) => g.frontend().stats(),
+        }
+    }
+
+    /// Final map and trajectory (global SLAM optimises once more first).
+    fn finish(
+        &mut self,
+        trajectory: Vec<(Stamp, Pose2)>,
+    ) -> Result<(ProbabilityGrid, Vec<(Stamp, Pose2)>)> {
+        match self {
+            Mapper::Frontend(s) => Ok((s.map().clone(), trajectory)),
+            Mapper::Global(g) => {
+                g.finish().context("final pose graph optimisation failed")?;
+                Ok((g.render().context("cannot redraw the map")?, g.trajectory()))
+            }
+        }
+    }
 }
 
 /// Maps a whole log; writes outputs into `out`. The map built so far is written even
@@ -154,7 +216,7 @@ pub fn map_log(
     let mut reader = LogReader::open(log, &config.reader)?;
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create output folder {}", out.display()))?;
-    let mut slam = Slam::new(config.slam).context("invalid SLAM configuration")?;
+    let mut slam = Mapper::new(config)?;
     let (_, total) = reader.progress();
     let bar = if progress {
         let b = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr_with_hz(10));
@@ -175,6 +237,7 @@ pub fn map_log(
     let mut first_stamp = None;
     let mut last_stamp = None;
     let mut failure = None;
+    let mut map_failure = None;
     let mut interrupted = false;
     let bytes = reader.progress_counter();
     for item in reader.by_ref() {
@@ -189,7 +252,13 @@ pub fn map_log(
                 break;
             }
         };
-        let outcome = slam.process(&record.scan);
+        let outcome = match slam.process(&record.scan) {
+            Ok(o) => o,
+            Err(e) => {
+                map_failure = Some(e);
+                break;
+            }
+        };
         if outcome.status == ScanStatus::Rejected {
             // The first few in full on the terminal; all are counted in the summary.
             if slam.stats().rejected <= 3 {
@@ -243,13 +312,21 @@ pub fn map_log(
             eprintln!("  line {}: {}", x.line, x.message);
         }
     }
+    let scans = trajectory.len();
     if slam.stats().scans > 0 {
-        write_outputs(out, config, &slam, &trajectory)?;
+        let (map, trajectory) = slam.finish(trajectory)?;
+        write_outputs(out, config, &map, &trajectory)?;
+    }
+    if let Some(e) = map_failure {
+        return Err(e.context(format!(
+            "mapping stopped part-way; the map and trajectory of the {scans} scans before it are in {}",
+            out.display()
+        )));
     }
     if let Some(e) = failure {
         return Err(anyhow::Error::new(e).context(format!(
             "reading stopped part-way; the map and trajectory of the {} scans before it are in {}",
-            trajectory.len(),
+            scans,
             out.display()
         )));
     }
@@ -258,7 +335,11 @@ pub fn map_log(
         _ => 0.0,
     };
     Ok(RunSummary {
-        scans: trajectory.len(),
+        loops: match &slam {
+            Mapper::Global(g) => Some(*g.stats()),
+            Mapper::Frontend(_) => None,
+        },
+        scans,
         wall,
         log_seconds,
         stats: *slam.stats(),
@@ -274,10 +355,10 @@ pub fn map_log(
 fn write_outputs(
     out: &Path,
     config: &RunConfig,
-    slam: &Slam,
+    map: &ProbabilityGrid,
     trajectory: &[(Stamp, Pose2)],
 ) -> Result<()> {
-    write_map(out, slam.map(), &config.export).context("cannot write the map")?;
+    write_map(out, map, &config.export).context("cannot write the map")?;
     write_tum(&out.join("trajectory.tum"), trajectory).context("cannot write the trajectory")?;
     write_atomic(&out.join("config.toml"), config.to_toml()?.as_bytes())
         .context("cannot write config.toml")?;
@@ -331,6 +412,12 @@ pub fn run(args: &MapArgs) -> Result<()> {
         st.searched,
         s.mean_quality
     );
+    if let Some(l) = &s.loops {
+        outln!(
+            "loop closure: {} nodes, {} submaps, {} searches, {} loop edges ({} candidates refused), {} optimisations",
+            l.nodes, l.submaps, l.searches, l.loops, l.rejected, l.optimizations
+        );
+    }
     outln!(
         "wrote {0}/map.pgm, map.yaml, map.png, trajectory.tum, config.toml",
         args.output.display()

@@ -48,11 +48,54 @@ pub struct Edge {
     pub to: usize,
     /// `from_T_to`: the pose of `to` in the frame of `from`.
     pub measurement: Pose2,
-    /// Standard deviations of the measurement's x, y (m, in `from`'s frame) and heading
-    /// (rad); the square-root information is their inverse.
-    pub sigma: [f64; 3],
+    /// Square-root information `U` (upper triangular, information `U^T U`) of the
+    /// error `(x, y, theta)`, whose translation is expressed in the frame of `to` as
+    /// measured.
+    pub sqrt_information: Matrix3<f64>,
     /// Whether the Huber loss applies (loop closures) or the plain square (frontend).
     pub robust: bool,
+}
+
+impl Edge {
+    /// An edge with independent noise: standard deviations of x, y (m) and heading (rad).
+    pub fn with_sigma(
+        from: usize,
+        to: usize,
+        measurement: Pose2,
+        sigma: [f64; 3],
+        robust: bool,
+    ) -> Self {
+        let mut u = Matrix3::zeros();
+        for (k, s) in sigma.iter().enumerate() {
+            u[(k, k)] = 1.0 / s;
+        }
+        Self {
+            from,
+            to,
+            measurement,
+            sqrt_information: u,
+            robust,
+        }
+    }
+
+    /// An edge with a full information matrix; `None` unless it is symmetric positive
+    /// definite.
+    pub fn with_information(
+        from: usize,
+        to: usize,
+        measurement: Pose2,
+        information: Matrix3<f64>,
+        robust: bool,
+    ) -> Option<Self> {
+        let l = information.cholesky()?.l();
+        Some(Self {
+            from,
+            to,
+            measurement,
+            sqrt_information: l.transpose(),
+            robust,
+        })
+    }
 }
 
 /// Errors of the pose graph.
@@ -61,8 +104,11 @@ pub enum GraphError {
     /// An edge names a node that does not exist.
     #[error("edge {0} -> {1} names a node that does not exist ({2} nodes)")]
     NoSuchNode(usize, usize, usize),
-    /// A standard deviation is not positive and finite.
-    #[error("edge {0} -> {1} has a non-positive or non-finite sigma")]
+    /// The information or the measurement is not finite, or a standard deviation is
+    /// not positive.
+    #[error(
+        "edge {0} -> {1} has a non-finite measurement or a singular or non-finite information"
+    )]
     BadSigma(usize, usize),
     /// The linear system could not be solved.
     #[error(transparent)]
@@ -114,7 +160,9 @@ impl PoseGraph {
         if edge.from >= n || edge.to >= n || edge.from == edge.to {
             return Err(GraphError::NoSuchNode(edge.from, edge.to, n));
         }
-        if !edge.sigma.iter().all(|s| s.is_finite() && *s > 0.0) || !edge.measurement.is_finite() {
+        let u = &edge.sqrt_information;
+        let diagonal_positive = (0..3).all(|k| u[(k, k)] > 0.0);
+        if !u.iter().all(|v| v.is_finite()) || !diagonal_positive || !edge.measurement.is_finite() {
             return Err(GraphError::BadSigma(edge.from, edge.to));
         }
         self.edges.push(edge);
@@ -316,20 +364,20 @@ fn linearise(e: &Edge, a: Pose2, b: Pose2) -> (Vector3<f64>, Matrix3<f64>, Matri
         0.0,
     );
     let (tx, ty) = (cz * dlx + sz * dly, -sz * dlx + cz * dly);
-    let w = [1.0 / e.sigma[0], 1.0 / e.sigma[1], 1.0 / e.sigma[2]];
     let mut ja = Matrix3::zeros();
     let mut jb = Matrix3::zeros();
     for r in 0..2 {
         for c in 0..2 {
-            ja[(r, c)] = -rzt_rat[(r, c)] * w[r];
-            jb[(r, c)] = rzt_rat[(r, c)] * w[r];
+            ja[(r, c)] = -rzt_rat[(r, c)];
+            jb[(r, c)] = rzt_rat[(r, c)];
         }
     }
-    ja[(0, 2)] = tx * w[0];
-    ja[(1, 2)] = ty * w[1];
-    ja[(2, 2)] = -w[2];
-    jb[(2, 2)] = w[2];
-    (Vector3::new(ex * w[0], ey * w[1], et * w[2]), ja, jb)
+    ja[(0, 2)] = tx;
+    ja[(1, 2)] = ty;
+    ja[(2, 2)] = -1.0;
+    jb[(2, 2)] = 1.0;
+    let u = &e.sqrt_information;
+    (u * Vector3::new(ex, ey, et), u * ja, u * jb)
 }
 
 #[cfg(test)]
@@ -354,13 +402,7 @@ mod tests {
 
     #[test]
     fn jacobians_match_finite_differences() {
-        let e = Edge {
-            from: 0,
-            to: 1,
-            measurement: Pose2::new(0.4, -0.2, 0.7),
-            sigma: [0.1, 0.2, 0.05],
-            robust: false,
-        };
+        let e = Edge::with_sigma(0, 1, Pose2::new(0.4, -0.2, 0.7), [0.1, 0.2, 0.05], false);
         let a = Pose2::new(1.0, 2.0, -2.5);
         let b = Pose2::new(1.5, 1.0, 2.9);
         let (r0, ja, jb) = linearise(&e, a, b);
@@ -414,13 +456,7 @@ mod tests {
             dead = dead * noisy;
             graph.add_node(dead);
             graph
-                .add_edge(Edge {
-                    from: i - 1,
-                    to: i,
-                    measurement: noisy,
-                    sigma: [0.02, 0.02, 0.02],
-                    robust: false,
-                })
+                .add_edge(Edge::with_sigma(i - 1, i, noisy, [0.02, 0.02, 0.02], false))
                 .unwrap();
         }
         let rms = |g: &PoseGraph| {
@@ -444,13 +480,13 @@ mod tests {
                 z.theta + 0.005 * rng.gauss(),
             );
             graph
-                .add_edge(Edge {
-                    from: i,
-                    to: i + 40,
-                    measurement: noisy,
-                    sigma: [0.01, 0.01, 0.005],
-                    robust: true,
-                })
+                .add_edge(Edge::with_sigma(
+                    i,
+                    i + 40,
+                    noisy,
+                    [0.01, 0.01, 0.005],
+                    true,
+                ))
                 .unwrap();
         }
         let report = graph.optimize(&OptimizerOptions::default()).unwrap();
@@ -487,35 +523,29 @@ mod tests {
             }
             g.set_fixed(0, true);
             for i in 1..n as usize {
-                g.add_edge(Edge {
-                    from: i - 1,
-                    to: i,
-                    measurement: truth[i - 1].between(truth[i]),
-                    sigma: [0.02, 0.02, 0.01],
-                    robust: false,
-                })
+                g.add_edge(Edge::with_sigma(
+                    i - 1,
+                    i,
+                    truth[i - 1].between(truth[i]),
+                    [0.02, 0.02, 0.01],
+                    false,
+                ))
                 .unwrap();
             }
             for i in (5..n as usize).step_by(5) {
-                g.add_edge(Edge {
-                    from: 0,
-                    to: i,
-                    measurement: truth[0].between(truth[i]),
-                    sigma: [0.05, 0.05, 0.02],
+                g.add_edge(Edge::with_sigma(
+                    0,
+                    i,
+                    truth[0].between(truth[i]),
+                    [0.05, 0.05, 0.02],
                     robust,
-                })
+                ))
                 .unwrap();
             }
             if wrong {
                 let z = Pose2::new(truth[20].x + 5.0, 0.0, 0.0);
-                g.add_edge(Edge {
-                    from: 0,
-                    to: 20,
-                    measurement: z,
-                    sigma: [0.05, 0.05, 0.02],
-                    robust,
-                })
-                .unwrap();
+                g.add_edge(Edge::with_sigma(0, 20, z, [0.05, 0.05, 0.02], robust))
+                    .unwrap();
             }
             g.optimize(&OptimizerOptions::default()).unwrap();
             (0..n as usize)
@@ -538,20 +568,16 @@ mod tests {
         let mut g = PoseGraph::new();
         g.add_node(Pose2::IDENTITY);
         g.add_node(Pose2::IDENTITY);
-        let e = Edge {
-            from: 0,
-            to: 2,
-            measurement: Pose2::IDENTITY,
-            sigma: [1.0; 3],
-            robust: false,
-        };
+        let e = Edge::with_sigma(0, 2, Pose2::IDENTITY, [1.0; 3], false);
         assert!(g.add_edge(e).is_err());
         assert!(g
-            .add_edge(Edge {
-                to: 1,
-                sigma: [0.0, 1.0, 1.0],
-                ..e
-            })
+            .add_edge(Edge::with_sigma(
+                0,
+                1,
+                Pose2::IDENTITY,
+                [0.0, 1.0, 1.0],
+                false
+            ))
             .is_err());
         assert!(g.add_edge(Edge { to: 1, ..e }).is_ok());
     }

@@ -1,0 +1,788 @@
+//! Global SLAM: the frontend's submaps tied together by a pose graph with loop closures.
+//!
+//! The frontend ([`Slam`] with submaps) gives locally consistent poses; every scan that
+//! passes its motion filter becomes a node, chained to the previous node by the
+//! frontend's relative pose. A submap is held in the graph by its first node (its frame
+//! is that node's frontend pose). Each new node is searched, by branch and bound
+//! ([`crate::loop_search`]), in the finished submaps near its estimate, and every newly
+//! finished submap is searched for the older nodes near it; a match that scores well
+//! and survives the frontend's refinement becomes a robust loop edge. The graph is
+//! optimised every few nodes; the map handed out at the end is redrawn from the
+//! optimised node poses with the same map updater, so it keeps the lateral inhibition's
+//! thin walls.
+
+use crate::graph::{Edge, GraphError, OptimizeReport, OptimizerOptions, PoseGraph};
+use crate::grid::ProbabilityGrid;
+use crate::loop_search::{
+    Ambiguity, BranchAndBound, LoopSearchOptions, PrecomputedGrids, SearchWindow,
+};
+use crate::pose::{Point2, Pose2};
+use crate::scan::LaserScan;
+use crate::slam::{ScanOutcome, ScanStatus, Slam, SlamError, SlamOptions, Submap};
+use crate::stamp::Stamp;
+use crate::update::MapUpdater;
+use nalgebra::{Matrix2, Matrix3};
+use serde::{Deserialize, Serialize};
+
+/// The information of a loop edge: `loop_sigma` in the directions the match pins
+/// down, weakened in a direction the map barely constrains (along a corridor) by the
+/// ratio of the matching Hessian's eigenvalues, so that a corridor match corrects the
+/// pose across the corridor without dragging it along. `hessian` is in the submap's
+/// frame; the edge's translation error is in the matched pose's frame (heading
+/// `theta`).
+pub fn degeneracy_aware_information(
+    hessian: &Matrix3<f64>,
+    theta: f64,
+    sigma: [f64; 3],
+) -> Matrix3<f64> {
+    let block = Matrix2::new(
+        hessian[(0, 0)],
+        hessian[(0, 1)],
+        hessian[(1, 0)],
+        hessian[(1, 1)],
+    );
+    let mut info = Matrix3::zeros();
+    info[(2, 2)] = 1.0 / (sigma[2] * sigma[2]);
+    let eigen = block.symmetric_eigen();
+    let largest = eigen.eigenvalues.max();
+    let (s, c) = theta.sin_cos();
+    let to_pose = Matrix2::new(c, s, -s, c);
+    let st = 1.0 / (sigma[0] * sigma[1]);
+    for k in 0..2 {
+        let ratio = if largest > 0.0 && largest.is_finite() {
+            (eigen.eigenvalues[k] / largest).clamp(1e-4, 1.0)
+        } else {
+            1.0
+        };
+        let v = to_pose * eigen.eigenvectors.column(k);
+        let outer = v * v.transpose() * (ratio * st);
+        for r in 0..2 {
+            for q in 0..2 {
+                info[(r, q)] += outer[(r, q)];
+            }
+        }
+    }
+    info
+}
+
+/// Options of loop closure and the pose graph.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoopClosureOptions {
+    /// Run global SLAM; false maps with the frontend's single map, as the paper does.
+    /// Default false: measured on the benchmark logs (`lislam bench datasets`), global
+    /// SLAM does not yet beat the single map on every log (see the README).
+    pub enabled: bool,
+    /// Nodes per submap. Default 60: of 10, 20, 40, 60 and 90 measured with
+    /// `lislam bench datasets`, 60 gave the best Intel relations metric.
+    pub submap_nodes: usize,
+    /// A node is searched in a submap whose centre is within this distance of it (m).
+    /// Default 15, as Cartographer's `max_constraint_distance`.
+    pub max_distance: f64,
+    /// Half-width of the search window in x and y around the estimate (m). Default 4.
+    pub linear_window: f64,
+    /// Half-width of the search window in heading (rad). Default 0.3 (17 deg).
+    pub angular_window: f64,
+    /// Least branch-and-bound score (mean dilated map value under the points) for a
+    /// candidate. Default 0.55.
+    pub min_score: f32,
+    /// Least frontend match quality (inlier fraction) after refinement for a loop
+    /// edge. Default 0.9: on the Intel log nine in ten right loop matches scored 0.97
+    /// or more, while wrong ones went down to 0.85.
+    pub min_quality: f32,
+    /// A candidate is ambiguous, and refused, when a pose at least
+    /// `ambiguity_distance` away scores at least `max_ambiguity` times as well: along a
+    /// corridor or between two alike doors a single scan cannot tell where it is.
+    /// Default 0.9.
+    pub max_ambiguity: f32,
+    /// See `max_ambiguity` (m). Default 0.5.
+    pub ambiguity_distance: f64,
+    /// Two candidates confirm each other when the corrections of the graph they imply
+    /// move a node to within this distance of each other (m). Default 0.3.
+    pub consistency_distance: f64,
+    /// ... and within this angle (rad). Default 0.05.
+    pub consistency_angle: f64,
+    /// Nodes closer than this in sequence to a submap's own nodes are not searched in
+    /// it: the frontend already ties them. Default 60.
+    pub min_node_gap: usize,
+    /// Of the (node, submap) pairs near enough, one in this many is searched (by node
+    /// and submap index, so deterministic and spread over both). Default 3:
+    /// Cartographer samples 0.3 of its nodes; a loop is seen by many nodes, and one
+    /// match ties it.
+    pub sample_every: usize,
+    /// Optimise after this many new nodes when loop edges were added. Default 20.
+    pub optimize_every: usize,
+    /// Standard deviations of the frontend's relative pose between consecutive nodes
+    /// (x, y in m, heading in rad). Default (0.05, 0.05, 0.01).
+    pub frontend_sigma: [f64; 3],
+    /// Standard deviations of a node's pose in its submap as the frontend put it.
+    /// Default (0.05, 0.05, 0.01).
+    pub submap_sigma: [f64; 3],
+    /// Standard deviations of a loop edge. Default (0.05, 0.05, 0.01).
+    pub loop_sigma: [f64; 3],
+    /// The branch-and-bound search.
+    pub search: LoopSearchOptions,
+    /// The optimiser.
+    pub optimizer: OptimizerOptions,
+}
+
+impl Default for LoopClosureOptions {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            submap_nodes: 60,
+            max_distance: 15.0,
+            linear_window: 4.0,
+            angular_window: 0.3,
+            min_score: 0.55,
+            min_quality: 0.9,
+            max_ambiguity: 0.9,
+            consistency_distance: 0.3,
+            consistency_angle: 0.05,
+            ambiguity_distance: 0.5,
+            min_node_gap: 60,
+            optimize_every: 20,
+            sample_every: 3,
+            frontend_sigma: [0.05, 0.05, 0.01],
+            submap_sigma: [0.05, 0.05, 0.01],
+            loop_sigma: [0.05, 0.05, 0.01],
+            search: LoopSearchOptions::default(),
+            optimizer: OptimizerOptions::default(),
+        }
+    }
+}
+
+/// Errors of global SLAM.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GlobalError {
+    /// The frontend could not be built.
+    #[error(transparent)]
+    Slam(#[from] SlamError),
+    /// The pose graph rejected an edge or could not be solved.
+    #[error(transparent)]
+    Graph(#[from] GraphError),
+}
+
+/// Running totals of the backend.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct LoopStats {
+    /// Nodes in the graph.
+    pub nodes: usize,
+    /// Submaps finished.
+    pub submaps: usize,
+    /// Branch-and-bound searches run.
+    pub searches: usize,
+    /// Loop edges accepted.
+    pub loops: usize,
+    /// Candidates the refinement check rejected.
+    pub rejected: usize,
+    /// Candidates refused because another place fit nearly as well.
+    pub ambiguous: usize,
+    /// Candidates that passed every check of their own, awaiting or given confirmation.
+    pub candidates: usize,
+    /// Optimisations run.
+    pub optimizations: usize,
+}
+
+/// A loop edge as found, for evaluation against ground truth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopEdge {
+    /// The first node of the submap matched in.
+    pub from: usize,
+    /// The node matched.
+    pub to: usize,
+    /// The pose of `to` in the submap's frame (the frontend pose of `from`), as
+    /// measured.
+    pub measurement: Pose2,
+    /// Branch-and-bound score.
+    pub score: f32,
+    /// Refined match quality.
+    pub quality: f32,
+}
+
+/// A loop candidate waiting for confirmation.
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    edge: Edge,
+    found: LoopEdge,
+    /// `world_from_world`: the graph's estimate of the node moved to where the match
+    /// puts it.
+    correction: Pose2,
+    /// The node's estimated position when found.
+    at: Point2,
+    /// Whether it is in the graph.
+    added: bool,
+}
+
+#[derive(Debug, Clone)]
+struct Node {
+    /// Its vertex in the pose graph.
+    vertex: usize,
+    stamp: Stamp,
+    local: Pose2,
+    points: Vec<Point2>,
+    sensor: Point2,
+}
+
+#[derive(Debug)]
+struct Frozen {
+    submap: Submap,
+    grids: PrecomputedGrids,
+    centre: Point2,
+}
+
+#[derive(Debug)]
+struct SubmapRecord {
+    /// The submap's vertex in the pose graph.
+    vertex: usize,
+    /// Its first node.
+    origin_node: usize,
+    origin_local: Pose2,
+    first_node: usize,
+    last_node: usize,
+    frozen: Option<Frozen>,
+}
+
+/// Global SLAM over a [`Slam`] frontend with submaps.
+#[derive(Debug)]
+pub struct GlobalSlam {
+    frontend: Slam,
+    options: LoopClosureOptions,
+    graph: PoseGraph,
+    nodes: Vec<Node>,
+    submaps: Vec<Option<SubmapRecord>>,
+    bnb: BranchAndBound,
+    /// Every scan: its stamp, the node it hangs from and `node_from_robot`, or its
+    /// frontend pose before the first node.
+    scans: Vec<(Stamp, Option<usize>, Pose2)>,
+    loop_edges: Vec<LoopEdge>,
+    pending: Vec<Pending>,
+    nodes_since_optimization: usize,
+    loops_since_optimization: usize,
+    stats: LoopStats,
+    last_report: OptimizeReport,
+}
+
+impl GlobalSlam {
+    /// Global SLAM with the given frontend and loop-closure options; the frontend's
+    /// submap size is taken from `options.submap_nodes`.
+    pub fn new(
+        mut frontend: SlamOptions,
+        options: LoopClosureOptions,
+    ) -> Result<Self, GlobalError> {
+        frontend.submaps.nodes = options.submap_nodes.max(2);
+        Ok(Self {
+            frontend: Slam::new(frontend)?,
+            options,
+            graph: PoseGraph::new(),
+            nodes: Vec::new(),
+            submaps: Vec::new(),
+            bnb: BranchAndBound::new(options.search),
+            scans: Vec::new(),
+            loop_edges: Vec::new(),
+            pending: Vec::new(),
+            nodes_since_optimization: 0,
+            loops_since_optimization: 0,
+            stats: LoopStats::default(),
+            last_report: OptimizeReport::default(),
+        })
+    }
+
+    /// The frontend.
+    pub fn frontend(&self) -> &Slam {
+        &self.frontend
+    }
+
+    /// Backend totals.
+    pub fn stats(&self) -> &LoopStats {
+        &self.stats
+    }
+
+    /// What the last optimisation did.
+    pub fn last_optimization(&self) -> &OptimizeReport {
+        &self.last_report
+    }
+
+    /// The loop edges accepted so far.
+    pub fn loop_edges(&self) -> &[LoopEdge] {
+        &self.loop_edges
+    }
+
+    /// Stamps of the nodes, by node index.
+    pub fn node_stamps(&self) -> impl Iterator<Item = Stamp> + '_ {
+        self.nodes.iter().map(|n| n.stamp)
+    }
+
+    /// Processes one scan; the outcome's pose is the global estimate.
+    pub fn process(&mut self, scan: &LaserScan) -> Result<ScanOutcome, GlobalError> {
+        let mut out = self.frontend.process(scan);
+        let inserted = matches!(out.status, ScanStatus::First | ScanStatus::Inserted);
+        if inserted && out.node {
+            self.add_node(scan, out.pose)?;
+        }
+        let anchor = self.nodes.len().checked_sub(1);
+        let relative = match anchor {
+            Some(n) => self.nodes[n].local.between(out.pose),
+            None => out.pose,
+        };
+        self.scans.push((scan.stamp, anchor, relative));
+        for finished in self.frontend.take_finished() {
+            self.freeze(finished)?;
+        }
+        if self.loops_since_optimization > 0
+            && self.nodes_since_optimization >= self.options.optimize_every
+        {
+            self.optimize()?;
+        }
+        out.pose = self.global_pose(anchor, relative);
+        Ok(out)
+    }
+
+    /// Optimises the graph with every loop edge found so far.
+    pub fn optimize(&mut self) -> Result<(), GlobalError> {
+        self.last_report = self.graph.optimize(&self.options.optimizer)?;
+        self.stats.optimizations += 1;
+        self.nodes_since_optimization = 0;
+        self.loops_since_optimization = 0;
+        Ok(())
+    }
+
+    /// Ends the run: closes loops into the submaps still active and optimises.
+    pub fn finish(&mut self) -> Result<(), GlobalError> {
+        // The active submaps are complete for this run: search older nodes in them.
+        let active: Vec<Submap> = self.frontend.active_submaps().to_vec();
+        for s in active {
+            self.freeze(s)?;
+        }
+        self.optimize()
+    }
+
+    /// The global pose of every scan: `(stamp, world_from_robot)`.
+    pub fn trajectory(&self) -> Vec<(Stamp, Pose2)> {
+        self.scans
+            .iter()
+            .map(|(stamp, anchor, rel)| (*stamp, self.global_pose(*anchor, *rel)))
+            .collect()
+    }
+
+    /// The optimised pose of every node.
+    pub fn node_poses(&self) -> Vec<Pose2> {
+        self.nodes
+            .iter()
+            .filter_map(|n| self.graph.pose(n.vertex))
+            .collect()
+    }
+
+    /// Redraws the map from the nodes' optimised poses with the frontend's updater.
+    pub fn render(&self) -> Result<ProbabilityGrid, GlobalError> {
+        let options = self.frontend.options();
+        let mut grid = ProbabilityGrid::new(&options.grid).map_err(SlamError::from)?;
+        let mut updater = MapUpdater::new(&options.updater);
+        let mut hits = Vec::new();
+        let mut changed = Vec::new();
+        for node in &self.nodes {
+            let Some(pose) = self.graph.pose(node.vertex) else {
+                continue;
+            };
+            hits.clear();
+            hits.extend(node.points.iter().map(|p| pose.transform(*p)));
+            updater.insert(&mut grid, pose.transform(node.sensor), &hits);
+            grid.take_changed(&mut changed);
+        }
+        Ok(grid)
+    }
+
+    fn global_pose(&self, anchor: Option<usize>, relative: Pose2) -> Pose2 {
+        match anchor
+            .and_then(|n| self.nodes.get(n))
+            .and_then(|n| self.graph.pose(n.vertex))
+        {
+            Some(g) => g * relative,
+            None => relative,
+        }
+    }
+
+    fn add_node(&mut self, scan: &LaserScan, local: Pose2) -> Result<(), GlobalError> {
+        let id = self.nodes.len();
+        let estimate = match self.nodes.last() {
+            Some(prev) => {
+                self.graph.pose(prev.vertex).unwrap_or(prev.local) * prev.local.between(local)
+            }
+            None => local,
+        };
+        let g = self.graph.add_node(estimate);
+        if let Some(prev) = self.nodes.last() {
+            self.graph.add_edge(Edge::with_sigma(
+                prev.vertex,
+                g,
+                prev.local.between(local),
+                self.options.frontend_sigma,
+                false,
+            ))?;
+        } else {
+            self.graph.set_fixed(g, true);
+        }
+        self.nodes.push(Node {
+            vertex: g,
+            stamp: scan.stamp,
+            local,
+            points: self.frontend.last_points().to_vec(),
+            sensor: scan.geometry.robot_from_sensor.translation(),
+        });
+        let into: Vec<(usize, Pose2)> = self.frontend.inserted_into().collect();
+        for (sid, origin) in into {
+            if self.submaps.len() <= sid {
+                self.submaps.resize_with(sid + 1, || None);
+            }
+            if self.submaps[sid].is_none() {
+                // The submap's frame starts at this node's estimate.
+                let vertex = self.graph.add_node(estimate * local.between(origin));
+                self.submaps[sid] = Some(SubmapRecord {
+                    vertex,
+                    origin_node: id,
+                    origin_local: origin,
+                    first_node: id,
+                    last_node: id,
+                    frozen: None,
+                });
+            }
+            if let Some(record) = self.submaps[sid].as_mut() {
+                record.last_node = id;
+                // Cartographer's intra-submap constraint: the node where the frontend
+                // put it in the submap. Every node of a submap ties its frame, so one
+                // poorly matched node cannot shift it.
+                let vertex = record.vertex;
+                self.graph.add_edge(Edge::with_sigma(
+                    vertex,
+                    g,
+                    origin.between(local),
+                    self.options.submap_sigma,
+                    false,
+                ))?;
+            }
+        }
+        self.stats.nodes += 1;
+        self.nodes_since_optimization += 1;
+        // Search the new node in every finished submap near it.
+        for sid in 0..self.submaps.len() {
+            self.try_loop(sid, id)?;
+        }
+        Ok(())
+    }
+
+    fn freeze(&mut self, submap: Submap) -> Result<(), GlobalError> {
+        let sid = submap.id;
+        let Some(Some(record)) = self.submaps.get_mut(sid) else {
+            return Ok(());
+        };
+        if record.frozen.is_some() {
+            return Ok(());
+        }
+        let Some(grids) = PrecomputedGrids::new(&submap.grid, self.options.search.depth) else {
+            return Ok(());
+        };
+        let centre = match submap.grid.known_bounds() {
+            Some((lo, hi)) => {
+                let l = submap.grid.limits();
+                let (a, b) = (l.cell_center(lo), l.cell_center(hi));
+                Point2::new(0.5 * (a.x + b.x), 0.5 * (a.y + b.y))
+            }
+            None => record.origin_local.translation(),
+        };
+        record.frozen = Some(Frozen {
+            submap,
+            grids,
+            centre,
+        });
+        self.stats.submaps += 1;
+        // Older nodes that pass through this submap's area.
+        for node in 0..self.nodes.len() {
+            self.try_loop(sid, node)?;
+        }
+        Ok(())
+    }
+
+    /// Searches `node` in submap `sid` if it is finished, near and not the node's own;
+    /// adds a loop edge when the match passes.
+    fn try_loop(&mut self, sid: usize, node: usize) -> Result<(), GlobalError> {
+        let o = self.options;
+        let Some(Some(record)) = self.submaps.get(sid) else {
+            return Ok(());
+        };
+        let Some(frozen) = &record.frozen else {
+            return Ok(());
+        };
+        if (node + sid) % o.sample_every.max(1) != 0 {
+            return Ok(());
+        }
+        let gap = o.min_node_gap;
+        if node + gap >= record.first_node && node <= record.last_node + gap {
+            return Ok(());
+        }
+        let (Some(g_origin), Some(g_node)) = (
+            self.graph.pose(record.vertex),
+            self.nodes.get(node).and_then(|n| self.graph.pose(n.vertex)),
+        ) else {
+            return Ok(());
+        };
+        let guess = record.origin_local * g_origin.between(g_node);
+        if guess.translation().distance(frozen.centre) > o.max_distance {
+            return Ok(());
+        }
+        let Some(n) = self.nodes.get(node) else {
+            return Ok(());
+        };
+        self.stats.searches += 1;
+        let window = SearchWindow {
+            linear: o.linear_window,
+            angular: o.angular_window,
+        };
+        let ambiguity = Ambiguity {
+            exclusion: o.ambiguity_distance,
+            floor: o.max_ambiguity,
+        };
+        let Some(found) = self.bnb.search(
+            &frozen.grids,
+            &n.points,
+            guess,
+            window,
+            o.min_score,
+            Some(ambiguity),
+        ) else {
+            return Ok(());
+        };
+        if found.runner_up.is_some() {
+            self.stats.ambiguous += 1;
+            return Ok(());
+        }
+        let (pose, quality, known) = self
+            .frontend
+            .refine_in(&frozen.submap, &n.points, found.pose);
+        let moved = pose.translation().distance(found.pose.translation());
+        let min_known = self.frontend.options().matcher.min_known_points;
+        if quality < o.min_quality || known < min_known || moved > 0.3 {
+            self.stats.rejected += 1;
+            return Ok(());
+        }
+        let measurement = record.origin_local.between(pose);
+        let (from, to) = (record.vertex, n.vertex);
+        let hessian = self.frontend.hessian_in(&frozen.submap, &n.points, pose);
+        let information = degeneracy_aware_information(&hessian, pose.theta, o.loop_sigma);
+        let edge = Edge::with_information(from, to, measurement, information, true)
+            .unwrap_or_else(|| Edge::with_sigma(from, to, measurement, o.loop_sigma, true));
+        let found = LoopEdge {
+            from: record.origin_node,
+            to: node,
+            measurement,
+            score: found.score,
+            quality,
+        };
+        // Where the loop says the node is, against where the graph has it.
+        let correction = (g_origin * measurement) * g_node.inverse();
+        self.stats.candidates += 1;
+        self.confirm(Pending {
+            edge,
+            found,
+            correction,
+            at: g_node.translation(),
+            added: false,
+        })
+    }
+
+    /// A candidate becomes an edge only when another candidate from a different node
+    /// of the same revisit implies the same correction of the graph: a wrong match from
+    /// aliasing is rarely repeated with the same offset, a right one always is.
+    fn confirm(&mut self, mut candidate: Pending) -> Result<(), GlobalError> {
+        let o = self.options;
+        let window = 2 * o.submap_nodes.max(1);
+        let node = candidate.found.to;
+        self.pending
+            .retain(|p| p.found.to + window >= node && node + window >= p.found.to);
+        let at = candidate.at;
+        let agrees = |p: &Pending| {
+            let (a, b) = (candidate.correction, p.correction);
+            let apart = p.found.to.abs_diff(node) >= 2;
+            let d = a.transform(at).distance(b.transform(at));
+            let dt = crate::pose::normalize_angle(a.theta - b.theta).abs();
+            apart && d <= o.consistency_distance && dt <= o.consistency_angle
+        };
+        let mut confirmed = false;
+        let mut to_add = Vec::new();
+        for (k, p) in self.pending.iter().enumerate() {
+            if agrees(p) {
+                confirmed = true;
+                if !p.added {
+                    to_add.push(k);
+                }
+            }
+        }
+        for k in to_add {
+            if let Some(p) = self.pending.get_mut(k) {
+                p.added = true;
+                let (edge, found) = (p.edge, p.found);
+                self.add_loop(edge, found)?;
+            }
+        }
+        if confirmed {
+            candidate.added = true;
+            self.add_loop(candidate.edge, candidate.found)?;
+        }
+        self.pending.push(candidate);
+        Ok(())
+    }
+
+    fn add_loop(&mut self, edge: Edge, found: LoopEdge) -> Result<(), GlobalError> {
+        self.graph.add_edge(edge)?;
+        self.loop_edges.push(found);
+        self.stats.loops += 1;
+        self.loops_since_optimization += 1;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scan::ScanGeometry;
+
+    /// A 12 x 8 m floor with an inner block and some furniture, so that places differ.
+    fn walls() -> Vec<(Point2, Point2)> {
+        let p = Point2::new;
+        vec![
+            (p(0.0, 0.0), p(12.0, 0.0)),
+            (p(12.0, 0.0), p(12.0, 8.0)),
+            (p(12.0, 8.0), p(0.0, 8.0)),
+            (p(0.0, 8.0), p(0.0, 0.0)),
+            (p(3.0, 3.0), p(9.0, 3.0)),
+            (p(9.0, 3.0), p(9.0, 5.0)),
+            (p(9.0, 5.0), p(3.0, 5.0)),
+            (p(3.0, 5.0), p(3.0, 3.0)),
+            (p(1.0, 1.0), p(1.6, 1.0)),
+            (p(10.5, 6.5), p(11.0, 7.2)),
+            (p(6.0, 7.3), p(6.6, 7.3)),
+            (p(11.3, 1.5), p(11.3, 2.2)),
+        ]
+    }
+
+    fn scan_at(pose: Pose2, stamp: Stamp) -> LaserScan {
+        let geometry = ScanGeometry {
+            angle_min: -std::f64::consts::PI,
+            angle_increment: std::f64::consts::TAU / 360.0,
+            beams: 360,
+            range_min: 0.05,
+            range_max: 20.0,
+            robot_from_sensor: Pose2::IDENTITY,
+        };
+        let w = walls();
+        let ranges = (0..360)
+            .map(|i| {
+                let a = pose.theta + geometry.angle(i);
+                let (dx, dy) = (a.cos(), a.sin());
+                let mut best = f64::INFINITY;
+                for (p, q) in &w {
+                    let (ex, ey) = (q.x - p.x, q.y - p.y);
+                    let den = dx * ey - dy * ex;
+                    if den.abs() < 1e-12 {
+                        continue;
+                    }
+                    let (wx, wy) = (p.x - pose.x, p.y - pose.y);
+                    let t = (wx * ey - wy * ex) / den;
+                    let u = (wx * dy - wy * dx) / den;
+                    if t > 0.0 && (0.0..=1.0).contains(&u) {
+                        best = best.min(t);
+                    }
+                }
+                best as f32
+            })
+            .collect();
+        LaserScan {
+            stamp,
+            geometry,
+            ranges,
+            odometry: None,
+        }
+    }
+
+    /// Two laps around the inner block: on the second lap every node is searched in
+    /// the first lap's submaps; the loop edges found must agree with the truth, and
+    /// the trajectory must stay on it.
+    #[test]
+    fn closes_loops_on_a_second_lap_and_every_edge_is_right() {
+        let corners: [(f64, f64); 4] = [(1.5, 1.5), (10.5, 1.5), (10.5, 6.5), (1.5, 6.5)];
+        let mut truth = Vec::new();
+        for _lap in 0..2 {
+            for k in 0..4 {
+                let (a, b) = (corners[k], corners[(k + 1) % 4]);
+                let heading = (b.1 - a.1).atan2(b.0 - a.0);
+                // Turn on the spot at the corner, 15 degrees a step.
+                for t in 1..6 {
+                    truth.push(Pose2::new(
+                        a.0,
+                        a.1,
+                        heading - std::f64::consts::FRAC_PI_2 * f64::from(6 - t) / 6.0,
+                    ));
+                }
+                let steps = 24;
+                for s in 0..steps {
+                    let t = f64::from(s) / f64::from(steps);
+                    truth.push(Pose2::new(
+                        a.0 + t * (b.0 - a.0),
+                        a.1 + t * (b.1 - a.1),
+                        heading,
+                    ));
+                }
+            }
+        }
+        let options = LoopClosureOptions {
+            submap_nodes: 20,
+            min_node_gap: 60,
+            sample_every: 1,
+            ..LoopClosureOptions::default()
+        };
+        let mut slam = GlobalSlam::new(SlamOptions::default(), options).unwrap();
+        // A 10 Hz sensor sees each place several times: three scans per pose (one node).
+        let mut trajectory_truth = Vec::new();
+        for (k, p) in truth.iter().enumerate() {
+            for r in 0..3 {
+                let stamp = Stamp::from_micros((k * 3 + r) as i64 * 100_000);
+                let out = slam.process(&scan_at(*p, stamp)).unwrap();
+                assert_ne!(out.status, ScanStatus::Rejected, "scan {k}");
+                trajectory_truth.push(*p);
+            }
+        }
+        slam.finish().unwrap();
+        let stats = *slam.stats();
+        assert!(stats.loops >= 10, "{stats:?}");
+        let first = truth[0];
+        for e in slam.loop_edges() {
+            let expected = truth[e.from].between(truth[e.to]);
+            let err = expected.between(e.measurement);
+            assert!(
+                err.translation().norm() < 0.1 && err.theta.abs() < 0.02,
+                "{e:?} vs {expected:?}"
+            );
+        }
+        let worst = slam
+            .trajectory()
+            .iter()
+            .zip(&trajectory_truth)
+            .map(|((_, p), t)| (first * *p).translation().distance(t.translation()))
+            .fold(0.0, f64::max);
+        assert!(worst < 0.1, "worst trajectory error {worst}");
+        let map = slam.render().unwrap();
+        assert!(map.known_bounds().is_some());
+    }
+
+    #[test]
+    fn a_corridor_match_constrains_only_across_the_corridor() {
+        // Hessian of a corridor along x: strong in y, nothing in x.
+        let h = Matrix3::new(1e-3, 0.0, 0.0, 0.0, 100.0, 0.0, 0.0, 0.0, 50.0);
+        let info = degeneracy_aware_information(&h, 0.0, [0.05, 0.05, 0.01]);
+        assert!(info[(1, 1)] > 1e3 * info[(0, 0)], "{info}");
+        assert!((info[(1, 1)] - 400.0).abs() < 1e-6);
+        // Heading pi/2: the corridor direction is the pose's y axis.
+        let info =
+            degeneracy_aware_information(&h, std::f64::consts::FRAC_PI_2, [0.05, 0.05, 0.01]);
+        assert!(info[(0, 0)] > 1e3 * info[(1, 1)], "{info}");
+    }
+}

@@ -1,0 +1,546 @@
+//! Exact, fast search of a scan against a finished submap over a wide window: the loop
+//! closure detector.
+//!
+//! Branch and bound over precomputed max-grids, after Hess et al. (2016, Sect. V-B,
+//! Cartographer's fast correlative scan matcher). Level `h` holds, for every cell, the
+//! maximum of the map over the `2^h x 2^h` cells starting there, so the score of a
+//! candidate translation range at level `h` bounds the score of every translation in
+//! it: the search returns exactly the best discretised pose an exhaustive search would,
+//! after scoring a small fraction of the candidates.
+//!
+//! The lateral-inhibition map keeps walls about one cell thick, so the finest level is
+//! the map dilated by one cell: a point on a wall scores fully within a cell of it,
+//! and the refinement that follows (the frontend's Gauss-Newton) recovers the sub-cell
+//! pose.
+
+use crate::grid::{CellIndex, MapLimits, ProbabilityGrid};
+use crate::pose::{normalize_angle, Point2, Pose2};
+use serde::{Deserialize, Serialize};
+
+/// Options of the loop-closure search.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoopSearchOptions {
+    /// Number of precomputed levels; the coarsest spans `2^(depth-1)` cells. Default 7
+    /// (2.56 m at 4 cm), as Cartographer's default.
+    pub depth: u32,
+    /// At most this many points of a scan are scored. Default 200.
+    pub max_points: usize,
+    /// Finest angular step (rad); the step is one cell at the scan's far range, but
+    /// never finer than this. Default 0.008: half the cost of 0.004 on the Intel log
+    /// for the same loops (the refinement recovers the heading).
+    pub min_angular_step: f64,
+}
+
+impl Default for LoopSearchOptions {
+    fn default() -> Self {
+        Self {
+            depth: 7,
+            max_points: 200,
+            min_angular_step: 0.008,
+        }
+    }
+}
+
+/// The max-grids of one finished submap.
+#[derive(Debug, Clone)]
+pub struct PrecomputedGrids {
+    limits: MapLimits,
+    /// The map cell stored at (0, 0).
+    origin: CellIndex,
+    width: i32,
+    height: i32,
+    /// Level h: max over the `2^h` square starting at each cell, 0..=255.
+    levels: Vec<Vec<u8>>,
+}
+
+impl PrecomputedGrids {
+    /// Precomputes `depth` levels over the observed part of `grid`; `None` for an empty
+    /// map.
+    pub fn new(grid: &ProbabilityGrid, depth: u32) -> Option<Self> {
+        let depth = depth.clamp(1, 12);
+        let (lo, hi) = grid.known_bounds()?;
+        // Pad below by the widest window, so that windows starting left of the data
+        // still see it, and by the dilation on both sides.
+        let pad = (1i32 << (depth - 1)) + 1;
+        let origin = CellIndex::new(lo.x - pad, lo.y - pad);
+        let width = hi.x - lo.x + 1 + pad + 1;
+        let height = hi.y - lo.y + 1 + pad + 1;
+        let (w, h) = (width as usize, height as usize);
+        let mut base = vec![0u8; w * h];
+        for y in 0..height {
+            for x in 0..width {
+                let c = CellIndex::new(origin.x + x, origin.y + y);
+                let v = grid.get_or_zero(c);
+                if v > 0.0 {
+                    base[y as usize * w + x as usize] = (v * 255.0).round() as u8;
+                }
+            }
+        }
+        // Dilate by one cell (3 x 3 max).
+        let mut level0 = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut m = 0u8;
+                for yy in y.saturating_sub(1)..(y + 2).min(h) {
+                    for xx in x.saturating_sub(1)..(x + 2).min(w) {
+                        m = m.max(base[yy * w + xx]);
+                    }
+                }
+                level0[y * w + x] = m;
+            }
+        }
+        let mut levels = vec![level0];
+        for k in 1..depth {
+            let prev = &levels[(k - 1) as usize];
+            let off = 1usize << (k - 1);
+            let mut next = vec![0u8; w * h];
+            for y in 0..h {
+                for x in 0..w {
+                    let at = |xx: usize, yy: usize| {
+                        if xx < w && yy < h {
+                            prev[yy * w + xx]
+                        } else {
+                            0
+                        }
+                    };
+                    next[y * w + x] = at(x, y)
+                        .max(at(x + off, y))
+                        .max(at(x, y + off))
+                        .max(at(x + off, y + off));
+                }
+            }
+            levels.push(next);
+        }
+        Some(Self {
+            limits: *grid.limits(),
+            origin,
+            width,
+            height,
+            levels,
+        })
+    }
+
+    /// Bytes held.
+    pub fn memory_bytes(&self) -> usize {
+        self.levels.iter().map(Vec::len).sum()
+    }
+
+    /// Number of levels.
+    pub fn depth(&self) -> u32 {
+        self.levels.len() as u32
+    }
+
+    #[inline]
+    fn value(&self, level: usize, x: i32, y: i32) -> u32 {
+        if x < 0 || y < 0 || x >= self.width || y >= self.height {
+            return 0;
+        }
+        self.levels
+            .get(level)
+            .and_then(|l| l.get((y * self.width + x) as usize))
+            .map_or(0, |v| u32::from(*v))
+    }
+}
+
+/// A search window around a pose estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SearchWindow {
+    /// Half-width in x and y (m).
+    pub linear: f64,
+    /// Half-width in heading (rad).
+    pub angular: f64,
+}
+
+/// The best pose the search found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopCandidate {
+    /// `submap_from_robot` (in the submap grid's frame).
+    pub pose: Pose2,
+    /// Mean over the points of the (dilated) map value they land on, 0..1.
+    pub score: f32,
+    /// The best score at least `exclusion` away from `pose` (any heading), when it
+    /// reaches `runner_up_floor` times `score`: a second place that fits nearly as well
+    /// (the next door along a corridor) makes the match ambiguous.
+    pub runner_up: Option<f32>,
+}
+
+/// How the search judges ambiguity (see [`LoopCandidate::runner_up`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ambiguity {
+    /// Distance from the best pose beyond which another pose counts as a different
+    /// place (m).
+    pub exclusion: f64,
+    /// Fraction of the best score a different place must reach to be reported.
+    pub floor: f32,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    rotation: usize,
+    dx: i32,
+    dy: i32,
+    score: u32,
+}
+
+/// The branch-and-bound searcher, with reusable buffers.
+#[derive(Debug, Clone, Default)]
+pub struct BranchAndBound {
+    options: LoopSearchOptions,
+    points: Vec<Point2>,
+    ranges: Vec<f64>,
+    /// Discretised scans: `count` cells per rotation.
+    cells: Vec<(i32, i32)>,
+    angles: Vec<f64>,
+}
+
+impl BranchAndBound {
+    /// A searcher with the given options.
+    pub fn new(options: LoopSearchOptions) -> Self {
+        Self {
+            options,
+            ..Self::default()
+        }
+    }
+
+    /// Finds the best pose of `points` (robot frame) in `grids` within `window` of
+    /// `center` (`submap_from_robot`), if its score reaches `min_score`.
+    pub fn search(
+        &mut self,
+        grids: &PrecomputedGrids,
+        points: &[Point2],
+        center: Pose2,
+        window: SearchWindow,
+        min_score: f32,
+        ambiguity: Option<Ambiguity>,
+    ) -> Option<LoopCandidate> {
+        let stride = points.len().div_ceil(self.options.max_points.max(1)).max(1);
+        self.points.clear();
+        self.points.extend(points.iter().step_by(stride).copied());
+        let n = self.points.len();
+        if n == 0 {
+            return None;
+        }
+        let res = grids.limits.resolution();
+        self.ranges.clear();
+        self.ranges.extend(self.points.iter().map(|p| p.norm()));
+        let k = (n * 9 / 10).min(n - 1);
+        let far = self
+            .ranges
+            .select_nth_unstable_by(k, f64::total_cmp)
+            .1
+            .max(res);
+        let step = (1.0 - res * res / (2.0 * far * far))
+            .clamp(-1.0, 1.0)
+            .acos()
+            .max(self.options.min_angular_step);
+        let na = (window.angular.max(0.0) / step).ceil() as i32;
+        self.angles.clear();
+        self.cells.clear();
+        for ia in -na..=na {
+            let theta = normalize_angle(center.theta + f64::from(ia) * step);
+            self.angles.push(theta);
+            let pose = Pose2::new(center.x, center.y, theta);
+            for p in &self.points {
+                let c = grids.limits.cell_of(pose.transform(*p));
+                self.cells
+                    .push((c.x - grids.origin.x, c.y - grids.origin.y));
+            }
+        }
+        let nl = (window.linear.max(0.0) / res).ceil() as i32;
+        let top = grids.depth() as usize - 1;
+        let width = 1i32 << top;
+        let mut initial = Vec::new();
+        for rotation in 0..self.angles.len() {
+            let mut dy = -nl;
+            while dy <= nl {
+                let mut dx = -nl;
+                while dx <= nl {
+                    let score = self.score(grids, rotation, dx, dy, top);
+                    initial.push(Candidate {
+                        rotation,
+                        dx,
+                        dy,
+                        score,
+                    });
+                    dx += width;
+                }
+                dy += width;
+            }
+        }
+        let threshold = (min_score.clamp(0.0, 1.0) * 255.0 * n as f32).ceil() as u32;
+        let best = self.branch(
+            grids,
+            initial.clone(),
+            top,
+            threshold.saturating_sub(1),
+            nl,
+            None,
+        )?;
+        let theta = self.angles.get(best.rotation).copied()?;
+        let runner_up = ambiguity.and_then(|a| {
+            let floor = (a.floor.clamp(0.0, 1.0) * best.score as f32) as u32;
+            let radius = (a.exclusion / res).ceil() as i32;
+            self.branch(
+                grids,
+                initial,
+                top,
+                floor,
+                nl,
+                Some((best.dx, best.dy, radius)),
+            )
+            .map(|c| c.score as f32 / (255.0 * n as f32))
+        });
+        Some(LoopCandidate {
+            pose: Pose2::new(
+                center.x + f64::from(best.dx) * res,
+                center.y + f64::from(best.dy) * res,
+                theta,
+            ),
+            score: best.score as f32 / (255.0 * n as f32),
+            runner_up,
+        })
+    }
+
+    fn score(
+        &self,
+        grids: &PrecomputedGrids,
+        rotation: usize,
+        dx: i32,
+        dy: i32,
+        level: usize,
+    ) -> u32 {
+        let n = self.points.len();
+        self.cells[rotation * n..(rotation + 1) * n]
+            .iter()
+            .map(|&(x, y)| grids.value(level, x + dx, y + dy))
+            .sum()
+    }
+
+    /// Depth-first branch and bound: the best leaf scoring above `floor`, outside the
+    /// square `exclude` (centre dx, dy and half-width, in cells) if given.
+    fn branch(
+        &self,
+        grids: &PrecomputedGrids,
+        mut candidates: Vec<Candidate>,
+        level: usize,
+        mut floor: u32,
+        nl: i32,
+        exclude: Option<(i32, i32, i32)>,
+    ) -> Option<Candidate> {
+        // Highest first; ties to the candidate nearest the centre, so that the result
+        // does not depend on the order of enumeration.
+        candidates.sort_by(|a, b| {
+            b.score
+                .cmp(&a.score)
+                .then((a.dx.abs() + a.dy.abs()).cmp(&(b.dx.abs() + b.dy.abs())))
+                .then(a.rotation.cmp(&b.rotation))
+        });
+        let mut best = None;
+        for c in candidates {
+            if c.score <= floor {
+                break;
+            }
+            if level == 0 {
+                let excluded =
+                    exclude.is_some_and(|(x, y, r)| (c.dx - x).abs() <= r && (c.dy - y).abs() <= r);
+                if excluded {
+                    continue;
+                }
+                return Some(c);
+            }
+            let half = 1i32 << (level - 1);
+            let mut children = Vec::with_capacity(4);
+            for (ox, oy) in [(0, 0), (half, 0), (0, half), (half, half)] {
+                let (dx, dy) = (c.dx + ox, c.dy + oy);
+                if dx > nl || dy > nl {
+                    continue;
+                }
+                children.push(Candidate {
+                    rotation: c.rotation,
+                    dx,
+                    dy,
+                    score: self.score(grids, c.rotation, dx, dy, level - 1),
+                });
+            }
+            if let Some(b) = self.branch(grids, children, level - 1, floor, nl, exclude) {
+                floor = b.score;
+                best = Some(b);
+            }
+        }
+        best
+    }
+
+    /// The exhaustive search over the same discretisation, for tests of exactness.
+    #[cfg(test)]
+    fn brute_force(&self, grids: &PrecomputedGrids, nl: i32) -> (u32, usize) {
+        let mut best = (0, 0);
+        let mut count = 0;
+        for r in 0..self.angles.len() {
+            for dy in -nl..=nl {
+                for dx in -nl..=nl {
+                    count += 1;
+                    best = best.max((self.score(grids, r, dx, dy, 0), 0));
+                }
+            }
+        }
+        (best.0, count)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::GridOptions;
+
+    /// Walls of a 10 x 7 m floor with an inner corridor wall and two pillars.
+    fn walls() -> Vec<(Point2, Point2)> {
+        let p = Point2::new;
+        vec![
+            (p(0.0, 0.0), p(10.0, 0.0)),
+            (p(10.0, 0.0), p(10.0, 7.0)),
+            (p(10.0, 7.0), p(0.0, 7.0)),
+            (p(0.0, 7.0), p(0.0, 0.0)),
+            (p(2.0, 3.0), p(7.5, 3.0)),
+            (p(7.5, 3.0), p(7.5, 4.2)),
+            (p(3.0, 5.5), p(3.6, 5.5)),
+            (p(3.6, 5.5), p(3.6, 6.1)),
+            (p(8.5, 1.0), p(9.0, 1.6)),
+        ]
+    }
+
+    fn ray(walls: &[(Point2, Point2)], o: Point2, a: f64) -> Option<f64> {
+        let (dx, dy) = (a.cos(), a.sin());
+        let mut best: Option<f64> = None;
+        for (p, q) in walls {
+            let (ex, ey) = (q.x - p.x, q.y - p.y);
+            let den = dx * ey - dy * ex;
+            if den.abs() < 1e-12 {
+                continue;
+            }
+            let (wx, wy) = (p.x - o.x, p.y - o.y);
+            let t = (wx * ey - wy * ex) / den;
+            let u = (wx * dy - wy * dx) / den;
+            if t > 0.0 && (0.0..=1.0).contains(&u) && best.is_none_or(|b| t < b) {
+                best = Some(t);
+            }
+        }
+        best
+    }
+
+    /// Robot-frame points seen from `pose`, 360 beams.
+    fn scan(walls: &[(Point2, Point2)], pose: Pose2) -> Vec<Point2> {
+        (0..360)
+            .filter_map(|i| {
+                let a = f64::from(i) * std::f64::consts::TAU / 360.0;
+                let r = ray(walls, pose.translation(), pose.theta + a)?;
+                (r < 12.0).then(|| Point2::new(r * a.cos(), r * a.sin()))
+            })
+            .collect()
+    }
+
+    fn map_of(walls: &[(Point2, Point2)]) -> ProbabilityGrid {
+        let mut g = ProbabilityGrid::new(&GridOptions::default()).unwrap();
+        let l = *g.limits();
+        for x in -5..260 {
+            for y in -5..185 {
+                g.set(CellIndex::new(x, y), 0.0);
+            }
+        }
+        for (p, q) in walls {
+            let steps = (p.distance(*q) / 0.01).ceil() as i32;
+            for s in 0..=steps {
+                let t = f64::from(s) / f64::from(steps);
+                g.set(
+                    l.cell_of(Point2::new(p.x + t * (q.x - p.x), p.y + t * (q.y - p.y))),
+                    1.0,
+                );
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn finds_a_known_offset() {
+        let w = walls();
+        let grids = PrecomputedGrids::new(&map_of(&w), 7).unwrap();
+        let truth = Pose2::new(5.2, 1.4, 0.4);
+        let points = scan(&w, truth);
+        let guess = Pose2::new(truth.x - 1.7, truth.y + 1.1, truth.theta - 0.3);
+        let mut bnb = BranchAndBound::new(LoopSearchOptions::default());
+        let window = SearchWindow {
+            linear: 2.5,
+            angular: 0.5,
+        };
+        let found = bnb
+            .search(&grids, &points, guess, window, 0.6, None)
+            .unwrap();
+        assert!(
+            found.pose.translation().distance(truth.translation()) < 0.1,
+            "{found:?}"
+        );
+        assert!(
+            normalize_angle(found.pose.theta - truth.theta).abs() < 0.02,
+            "{found:?}"
+        );
+        assert!(found.score > 0.9, "{found:?}");
+    }
+
+    #[test]
+    fn a_scan_of_another_place_is_rejected() {
+        let w = walls();
+        let grids = PrecomputedGrids::new(&map_of(&w), 7).unwrap();
+        // A round room of radius 3 m seen from its centre: nothing like the floor.
+        let points: Vec<Point2> = (0..360)
+            .map(|i| {
+                let a = f64::from(i) * std::f64::consts::TAU / 360.0;
+                Point2::new(3.0 * a.cos(), 3.0 * a.sin())
+            })
+            .collect();
+        let mut bnb = BranchAndBound::new(LoopSearchOptions::default());
+        let window = SearchWindow {
+            linear: 3.0,
+            angular: 0.5,
+        };
+        let found = bnb.search(
+            &grids,
+            &points,
+            Pose2::new(5.0, 3.5, 0.0),
+            window,
+            0.6,
+            None,
+        );
+        assert!(found.is_none(), "{found:?}");
+    }
+
+    #[test]
+    fn the_bound_is_exact_against_exhaustive_search() {
+        let w = walls();
+        let grids = PrecomputedGrids::new(&map_of(&w), 5).unwrap();
+        let points = scan(&w, Pose2::new(4.0, 5.0, -1.0));
+        let mut bnb = BranchAndBound::new(LoopSearchOptions {
+            depth: 5,
+            max_points: 60,
+            ..LoopSearchOptions::default()
+        });
+        let window = SearchWindow {
+            linear: 0.6,
+            angular: 0.05,
+        };
+        let center = Pose2::new(4.3, 4.8, -0.97);
+        let found = bnb
+            .search(&grids, &points, center, window, 0.0, None)
+            .unwrap();
+        let nl = (0.6f64 / 0.04).ceil() as i32;
+        let (best, count) = bnb.brute_force(&grids, nl);
+        assert!(count > 10_000);
+        let n = bnb.points.len() as f32;
+        assert_eq!((found.score * 255.0 * n).round() as u32, best);
+    }
+
+    #[test]
+    fn an_empty_map_has_no_grids() {
+        let g = ProbabilityGrid::new(&GridOptions::default()).unwrap();
+        assert!(PrecomputedGrids::new(&g, 7).is_none());
+    }
+}

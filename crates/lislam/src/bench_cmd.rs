@@ -1,0 +1,306 @@
+//! `lislam bench datasets`: every log in a data folder mapped with and without loop
+//! closure, with speed and accuracy in one table beside the published figures.
+
+use crate::config::RunConfig;
+use crate::eval_cmd::{read_reference, read_tum};
+use crate::map_cmd::map_log;
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use lislam_io::metrics::{
+    parse_relations, reference_metric, relations_metric, Relation, Trajectory,
+};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+/// Benchmarks.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Map every log in the data folder with and without loop closure; print one table
+    /// and write it, with every map as PNG, to the output folder.
+    Datasets(DatasetsArgs),
+}
+
+/// Arguments of `lislam bench datasets`.
+#[derive(Debug, Args)]
+pub struct DatasetsArgs {
+    /// The data folder (each log's folder may hold a `.relations` file).
+    #[arg(long, default_value = "../shared/data")]
+    pub data: PathBuf,
+    /// Output folder: one subfolder per log and mode, and `report.md`.
+    #[arg(short, long, default_value = "out/bench")]
+    pub output: PathBuf,
+    /// Only logs whose file name contains this.
+    #[arg(long)]
+    pub only: Option<String>,
+    /// A TOML configuration applied to every run.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// Published relations-metric figures (translational error, m, mean +- std), for the
+/// benchmark logs they exist for: Kuemmerle et al. (2009, Table I: scan matching, RBPF
+/// with 50 particles, graph mapping) and Hess et al. (2016, Table I: Cartographer).
+const PUBLISHED: &[(&str, &str)] = &[
+    (
+        "intel",
+        "SM 0.220+-0.296, RBPF 0.070+-0.083, GM 0.031+-0.026 (Kuemmerle 2009); Cartographer 0.0229+-0.0239",
+    ),
+    (
+        "aces",
+        "SM 0.173+-0.614, RBPF 0.060+-0.049, GM 0.044+-0.044 (Kuemmerle 2009); Cartographer 0.0375+-0.0426",
+    ),
+];
+
+/// Log files under `data`, sorted, skipping folders of raw sensor captures.
+fn find_logs(data: &Path) -> Result<Vec<PathBuf>> {
+    let mut logs = Vec::new();
+    let mut dirs = vec![data.to_path_buf()];
+    while let Some(d) = dirs.pop() {
+        let entries =
+            std::fs::read_dir(&d).with_context(|| format!("cannot read {}", d.display()))?;
+        for e in entries {
+            let p = e
+                .with_context(|| format!("cannot read {}", d.display()))?
+                .path();
+            let name = p
+                .file_name()
+                .and_then(|n| n.to_str())
+                .unwrap_or_default()
+                .to_string();
+            if p.is_dir() {
+                dirs.push(p);
+            } else if [".log", ".log.gz", ".dat", ".bag"]
+                .iter()
+                .any(|x| name.ends_with(x))
+            {
+                logs.push(p);
+            }
+        }
+    }
+    logs.sort();
+    Ok(logs)
+}
+
+/// The `.relations` file beside a log: `NAME.relations` for `NAME.*`, else the only one
+/// in the folder.
+fn relations_for(log: &Path) -> Option<PathBuf> {
+    let dir = log.parent()?;
+    let name = log.file_name()?.to_str()?;
+    let stem = name.split('.').next()?;
+    let direct = dir.join(format!("{stem}.relations"));
+    if direct.is_file() {
+        return Some(direct);
+    }
+    let all: Vec<PathBuf> = std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "relations"))
+        .collect();
+    (all.len() == 1).then(|| all[0].clone())
+}
+
+/// The offset (s) to subtract from relation stamps so that they meet the trajectory's:
+/// 0 when they already do, else the one pairing the most relations, tried from the
+/// first relation against each of the first scans (benchmark logs may store stamps
+/// relative to the start while relations keep absolute ones).
+pub fn guess_time_offset(trajectory: &Trajectory, relations: &[Relation]) -> f64 {
+    let count = |offset: f64| relations_metric(trajectory, relations, offset, 0.01).used;
+    if count(0.0) > 0 || trajectory.is_empty() {
+        return 0.0;
+    }
+    // Votes for offsets (10 ms bins) pairing a relation's first stamp with a scan.
+    let mut votes: std::collections::HashMap<i64, usize> = std::collections::HashMap::new();
+    for r in relations.iter().take(100) {
+        for s in &trajectory.stamps {
+            *votes.entry((r.t1.0 - s.0) / 10_000_000).or_default() += 1;
+        }
+    }
+    let mut bins: Vec<(usize, i64)> = votes.into_iter().map(|(b, n)| (n, b)).collect();
+    bins.sort_unstable_by(|a, b| b.cmp(a));
+    let mut best = (0, 0.0);
+    for (_, bin) in bins.into_iter().take(5) {
+        // Every offset within the bin, to the millisecond.
+        for ms in -10..=20 {
+            let offset = (bin * 10 + ms) as f64 * 1e-3;
+            let c = count(offset);
+            if c > best.0 {
+                best = (c, offset);
+            }
+        }
+    }
+    best.1
+}
+
+struct Row {
+    dataset: String,
+    mode: &'static str,
+    scans: usize,
+    wall: f64,
+    realtime: f64,
+    relations: Option<String>,
+    rpe: Option<f64>,
+    ate: Option<f64>,
+    loops: Option<usize>,
+}
+
+/// Runs `lislam bench datasets`.
+pub fn run(cmd: &BenchCommand) -> Result<()> {
+    let BenchCommand::Datasets(args) = cmd;
+    let base = match &args.config {
+        Some(p) => RunConfig::load(p)?,
+        None => RunConfig::default(),
+    };
+    let logs = find_logs(&args.data)?;
+    anyhow::ensure!(
+        !logs.is_empty(),
+        "no logs (.log, .log.gz, .dat, .bag) under {}",
+        args.data.display()
+    );
+    let stop = AtomicBool::new(false);
+    let mut rows = Vec::new();
+    for log in &logs {
+        let name = log
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or("log")
+            .to_string();
+        if args
+            .only
+            .as_ref()
+            .is_some_and(|o| !name.contains(o.as_str()))
+        {
+            continue;
+        }
+        let dataset = name.split('.').next().unwrap_or(&name).to_string();
+        let reference = read_reference(log).ok().filter(|t| t.len() >= 2);
+        let relations = match relations_for(log) {
+            Some(p) => {
+                let text = std::fs::read_to_string(&p)
+                    .with_context(|| format!("cannot read {}", p.display()))?;
+                Some(parse_relations(&text, &p)?)
+            }
+            None => None,
+        };
+        for (mode, enabled) in [("frontend", false), ("loop closure", true)] {
+            let mut config = base.clone();
+            config.loop_closure.enabled = enabled;
+            let out =
+                args.output
+                    .join(&dataset)
+                    .join(if enabled { "loop-closure" } else { "frontend" });
+            eprintln!("{dataset}: {mode} ...");
+            let s = map_log(log, &out, &config, None, false, &stop)
+                .with_context(|| format!("mapping {} failed", log.display()))?;
+            let trajectory = read_tum(&out.join("trajectory.tum"))?;
+            let relations_text = relations.as_ref().map(|r| {
+                let offset = guess_time_offset(&trajectory, r);
+                let m = relations_metric(&trajectory, r, offset, 0.01);
+                format!(
+                    "{:.3}+-{:.3} m, {:.2}+-{:.2} deg ({})",
+                    m.translation.mean,
+                    m.translation.std,
+                    m.rotation_deg.mean,
+                    m.rotation_deg.std,
+                    m.used
+                )
+            });
+            let reference_report = reference
+                .as_ref()
+                .and_then(|r| reference_metric(&trajectory, r, 0.01, 1).ok());
+            rows.push(Row {
+                dataset: dataset.clone(),
+                mode,
+                scans: s.scans,
+                wall: s.wall,
+                realtime: if s.log_seconds > 0.0 {
+                    s.log_seconds / s.wall.max(1e-9)
+                } else {
+                    0.0
+                },
+                relations: relations_text,
+                rpe: reference_report.map(|r| r.rpe.translation.mean),
+                ate: reference_report.map(|r| r.ate_rmse),
+                loops: s.loops.map(|l| l.loops),
+            });
+        }
+    }
+    let report = table(&rows);
+    outln!("{report}");
+    std::fs::create_dir_all(&args.output)
+        .with_context(|| format!("cannot create {}", args.output.display()))?;
+    let path = args.output.join("report.md");
+    std::fs::write(&path, &report).with_context(|| format!("cannot write {}", path.display()))?;
+    outln!(
+        "wrote {} and a map.png per run under {}",
+        path.display(),
+        args.output.display()
+    );
+    Ok(())
+}
+
+fn table(rows: &[Row]) -> String {
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "| dataset | mode | scans | wall s | scans/s | x real time | loop edges | relations (trans, rot, used) | RPE vs reference m | ATE vs reference m |"
+    );
+    let _ = writeln!(t, "|---|---|---:|---:|---:|---:|---:|---|---:|---:|");
+    let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
+    for r in rows {
+        let _ = writeln!(
+            t,
+            "| {} | {} | {} | {:.2} | {:.0} | {} | {} | {} | {} | {} |",
+            r.dataset,
+            r.mode,
+            r.scans,
+            r.wall,
+            r.scans as f64 / r.wall.max(1e-9),
+            if r.realtime > 0.0 {
+                format!("{:.0}", r.realtime)
+            } else {
+                "-".into()
+            },
+            r.loops.map_or("-".to_string(), |l| l.to_string()),
+            r.relations.as_deref().unwrap_or("-"),
+            opt(r.rpe, 3),
+            opt(r.ate, 3),
+        );
+    }
+    let _ = writeln!(
+        t,
+        "\nPublished relations-metric figures (translational error, m):"
+    );
+    for (name, text) in PUBLISHED {
+        if rows.iter().any(|r| r.dataset == *name) {
+            let _ = writeln!(t, "- {name}: {text}");
+        }
+    }
+    t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lislam_core::{Pose2, Stamp};
+
+    #[test]
+    fn the_time_offset_of_relative_stamps_is_found() {
+        let mut t = Trajectory::default();
+        for k in 0..50 {
+            t.stamps.push(Stamp(k * 1_000_000_000 + 337_000_000));
+            t.poses.push(Pose2::new(k as f64, 0.0, 0.0));
+        }
+        let offset = 976_052_857_000_000_000i64;
+        let relations: Vec<Relation> = (0..40)
+            .map(|k| Relation {
+                t1: Stamp(offset + t.stamps[k].0),
+                t2: Stamp(offset + t.stamps[k + 1].0),
+                delta: Pose2::new(1.0, 0.0, 0.0),
+            })
+            .collect();
+        let found = guess_time_offset(&t, &relations);
+        assert!((found - 976_052_857.0).abs() < 1e-3, "{found}");
+        assert_eq!(relations_metric(&t, &relations, found, 0.01).used, 40);
+    }
+}
