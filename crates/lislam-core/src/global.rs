@@ -512,7 +512,7 @@ impl GlobalSlam {
         let Some(frozen) = &record.frozen else {
             return Ok(());
         };
-        if (node + sid) % o.sample_every.max(1) != 0 {
+        if !(node + sid).is_multiple_of(o.sample_every.max(1)) {
             return Ok(());
         }
         let gap = o.min_node_gap;

@@ -116,20 +116,26 @@ pub fn guess_time_offset(trajectory: &Trajectory, relations: &[Relation]) -> f64
             *votes.entry((r.t1.0 - s.0) / 10_000_000).or_default() += 1;
         }
     }
-    let mut bins: Vec<(usize, i64)> = votes.into_iter().map(|(b, n)| (n, b)).collect();
-    bins.sort_unstable_by(|a, b| b.cmp(a));
-    let mut best = (0, 0.0);
-    for (_, bin) in bins.into_iter().take(5) {
-        // Every offset within the bin, to the millisecond.
-        for ms in -10..=20 {
-            let offset = (bin * 10 + ms) as f64 * 1e-3;
-            let c = count(offset);
-            if c > best.0 {
-                best = (c, offset);
+    let Some((_, bin)) = votes.into_iter().map(|(b, n)| (n, b)).max() else {
+        return 0.0;
+    };
+    // The median of the exact differences in and beside the winning bin.
+    let mut exact: Vec<i64> = Vec::new();
+    for r in relations.iter().take(100) {
+        for s in &trajectory.stamps {
+            let d = r.t1.0 - s.0;
+            if (d / 10_000_000 - bin).abs() <= 1 {
+                exact.push(d);
             }
         }
     }
-    best.1
+    exact.sort_unstable();
+    let offset = exact.get(exact.len() / 2).map_or(0.0, |d| *d as f64 * 1e-9);
+    if count(offset) > 0 {
+        offset
+    } else {
+        0.0
+    }
 }
 
 struct Row {

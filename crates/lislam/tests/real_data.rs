@@ -277,3 +277,100 @@ fn interrupted_run_still_writes_the_map() {
     assert!(tum.lines().count() > 10 && tum.lines().count() < 2008);
     assert!(out.join("map.yaml").exists() && out.join("map.png").exists());
 }
+
+fn intel_relations(trajectory: &Path, d: &Path) -> (f64, f64) {
+    let (ok, rep, err) = lislam(&[
+        "eval",
+        "relations",
+        "--trajectory",
+        trajectory.to_str().unwrap(),
+        "--relations",
+        d.join("intel/intel.relations").to_str().unwrap(),
+        "--time-offset",
+        "976052857.337",
+    ]);
+    assert!(ok, "{err}");
+    assert_eq!(number_after(&rep, "Relations used:"), 146.0, "{rep}");
+    (
+        number_after(&rep, "Abs translational error"),
+        number_after(&rep, "Abs rotational error"),
+    )
+}
+
+#[test]
+fn loop_closure_takes_the_intel_relations_error_down() {
+    let Some(d) = data_dir() else { return };
+    let log = d.join("intel/intel.gfs.log");
+    let dir = temp_dir("intel-lc");
+    let front = dir.join("frontend");
+    let global = dir.join("global");
+    map(&log, &front, &[]);
+    let summary = map(&log, &global, &["--loop-closure"]);
+    assert!(summary.contains("loop closure:"), "{summary}");
+    let (t0, r0) = intel_relations(&front.join("trajectory.tum"), &d);
+    let (t1, r1) = intel_relations(&global.join("trajectory.tum"), &d);
+    // Measured: frontend 0.891 m / 7.5 deg, global SLAM 0.156 m / 1.99 deg.
+    assert!(t1 < 0.18 && r1 < 2.3, "with loop closure {t1} m {r1} deg");
+    assert!(
+        t1 < t0 / 3.0 && r1 < r0 / 2.0,
+        "frontend {t0} m {r0} deg, global {t1} m {r1} deg"
+    );
+    // The redrawn map is exported like the frontend's.
+    for f in [
+        "map.pgm",
+        "map.yaml",
+        "map.png",
+        "trajectory.tum",
+        "config.toml",
+    ] {
+        assert!(global.join(f).is_file(), "{f}");
+    }
+    let config = std::fs::read_to_string(global.join("config.toml")).unwrap();
+    assert!(
+        config.contains("[loop_closure]") && config.contains("enabled = true"),
+        "{config}"
+    );
+}
+
+#[test]
+fn bench_datasets_prints_both_modes_and_writes_the_maps() {
+    let Some(d) = data_dir() else { return };
+    let dir = temp_dir("bench");
+    let (ok, out, err) = lislam(&[
+        "bench",
+        "datasets",
+        "--data",
+        d.to_str().unwrap(),
+        "--only",
+        "seattle",
+        "-o",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let rows: Vec<&str> = out.lines().filter(|l| l.starts_with("| seattle")).collect();
+    assert_eq!(rows.len(), 2, "{out}");
+    assert!(
+        rows[0].contains("frontend") && rows[1].contains("loop closure"),
+        "{out}"
+    );
+    // ATE after alignment (the last cell), measured: frontend 0.122 m, global SLAM
+    // 0.618 m (loop closure does worse than the single map on this log; see README).
+    for (row, limit) in rows.iter().zip([0.15, 0.7]) {
+        let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+        assert_eq!(cells[3], "241", "{row}");
+        let ate: f64 = cells[cells.len() - 2].parse().unwrap();
+        assert!(ate < limit, "{row}");
+    }
+    assert!(std::fs::read_to_string(dir.join("report.md"))
+        .unwrap()
+        .contains("| seattle"));
+    for mode in ["frontend", "loop-closure"] {
+        assert!(
+            dir.join("seattle-corrected")
+                .join(mode)
+                .join("map.png")
+                .is_file(),
+            "{mode}"
+        );
+    }
+}
