@@ -268,6 +268,12 @@ impl Slam {
         self.inserted_into.iter().flatten().copied()
     }
 
+    /// The map cells the last inserted scan changed (in single-map mode, cells of
+    /// [`Slam::map`]), for a viewer.
+    pub fn last_changed(&self) -> &[CellIndex] {
+        &self.changed
+    }
+
     /// The points (robot frame) of the last scan processed.
     pub fn last_points(&self) -> &[Point2] {
         self.preprocessor.points()

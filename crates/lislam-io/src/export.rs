@@ -261,3 +261,119 @@ mod tests {
         );
     }
 }
+
+/// Standard base64 (RFC 4648) of `bytes`, for data URLs.
+pub fn base64(bytes: &[u8]) -> String {
+    const A: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for chunk in bytes.chunks(3) {
+        let b = [
+            chunk[0],
+            *chunk.get(1).unwrap_or(&0),
+            *chunk.get(2).unwrap_or(&0),
+        ];
+        let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
+        for k in 0..4 {
+            if k <= chunk.len() {
+                out.push(char::from(A[((n >> (18 - 6 * k)) & 63) as usize]));
+            } else {
+                out.push('=');
+            }
+        }
+    }
+    out
+}
+
+/// One self-contained HTML page: the map (PNG inline), the trajectory drawn over it,
+/// and the run's summary lines, for sharing without a server.
+pub fn html_report(
+    title: &str,
+    raster: &MapRaster,
+    png: &[u8],
+    trajectory: &[(Stamp, Pose2)],
+    summary: &[String],
+) -> String {
+    let esc = |s: &str| {
+        s.replace('&', "&amp;")
+            .replace('<', "&lt;")
+            .replace('>', "&gt;")
+    };
+    // Trajectory in image pixels (row 0 at the top).
+    let mut points = String::new();
+    for (_, p) in trajectory {
+        let px = (p.x - raster.origin.0) / raster.resolution;
+        let py = raster.height as f64 - (p.y - raster.origin.1) / raster.resolution;
+        points.push_str(&format!("{px:.1},{py:.1} "));
+    }
+    let start = trajectory.first().map(|(_, p)| p.translation());
+    let items: String = summary
+        .iter()
+        .map(|l| format!("<li>{}</li>", esc(l)))
+        .collect();
+    let marker = start.map_or(String::new(), |s| {
+        format!(
+            "<circle cx=\"{:.1}\" cy=\"{:.1}\" r=\"4\" fill=\"#090\"/>",
+            (s.x - raster.origin.0) / raster.resolution,
+            raster.height as f64 - (s.y - raster.origin.1) / raster.resolution
+        )
+    });
+    format!(
+        "<!doctype html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{t} - lislam</title>\n\
+<style>body{{font:14px system-ui,sans-serif;margin:16px;background:#f4f6f8}}figure{{margin:0;position:relative;display:inline-block;max-width:100%}}\
+svg{{width:100%;height:auto;background:#c8d7e6;box-shadow:0 1px 4px rgba(0,0,0,.3)}}</style></head><body>\n\
+<h1>{t}</h1><ul>{items}</ul>\n<figure><svg viewBox=\"0 0 {w} {h}\" xmlns=\"http://www.w3.org/2000/svg\">\
+<image href=\"data:image/png;base64,{img}\" width=\"{w}\" height=\"{h}\" style=\"image-rendering:pixelated\"/>\
+<polyline points=\"{points}\" fill=\"none\" stroke=\"#06c\" stroke-width=\"{sw:.1}\" stroke-opacity=\"0.85\"/>{marker}</svg>\
+<figcaption>{w} x {h} cells of {r} m; origin ({ox:.3}, {oy:.3}) m; trajectory in blue from the green dot.</figcaption></figure>\n</body></html>\n",
+        t = esc(title),
+        w = raster.width,
+        h = raster.height,
+        img = base64(png),
+        sw = (raster.width.max(raster.height) as f64 / 400.0).max(1.0),
+        r = raster.resolution,
+        ox = raster.origin.0,
+        oy = raster.origin.1,
+    )
+}
+
+#[cfg(test)]
+mod report_tests {
+    use super::*;
+
+    #[test]
+    fn base64_matches_rfc_4648_vectors() {
+        let cases = [
+            ("", ""),
+            ("f", "Zg=="),
+            ("fo", "Zm8="),
+            ("foo", "Zm9v"),
+            ("foob", "Zm9vYg=="),
+            ("fooba", "Zm9vYmE="),
+            ("foobar", "Zm9vYmFy"),
+        ];
+        for (i, o) in cases {
+            assert_eq!(base64(i.as_bytes()), o);
+        }
+    }
+
+    #[test]
+    fn the_report_is_one_page_with_the_map_inline() {
+        let raster = MapRaster {
+            width: 10,
+            height: 5,
+            origin: (-1.0, -0.5),
+            resolution: 0.1,
+            cells: vec![0.0; 50],
+        };
+        let t = vec![
+            (Stamp(0), Pose2::new(0.0, 0.0, 0.0)),
+            (Stamp(1), Pose2::new(0.5, 0.0, 0.0)),
+        ];
+        let html = html_report("a <b>", &raster, b"PNG", &t, &["100 scans".into()]);
+        assert!(html.contains("data:image/png;base64,UE5H"));
+        assert!(html.contains("a &lt;b&gt;"));
+        // (0, 0) is 10 px from the left and 5 px from the bottom of a 5 px image.
+        assert!(html.contains("10.0,0.0 15.0,0.0"), "{html}");
+        assert!(!html.contains("http://") || html.contains("http://www.w3.org/2000/svg"));
+    }
+}

@@ -98,6 +98,9 @@ pub struct LiveArgs {
     /// No status line.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Watch the map grow in the browser (default 127.0.0.1:8080).
+    #[arg(long, num_args = 0..=1, default_missing_value = crate::view_cmd::DEFAULT_VIEW, value_name = "ADDR")]
+    pub view: Option<String>,
 }
 
 /// SCIP acquisition commands.
@@ -234,6 +237,14 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
         b
     };
     let mut slam = Slam::new(config.slam)?;
+    let mut view = match &a.view {
+        Some(addr) => Some(crate::view_cmd::LiveView::start(
+            addr,
+            &a.sensor.name(),
+            false,
+        )?),
+        None => None,
+    };
     let mut trajectory: Vec<(Stamp, Pose2)> = Vec::new();
     let mut last_save = Instant::now();
     let started = Instant::now();
@@ -325,6 +336,20 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
             }
             let o = slam.process(&scan);
             trajectory.push((o.stamp, o.pose));
+            if let Some(v) = view.as_mut() {
+                let lost = (dropped_total + dropped_now) as usize + slam.stats().rejected;
+                v.scan(
+                    slam.map(),
+                    slam.last_changed(),
+                    slam.last_points(),
+                    &o,
+                    lost,
+                );
+                if v.command() == Some(lislam_viewer::Command::Save) {
+                    save(&a.output, &slam, &trajectory, &config)?;
+                    bar.suspend(|| eprintln!("saved to {}", a.output.display()));
+                }
+            }
             let n = trajectory.len();
             if n.is_multiple_of(5) {
                 let el = started.elapsed().as_secs_f64().max(1e-9);

@@ -25,6 +25,7 @@ mod live_cmd;
 mod map_cmd;
 mod sensor_cmd;
 mod sim_cmd;
+mod view_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -57,6 +58,8 @@ enum Command {
     /// Evaluate a trajectory.
     #[command(subcommand)]
     Eval(eval_cmd::EvalCommand),
+    /// Browse a finished run's map and trajectory in the browser.
+    View(view_cmd::ViewArgs),
     /// Benchmarks: every log in ../shared/data with and without loop closure.
     #[command(subcommand)]
     Bench(bench_cmd::BenchCommand),
@@ -80,6 +83,7 @@ fn main() -> ExitCode {
         Command::Sensor(cmd) => sensor_cmd::run(&cmd),
         Command::Eval(cmd) => eval_cmd::run(&cmd),
         Command::Bench(cmd) => bench_cmd::run(&cmd),
+        Command::View(args) => view_cmd::run_view(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,6 +1,7 @@
 //! `lislam map`: offline mapping of a laser log.
 
 use crate::config::RunConfig;
+use crate::view_cmd::LiveView;
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -9,8 +10,11 @@ use lislam_core::update::Reading;
 use lislam_core::{
     LaserScan, Pose2, ProbabilityGrid, ScanOutcome, ScanStatus, Slam, SlamStats, Stamp, UpdaterKind,
 };
-use lislam_io::export::{write_atomic, write_map, write_tum};
+use lislam_io::export::{
+    html_report, png_rgb_bytes, write_atomic, write_map, write_tum, MapRaster,
+};
 use lislam_io::{LogFormat, LogReader};
+use lislam_viewer::Command;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -83,6 +87,20 @@ pub struct MapArgs {
     /// lateral-inhibition map (see the README for when each does better).
     #[arg(long)]
     pub loop_closure: bool,
+    /// Watch the map grow in the browser (default address 127.0.0.1:8080; another
+    /// address, e.g. 0.0.0.0:8080, is reachable from other machines). The page keeps
+    /// showing the final map until Ctrl-C.
+    #[arg(long, num_args = 0..=1, default_missing_value = crate::view_cmd::DEFAULT_VIEW, value_name = "ADDR")]
+    pub view: Option<String>,
+    /// Replay at the log's own pace (with --view), scaled by --speed.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Replay speed for --realtime (2 = twice as fast as recorded).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Also write a self-contained HTML page (map, trajectory, summary) for sharing.
+    #[arg(long, value_name = "FILE")]
+    pub html: Option<PathBuf>,
     /// Process at most this many scans.
     #[arg(long)]
     pub max_scans: Option<usize>,
@@ -152,6 +170,8 @@ pub struct RunSummary {
     pub interrupted: bool,
     /// Backend totals, with loop closure.
     pub loops: Option<LoopStats>,
+    /// The final map and trajectory, when any scan was processed.
+    pub result: Option<(ProbabilityGrid, Vec<(Stamp, Pose2)>)>,
 }
 
 /// The frontend alone or global SLAM over it.
@@ -178,6 +198,40 @@ impl Mapper {
         match self {
             Mapper::Frontend(s) => Ok(s.process(scan)),
             Mapper::Global(g) => g.process(scan).context("pose graph failure"),
+        }
+    }
+
+    /// What a viewer shows after a scan: the map, the cells that changed (in
+    /// frontend mode) and the scan's points.
+    fn view_parts(
+        &self,
+    ) -> (
+        &ProbabilityGrid,
+        &[lislam_core::CellIndex],
+        &[lislam_core::Point2],
+    ) {
+        match self {
+            Mapper::Frontend(s) => (s.map(), s.last_changed(), s.last_points()),
+            Mapper::Global(g) => (g.frontend().map(), &[], g.frontend().last_points()),
+        }
+    }
+
+    /// Global SLAM's optimisations so far.
+    fn optimizations(&self) -> usize {
+        match self {
+            Mapper::Frontend(_) => 0,
+            Mapper::Global(g) => g.stats().optimizations,
+        }
+    }
+
+    /// The current best map and trajectory, without ending the run.
+    fn snapshot(
+        &self,
+        trajectory: &[(Stamp, Pose2)],
+    ) -> Result<(ProbabilityGrid, Vec<(Stamp, Pose2)>)> {
+        match self {
+            Mapper::Frontend(s) => Ok((s.map().clone(), trajectory.to_vec())),
+            Mapper::Global(g) => Ok((g.render().context("cannot redraw the map")?, g.trajectory())),
         }
     }
 
@@ -213,6 +267,36 @@ pub fn map_log(
     progress: bool,
     stop: &AtomicBool,
 ) -> Result<RunSummary> {
+    map_log_with(
+        log,
+        out,
+        config,
+        max_scans,
+        progress,
+        stop,
+        &mut Replay::default(),
+    )
+}
+
+/// Options of a replay beyond mapping: the browser view and pacing.
+#[derive(Default)]
+pub struct Replay {
+    /// The browser view, if any.
+    pub view: Option<LiveView>,
+    /// Pace scans by their stamps at this speed.
+    pub realtime: Option<f64>,
+}
+
+/// [`map_log`] with a viewer and pacing.
+pub fn map_log_with(
+    log: &Path,
+    out: &Path,
+    config: &RunConfig,
+    max_scans: Option<usize>,
+    progress: bool,
+    stop: &AtomicBool,
+    replay: &mut Replay,
+) -> Result<RunSummary> {
     let mut reader = LogReader::open(log, &config.reader)?;
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create output folder {}", out.display()))?;
@@ -238,6 +322,8 @@ pub fn map_log(
     let mut last_stamp = None;
     let mut failure = None;
     let mut map_failure = None;
+    let mut pacing: Option<(Stamp, Instant)> = None;
+    let mut seen_optimizations = 0;
     let mut interrupted = false;
     let bytes = reader.progress_counter();
     for item in reader.by_ref() {
@@ -252,6 +338,40 @@ pub fn map_log(
                 break;
             }
         };
+        if let Some(speed) = replay.realtime {
+            pace(&mut pacing, record.scan.stamp, speed);
+        }
+        if let Some(view) = replay.view.as_mut() {
+            let mut paused = false;
+            loop {
+                match view.command() {
+                    Some(Command::Save) => {
+                        let (map, t) = slam.snapshot(&trajectory)?;
+                        write_outputs(out, config, &map, &t)?;
+                        eprintln!("saved the map of {} scans to {}", t.len(), out.display());
+                    }
+                    Some(Command::TogglePause) => {
+                        paused = !paused;
+                        view.set_paused(slam.view_parts().0, paused);
+                        if !paused {
+                            // Resume at the log's pace from here.
+                            pacing = None;
+                        }
+                    }
+                    None if paused && !stop.load(Ordering::Relaxed) => {
+                        std::thread::sleep(std::time::Duration::from_millis(30));
+                    }
+                    None => break,
+                }
+            }
+            if replay.realtime.is_some() && pacing.is_none() {
+                pace(
+                    &mut pacing,
+                    record.scan.stamp,
+                    replay.realtime.unwrap_or(1.0),
+                );
+            }
+        }
         let outcome = match slam.process(&record.scan) {
             Ok(o) => o,
             Err(e) => {
@@ -281,6 +401,16 @@ pub fn map_log(
         if outcome.status == ScanStatus::Inserted {
             quality_sum += f64::from(outcome.quality);
             matched += 1;
+        }
+        if let Some(view) = replay.view.as_mut() {
+            let optimizations = slam.optimizations();
+            if optimizations != seen_optimizations {
+                seen_optimizations = optimizations;
+                let (map, t) = slam.snapshot(&trajectory)?;
+                view.replace(&map, t.iter().map(|(_, p)| *p));
+            }
+            let (map, changed, points) = slam.view_parts();
+            view.scan(map, changed, points, &outcome, slam.stats().rejected);
         }
         first_stamp.get_or_insert(outcome.stamp);
         last_stamp = Some(outcome.stamp);
@@ -313,10 +443,13 @@ pub fn map_log(
         }
     }
     let scans = trajectory.len();
+    let mut finished = None;
     if slam.stats().scans > 0 {
         let (map, trajectory) = slam.finish(trajectory)?;
         write_outputs(out, config, &map, &trajectory)?;
+        finished = Some((map, trajectory));
     }
+    let final_map = finished;
     if let Some(e) = map_failure {
         return Err(e.context(format!(
             "mapping stopped part-way; the map and trajectory of the {scans} scans before it are in {}",
@@ -335,6 +468,7 @@ pub fn map_log(
         _ => 0.0,
     };
     Ok(RunSummary {
+        result: final_map,
         loops: match &slam {
             Mapper::Global(g) => Some(*g.stats()),
             Mapper::Frontend(_) => None,
@@ -365,6 +499,19 @@ fn write_outputs(
     Ok(())
 }
 
+/// Sleeps until `stamp` is due at `speed` times the log's pace; the first call sets
+/// the clock.
+fn pace(pacing: &mut Option<(Stamp, Instant)>, stamp: Stamp, speed: f64) {
+    let (t0, w0) = *pacing.get_or_insert((stamp, Instant::now()));
+    let due = stamp.seconds_since(t0) / speed.max(1e-3);
+    if due.is_finite() && due > 0.0 {
+        let wait = due - w0.elapsed().as_secs_f64();
+        if wait > 0.0 {
+            std::thread::sleep(std::time::Duration::from_secs_f64(wait.min(5.0)));
+        }
+    }
+}
+
 /// Runs `lislam map`.
 pub fn run(args: &MapArgs) -> Result<()> {
     let config = args.config()?;
@@ -374,13 +521,25 @@ pub fn run(args: &MapArgs) -> Result<()> {
         // Without a handler Ctrl-C would kill the process before the map is written.
         let _ = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed));
     }
-    let s = map_log(
+    let source = args
+        .log
+        .file_name()
+        .map_or("log".to_string(), |n| n.to_string_lossy().to_string());
+    let mut replay = Replay {
+        view: match &args.view {
+            Some(addr) => Some(LiveView::start(addr, &source, true)?),
+            None => None,
+        },
+        realtime: args.realtime.then_some(args.speed),
+    };
+    let s = map_log_with(
         &args.log,
         &args.output,
         &config,
         args.max_scans,
-        !args.quiet,
+        !args.quiet && replay.view.is_none(),
         &stop,
+        &mut replay,
     )?;
     let st = &s.stats;
     let rate = s.scans as f64 / s.wall.max(1e-9);
@@ -422,5 +581,41 @@ pub fn run(args: &MapArgs) -> Result<()> {
         "wrote {0}/map.pgm, map.yaml, map.png, trajectory.tum, config.toml",
         args.output.display()
     );
+    if let (Some(path), Some((map, trajectory))) = (&args.html, &s.result) {
+        let raster =
+            MapRaster::from_grid(map, 2).context("cannot render the map for the report")?;
+        let png = png_rgb_bytes(raster.width, raster.height, &raster.rgb())
+            .map_err(|e| anyhow::anyhow!("cannot encode the map: {e}"))?;
+        let summary = vec![
+            format!("log: {}", args.log.display()),
+            format!("{} scans in {:.2} s ({:.0} scans/s)", s.scans, s.wall, rate),
+            format!(
+                "merged {}, rejected {}, mean match quality {:.3}",
+                st.inserted, st.rejected, s.mean_quality
+            ),
+            format!(
+                "updater {:?}, cell {} m, loop closure {}",
+                config.slam.updater.kind,
+                config.slam.grid.resolution,
+                if config.loop_closure.enabled {
+                    "on"
+                } else {
+                    "off"
+                }
+            ),
+        ];
+        let html = html_report(&source, &raster, &png, trajectory, &summary);
+        write_atomic(path, html.as_bytes())
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        outln!("wrote {}", path.display());
+    }
+    if let (Some(view), Some((map, trajectory))) = (replay.view.as_mut(), &s.result) {
+        let out = args.output.clone();
+        view.finish_and_serve(map, &stop, || {
+            write_outputs(&out, &config, map, trajectory)?;
+            eprintln!("saved to {}", out.display());
+            Ok(())
+        })?;
+    }
     Ok(())
 }
