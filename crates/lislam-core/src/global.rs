@@ -97,6 +97,14 @@ pub struct LoopClosureOptions {
     pub max_ambiguity: f32,
     /// See `max_ambiguity` (m). Default 0.5.
     pub ambiguity_distance: f64,
+    /// A candidate is implausible, and refused, when it moves the node by more than
+    /// `max_drift` times the path length between the submap and the node, plus 0.5 m
+    /// (m per m). Default 0.1: the frontend's drift on the benchmark logs stays well
+    /// below 10 % of the distance travelled.
+    pub max_drift: f64,
+    /// ... or turns it by more than this times the path length, plus 0.1 rad (rad per
+    /// m). Default 0.05.
+    pub max_heading_drift: f64,
     /// Two candidates confirm each other when the corrections of the graph they imply
     /// move a node to within this distance of each other (m). Default 0.3.
     pub consistency_distance: f64,
@@ -137,6 +145,8 @@ impl Default for LoopClosureOptions {
             min_score: 0.55,
             min_quality: 0.9,
             max_ambiguity: 0.9,
+            max_drift: 0.1,
+            max_heading_drift: 0.05,
             consistency_distance: 0.3,
             consistency_angle: 0.05,
             ambiguity_distance: 0.5,
@@ -178,6 +188,9 @@ pub struct LoopStats {
     pub rejected: usize,
     /// Candidates refused because another place fit nearly as well.
     pub ambiguous: usize,
+    /// Candidates refused because the correction they imply exceeds the drift the
+    /// frontend can have had.
+    pub implausible: usize,
     /// Candidates that passed every check of their own, awaiting or given confirmation.
     pub candidates: usize,
     /// Optimisations run.
@@ -220,6 +233,8 @@ struct Node {
     vertex: usize,
     stamp: Stamp,
     local: Pose2,
+    /// Path length travelled by the frontend up to this node (m).
+    path: f64,
     points: Vec<Point2>,
     sensor: Point2,
 }
@@ -428,6 +443,9 @@ impl GlobalSlam {
             local,
             points: self.frontend.last_points().to_vec(),
             sensor: scan.geometry.robot_from_sensor.translation(),
+            path: self.nodes.last().map_or(0.0, |p| {
+                p.path + p.local.translation().distance(local.translation())
+            }),
         });
         let into: Vec<(usize, Pose2)> = self.frontend.inserted_into().collect();
         for (sid, origin) in into {
@@ -579,6 +597,19 @@ impl GlobalSlam {
         };
         // Where the loop says the node is, against where the graph has it.
         let correction = (g_origin * measurement) * g_node.inverse();
+        // A correction larger than the frontend can have drifted over the path
+        // between the submap and the node is a match to a look-alike place.
+        let path = self
+            .nodes
+            .get(record.origin_node)
+            .map_or(0.0, |o| (n.path - o.path).abs());
+        let implied = g_origin * measurement;
+        let shift = implied.translation().distance(g_node.translation());
+        let turn = crate::pose::normalize_angle(implied.theta - g_node.theta).abs();
+        if shift > o.max_drift * path + 0.5 || turn > o.max_heading_drift * path + 0.1 {
+            self.stats.implausible += 1;
+            return Ok(());
+        }
         self.stats.candidates += 1;
         self.confirm(Pending {
             edge,
@@ -665,21 +696,24 @@ mod tests {
     }
 
     fn scan_at(pose: Pose2, stamp: Stamp) -> LaserScan {
+        scan_in(&walls(), 20.0, pose, stamp)
+    }
+
+    fn scan_in(w: &[(Point2, Point2)], range_max: f64, pose: Pose2, stamp: Stamp) -> LaserScan {
         let geometry = ScanGeometry {
             angle_min: -std::f64::consts::PI,
             angle_increment: std::f64::consts::TAU / 360.0,
             beams: 360,
             range_min: 0.05,
-            range_max: 20.0,
+            range_max,
             robot_from_sensor: Pose2::IDENTITY,
         };
-        let w = walls();
         let ranges = (0..360)
             .map(|i| {
                 let a = pose.theta + geometry.angle(i);
                 let (dx, dy) = (a.cos(), a.sin());
                 let mut best = f64::INFINITY;
-                for (p, q) in &w {
+                for (p, q) in w {
                     let (ex, ey) = (q.x - p.x, q.y - p.y);
                     let den = dx * ey - dy * ex;
                     if den.abs() < 1e-12 {
@@ -692,7 +726,11 @@ mod tests {
                         best = best.min(t);
                     }
                 }
-                best as f32
+                if best > range_max {
+                    f32::INFINITY
+                } else {
+                    best as f32
+                }
             })
             .collect();
         LaserScan {
@@ -771,6 +809,186 @@ mod tests {
         assert!(worst < 0.1, "worst trajectory error {worst}");
         let map = slam.render().unwrap();
         assert!(map.known_bounds().is_some());
+    }
+
+    /// Runs global SLAM over `truth` (three scans per pose) in `world`; returns it and
+    /// the truth of every scan.
+    fn run(
+        world: &[(Point2, Point2)],
+        range: f64,
+        truth: &[Pose2],
+        options: LoopClosureOptions,
+        odometry_scale: Option<f64>,
+    ) -> (GlobalSlam, Vec<Pose2>) {
+        let mut slam = GlobalSlam::new(SlamOptions::default(), options).unwrap();
+        let mut per_scan = Vec::new();
+        for (k, p) in truth.iter().enumerate() {
+            for r in 0..3 {
+                let stamp = Stamp::from_micros((k * 3 + r) as i64 * 100_000);
+                let mut scan = scan_in(world, range, *p, stamp);
+                // Wheel odometry that overestimates distance by the given factor.
+                scan.odometry = odometry_scale.map(|f| Pose2::new(p.x * f, p.y * f, p.theta));
+                slam.process(&scan).unwrap();
+                per_scan.push(*p);
+            }
+        }
+        slam.finish().unwrap();
+        (slam, per_scan)
+    }
+
+    /// Straight segments through `waypoints` in steps of about `step` m, turning on
+    /// the spot (15 deg a step) at each waypoint.
+    fn path(waypoints: &[(f64, f64)], step: f64) -> Vec<Pose2> {
+        let mut out: Vec<Pose2> = Vec::new();
+        for w in waypoints.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let heading = (b.1 - a.1).atan2(b.0 - a.0);
+            if let Some(last) = out.last().copied() {
+                let turn = crate::pose::normalize_angle(heading - last.theta);
+                let n = (turn.abs() / 0.26).ceil() as i32;
+                for t in 1..=n {
+                    out.push(Pose2::new(
+                        a.0,
+                        a.1,
+                        last.theta + turn * f64::from(t) / f64::from(n),
+                    ));
+                }
+            }
+            let n = ((b.0 - a.0).hypot(b.1 - a.1) / step).ceil() as i32;
+            for s in 0..n {
+                let t = f64::from(s) / f64::from(n);
+                out.push(Pose2::new(
+                    a.0 + t * (b.0 - a.0),
+                    a.1 + t * (b.1 - a.1),
+                    heading,
+                ));
+            }
+        }
+        out
+    }
+
+    fn worst_error(slam: &GlobalSlam, truth: &[Pose2]) -> f64 {
+        let first = truth[0];
+        slam.trajectory()
+            .iter()
+            .zip(truth)
+            .map(|((_, p), t)| (first * *p).translation().distance(t.translation()))
+            .fold(0.0, f64::max)
+    }
+
+    /// Two identical furnished rooms off one corridor: scans in the second room match
+    /// the first room perfectly, 8 m away, and a search window wide enough to reach
+    /// it is given on purpose. No such loop may be accepted.
+    #[test]
+    fn two_alike_rooms_do_not_make_a_loop() {
+        let p = Point2::new;
+        let mut world = vec![
+            (p(0.0, 5.5), p(13.0, 5.5)),
+            (p(0.0, 5.5), p(0.0, 0.0)),
+            (p(13.0, 5.5), p(13.0, 0.0)),
+        ];
+        for dx in [0.0, 8.0] {
+            let q = |x: f64, y: f64| p(x + dx, y);
+            world.extend([
+                (q(0.0, 0.0), q(5.0, 0.0)),
+                (q(5.0, 0.0), q(5.0, 4.0)),
+                (q(5.0, 4.0), q(3.0, 4.0)),
+                (q(2.0, 4.0), q(0.0, 4.0)),
+                (q(0.0, 4.0), q(0.0, 0.0)),
+                (q(1.0, 1.0), q(1.6, 1.0)),
+                (q(1.6, 1.0), q(1.6, 1.4)),
+                (q(3.8, 2.6), q(4.3, 3.3)),
+            ]);
+        }
+        world.push((p(5.0, 0.0), p(8.0, 0.0)));
+        let truth = path(
+            &[
+                (1.0, 2.5),
+                (4.0, 2.5),
+                (4.0, 1.0),
+                (2.5, 0.6),
+                (2.5, 4.75),
+                (10.5, 4.75),
+                (10.5, 2.5),
+                (12.0, 2.5),
+                (12.0, 1.0),
+                (10.5, 0.6),
+                (9.0, 2.5),
+            ],
+            0.25,
+        );
+        let options = LoopClosureOptions {
+            submap_nodes: 20,
+            min_node_gap: 20,
+            sample_every: 1,
+            linear_window: 10.0,
+            ..LoopClosureOptions::default()
+        };
+        let (slam, per_scan) = run(&world, 20.0, &truth, options, None);
+        let nodes = slam.node_stamps().count();
+        assert!(nodes > 60, "{nodes} nodes");
+        let stamps: Vec<Stamp> = slam.node_stamps().collect();
+        // Node k's truth: the truth of the scan with its stamp.
+        let truth_of = |s: Stamp| per_scan[(s.0 / 100_000_000) as usize];
+        for e in slam.loop_edges() {
+            let expected = truth_of(stamps[e.from]).between(truth_of(stamps[e.to]));
+            let err = expected.between(e.measurement);
+            assert!(
+                err.translation().norm() < 0.3,
+                "a loop into the other room: {e:?}"
+            );
+        }
+        let worst = worst_error(&slam, &per_scan);
+        assert!(worst < 0.2, "worst error {worst}: {:?}", slam.stats());
+    }
+
+    /// A featureless corridor, 40 m, seen with an 8 m sensor, driven to the end and
+    /// back with wheel odometry: a scan cannot tell where along it it is; loop closure
+    /// must refuse such matches and leave the path no worse than the frontend's.
+    #[test]
+    fn a_featureless_corridor_is_refused_as_ambiguous() {
+        let p = Point2::new;
+        let world = vec![
+            (p(0.0, 0.0), p(40.0, 0.0)),
+            (p(0.0, 2.0), p(40.0, 2.0)),
+            (p(0.0, 0.0), p(0.0, 2.0)),
+            (p(40.0, 0.0), p(40.0, 2.0)),
+        ];
+        let truth = path(&[(1.0, 1.0), (39.0, 1.0), (1.0, 1.0)], 0.3);
+        let options = LoopClosureOptions {
+            submap_nodes: 20,
+            min_node_gap: 20,
+            sample_every: 1,
+            ..LoopClosureOptions::default()
+        };
+        // Without odometry no scan matcher can tell how far it went; with odometry
+        // 2 % long the frontend follows it along the corridor.
+        let (slam, per_scan) = run(&world, 8.0, &truth, options, Some(1.02));
+        let (frontend, _) = run(
+            &world,
+            8.0,
+            &truth,
+            LoopClosureOptions {
+                min_score: 1.1,
+                ..options
+            },
+            Some(1.02),
+        );
+        let (with, without) = (
+            worst_error(&slam, &per_scan),
+            worst_error(&frontend, &per_scan),
+        );
+        assert!(
+            with <= without + 0.05,
+            "loop closure made it worse: {with} vs {without}"
+        );
+        // The frontend itself loses its place in this corridor (measured: tens of
+        // metres off, matching the end wall against the one it saw), and loops then
+        // agree with its own map, not with the truth; what the checks guarantee is
+        // that corridor matches are refused as ambiguous and that closing loops does
+        // not make the path worse than the frontend's.
+        eprintln!("worst error with loop closure {with:.2} m, frontend {without:.2} m");
+        assert!(slam.stats().ambiguous > 0, "{:?}", slam.stats());
     }
 
     #[test]

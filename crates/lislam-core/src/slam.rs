@@ -51,6 +51,10 @@ pub struct SubmapOptions {
     /// no change of ATE on any benchmark log), while tracking against submaps of 60
     /// nodes and closing loops took the Intel relations error from 0.88 to 0.17 m.
     pub match_whole_map: bool,
+    /// With submaps (and not `match_whole_map`), a scan whose submap match is rejected
+    /// or below this quality is matched against the whole map as well, and the better
+    /// result kept; 0 turns it off. Default 0.
+    pub whole_map_fallback_below: f32,
 }
 
 impl Default for SubmapOptions {
@@ -60,6 +64,7 @@ impl Default for SubmapOptions {
             min_distance: 0.1,
             min_angle: 0.035,
             match_whole_map: false,
+            whole_map_fallback_below: 0.0,
         }
     }
 }
@@ -137,6 +142,8 @@ pub struct SlamStats {
     pub empty: usize,
     /// Scans for which the correlative search ran.
     pub searched: usize,
+    /// Scans whose submap match was replaced by a better one on the whole map.
+    pub fallbacks: usize,
 }
 
 /// A local map the frontend matches against and inserts into.
@@ -216,7 +223,10 @@ impl Slam {
         let updater = MapUpdater::new(&options.updater);
         Ok(Self {
             options,
-            whole: if options.submaps.nodes > 0 && options.submaps.match_whole_map {
+            whole: if options.submaps.nodes > 0
+                && (options.submaps.match_whole_map
+                    || options.submaps.whole_map_fallback_below > 0.0)
+            {
                 Some(Submap::new(usize::MAX, &options)?)
             } else {
                 None
@@ -344,10 +354,29 @@ impl Slam {
             outcome.quality = 1.0;
         } else {
             let interval = self.last.map(|l| scan.stamp.seconds_since(l.stamp));
-            let t = self.whole.as_ref().unwrap_or(&self.active[0]);
-            let m = self
+            let always = self.options.submaps.match_whole_map;
+            let t = if always {
+                self.whole.as_ref().unwrap_or(&self.active[0])
+            } else {
+                &self.active[0]
+            };
+            let mut m = self
                 .matcher
                 .match_scan(&t.grid, &t.pyramid, points, guess, interval);
+            // A submap match that failed or came out poor gets a second chance on the
+            // whole map (same frame: both are drawn at the frontend's poses).
+            let fallback = self.options.submaps.whole_map_fallback_below;
+            if let (false, Some(w)) = (always, self.whole.as_ref()) {
+                if !m.accepted || m.quality < fallback {
+                    let m2 = self
+                        .matcher
+                        .match_scan(&w.grid, &w.pyramid, points, guess, interval);
+                    if m2.accepted && (!m.accepted || m2.quality > m.quality) {
+                        m = m2;
+                        self.stats.fallbacks += 1;
+                    }
+                }
+            }
             outcome.searched = m.searched;
             outcome.quality = m.quality;
             if m.searched {
