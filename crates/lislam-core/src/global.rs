@@ -114,9 +114,9 @@ pub struct LoopClosureOptions {
     /// it: the frontend already ties them. Default 60.
     pub min_node_gap: usize,
     /// Of the (node, submap) pairs near enough, one in this many is searched (by node
-    /// and submap index, so deterministic and spread over both). Default 3:
-    /// Cartographer samples 0.3 of its nodes; a loop is seen by many nodes, and one
-    /// match ties it.
+    /// and submap index, so deterministic and spread over both). Default 2: on the
+    /// Intel log 1 gave 0.110 m on the relations metric at 97x real time, 2 gave
+    /// 0.122 m at 194x, 3 gave 0.131 m (Cartographer samples 0.3 of its nodes).
     pub sample_every: usize,
     /// Optimise after this many new nodes when loop edges were added. Default 20.
     pub optimize_every: usize,
@@ -126,7 +126,9 @@ pub struct LoopClosureOptions {
     /// Standard deviations of a node's pose in its submap as the frontend put it.
     /// Default (0.05, 0.05, 0.01).
     pub submap_sigma: [f64; 3],
-    /// Standard deviations of a loop edge. Default (0.05, 0.05, 0.01).
+    /// Standard deviations of a loop edge (before the degeneracy weighting). Default
+    /// (0.02, 0.02, 0.005): tighter than the frontend's, measured better on Intel
+    /// (0.131 against 0.156 m), ACES and Seattle than (0.05, 0.05, 0.01).
     pub loop_sigma: [f64; 3],
     /// The branch-and-bound search.
     pub search: LoopSearchOptions,
@@ -152,10 +154,10 @@ impl Default for LoopClosureOptions {
             ambiguity_distance: 0.5,
             min_node_gap: 60,
             optimize_every: 20,
-            sample_every: 3,
+            sample_every: 2,
             frontend_sigma: [0.05, 0.05, 0.01],
             submap_sigma: [0.05, 0.05, 0.01],
-            loop_sigma: [0.05, 0.05, 0.01],
+            loop_sigma: [0.02, 0.02, 0.005],
             search: LoopSearchOptions::default(),
             optimizer: OptimizerOptions::default(),
         }

@@ -148,6 +148,9 @@ struct Row {
     rpe: Option<f64>,
     ate: Option<f64>,
     loops: Option<usize>,
+    /// Loop edges within 0.3 m and 3 deg of the reference, of those with reference
+    /// poses at both ends.
+    precision: Option<(usize, usize)>,
 }
 
 /// Runs `lislam bench datasets`.
@@ -228,6 +231,10 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                 rpe: reference_report.map(|r| r.rpe.translation.mean),
                 ate: reference_report.map(|r| r.ate_rmse),
                 loops: s.loops.map(|l| l.loops),
+                precision: reference
+                    .as_ref()
+                    .filter(|_| enabled)
+                    .map(|r| loop_precision(&s.loop_edges, r)),
             });
         }
     }
@@ -245,18 +252,47 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
     Ok(())
 }
 
+/// Loop edges that agree with the reference's relative pose of the same two scans
+/// (within 0.3 m and 3 deg), of the edges whose scans the reference has. The submap's
+/// frame is its first node's frontend pose, so an edge is judged against that node's
+/// reference pose.
+fn loop_precision(
+    edges: &[(lislam_core::Stamp, lislam_core::Stamp, lislam_core::Pose2)],
+    reference: &Trajectory,
+) -> (usize, usize) {
+    let mut good = 0;
+    let mut judged = 0;
+    if !reference.strictly_increasing() {
+        // Scans cannot be paired by stamp.
+        return (0, 0);
+    }
+    for (a, b, z) in edges {
+        let (Some((_, ra)), Some((_, rb))) =
+            (reference.lookup(*a, 0.001), reference.lookup(*b, 0.001))
+        else {
+            continue;
+        };
+        judged += 1;
+        let err = ra.between(rb).between(*z);
+        if err.translation().norm() <= 0.3 && err.theta.abs() <= 3f64.to_radians() {
+            good += 1;
+        }
+    }
+    (good, judged)
+}
+
 fn table(rows: &[Row]) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
-        "| dataset | mode | scans | wall s | scans/s | x real time | loop edges | relations (trans, rot, used) | RPE vs reference m | ATE vs reference m |"
+        "| dataset | mode | scans | wall s | scans/s | x real time | loop edges | loop precision | relations (trans, rot, used) | RPE vs reference m | ATE vs reference m |"
     );
-    let _ = writeln!(t, "|---|---|---:|---:|---:|---:|---:|---|---:|---:|");
+    let _ = writeln!(t, "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|");
     let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
     for r in rows {
         let _ = writeln!(
             t,
-            "| {} | {} | {} | {:.2} | {:.0} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {:.2} | {:.0} | {} | {} | {} | {} | {} | {} |",
             r.dataset,
             r.mode,
             r.scans,
@@ -268,6 +304,10 @@ fn table(rows: &[Row]) -> String {
                 "-".into()
             },
             r.loops.map_or("-".to_string(), |l| l.to_string()),
+            match r.precision {
+                Some((g, n)) if n > 0 => format!("{:.2} ({g}/{n})", g as f64 / n as f64),
+                _ => "-".to_string(),
+            },
             r.relations.as_deref().unwrap_or("-"),
             opt(r.rpe, 3),
             opt(r.ate, 3),
@@ -278,7 +318,7 @@ fn table(rows: &[Row]) -> String {
         "\nPublished relations-metric figures (translational error, m):"
     );
     for (name, text) in PUBLISHED {
-        if rows.iter().any(|r| r.dataset == *name) {
+        if rows.iter().any(|r| r.dataset.starts_with(name)) {
             let _ = writeln!(t, "- {name}: {text}");
         }
     }

@@ -170,6 +170,9 @@ pub struct RunSummary {
     pub interrupted: bool,
     /// Backend totals, with loop closure.
     pub loops: Option<LoopStats>,
+    /// Loop edges accepted: stamps of the submap's first node and of the node, and the
+    /// measured pose of the node in the submap's frame.
+    pub loop_edges: Vec<(Stamp, Stamp, Pose2)>,
     /// The final map and trajectory, when any scan was processed.
     pub result: Option<(ProbabilityGrid, Vec<(Stamp, Pose2)>)>,
 }
@@ -467,7 +470,18 @@ pub fn map_log_with(
         (Some(a), Some(b)) => b.seconds_since(a),
         _ => 0.0,
     };
+    let loop_edges = match &slam {
+        Mapper::Global(g) => {
+            let stamps: Vec<Stamp> = g.node_stamps().collect();
+            g.loop_edges()
+                .iter()
+                .filter_map(|e| Some((*stamps.get(e.from)?, *stamps.get(e.to)?, e.measurement)))
+                .collect()
+        }
+        Mapper::Frontend(_) => Vec::new(),
+    };
     Ok(RunSummary {
+        loop_edges,
         result: final_map,
         loops: match &slam {
             Mapper::Global(g) => Some(*g.stats()),

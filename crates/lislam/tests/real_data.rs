@@ -309,8 +309,8 @@ fn loop_closure_takes_the_intel_relations_error_down() {
     assert!(summary.contains("loop closure:"), "{summary}");
     let (t0, r0) = intel_relations(&front.join("trajectory.tum"), &d);
     let (t1, r1) = intel_relations(&global.join("trajectory.tum"), &d);
-    // Measured: frontend 0.891 m / 7.5 deg, global SLAM 0.156 m / 1.99 deg.
-    assert!(t1 < 0.18 && r1 < 2.3, "with loop closure {t1} m {r1} deg");
+    // Measured: frontend 0.891 m / 7.5 deg, global SLAM 0.122 m / 1.89 deg.
+    assert!(t1 < 0.14 && r1 < 2.1, "with loop closure {t1} m {r1} deg");
     assert!(
         t1 < t0 / 3.0 && r1 < r0 / 2.0,
         "frontend {t0} m {r0} deg, global {t1} m {r1} deg"
@@ -354,8 +354,8 @@ fn bench_datasets_prints_both_modes_and_writes_the_maps() {
         "{out}"
     );
     // ATE after alignment (the last cell), measured: frontend 0.122 m, global SLAM
-    // 0.618 m (loop closure does worse than the single map on this log; see README).
-    for (row, limit) in rows.iter().zip([0.15, 0.7]) {
+    // 0.589 m (loop closure does worse than the single map on this log; see README).
+    for (row, limit) in rows.iter().zip([0.15, 0.65]) {
         let cells: Vec<&str> = row.split('|').map(str::trim).collect();
         assert_eq!(cells[3], "241", "{row}");
         let ate: f64 = cells[cells.len() - 2].parse().unwrap();

@@ -110,6 +110,8 @@ fn a_headless_browser_sees_the_map_grow_during_a_replay() {
         "--realtime",
         "--speed",
         "4",
+        "--max-scans",
+        "200",
     ]);
     let page = http_get(&url);
     assert!(
@@ -156,6 +158,100 @@ fn a_headless_browser_sees_the_map_grow_during_a_replay() {
         "the pose did not move: {text}"
     );
     assert!(std::fs::metadata(&shot).unwrap().len() > 10_000);
+    // The walls on the canvas are where the exported map has them: sampled dark pixels
+    // lie within a pixel and a cell of an occupied cell of map.pgm.
+    let map = read_pgm_map(&out);
+    let walls = v["pixels"]["walls"].as_array().unwrap();
+    assert!(walls.len() >= 100, "{text}");
+    let pixel = v["pixels"]["pixel_m"].as_f64().unwrap();
+    let reach = (pixel / map.resolution).ceil() as i64 + 1;
+    let near = walls
+        .iter()
+        .filter(|w| map.occupied_near(w[0].as_f64().unwrap(), w[1].as_f64().unwrap(), reach))
+        .count();
+    eprintln!(
+        "{near} of {} sampled dark pixels lie on the exported map's walls",
+        walls.len()
+    );
+    assert!(
+        near * 100 >= walls.len() * 95,
+        "only {near} of {} dark pixels are on the map's walls",
+        walls.len()
+    );
+}
+
+struct PgmMap {
+    width: usize,
+    height: usize,
+    resolution: f64,
+    origin: (f64, f64),
+    pixels: Vec<u8>,
+}
+
+impl PgmMap {
+    fn occupied_near(&self, x: f64, y: f64, cells: i64) -> bool {
+        let col = ((x - self.origin.0) / self.resolution).floor() as i64;
+        let row = self.height as i64 - 1 - ((y - self.origin.1) / self.resolution).floor() as i64;
+        (-cells..=cells).any(|dy| {
+            (-cells..=cells).any(|dx| {
+                let (c, r) = (col + dx, row + dy);
+                c >= 0
+                    && r >= 0
+                    && (c as usize) < self.width
+                    && (r as usize) < self.height
+                    && self.pixels[r as usize * self.width + c as usize] == 0
+            })
+        })
+    }
+}
+
+/// map.pgm (P5) and the resolution and origin of map.yaml.
+fn read_pgm_map(dir: &Path) -> PgmMap {
+    let yaml = std::fs::read_to_string(dir.join("map.yaml")).unwrap();
+    let field = |k: &str| {
+        yaml.lines()
+            .find_map(|l| l.strip_prefix(k))
+            .unwrap()
+            .trim()
+            .to_string()
+    };
+    let resolution: f64 = field("resolution:").parse().unwrap();
+    let origin = field("origin:");
+    let o: Vec<f64> = origin
+        .trim_matches(|c| c == '[' || c == ']')
+        .split(',')
+        .map(|v| v.trim().parse().unwrap())
+        .collect();
+    let bytes = std::fs::read(dir.join("map.pgm")).unwrap();
+    // "P5\n<w> <h>\n255\n" then the pixels.
+    let mut fields = Vec::new();
+    let mut i = 0;
+    while fields.len() < 4 {
+        while bytes[i].is_ascii_whitespace() {
+            i += 1;
+        }
+        if bytes[i] == b'#' {
+            while bytes[i] != b'\n' {
+                i += 1;
+            }
+            continue;
+        }
+        let start = i;
+        while !bytes[i].is_ascii_whitespace() {
+            i += 1;
+        }
+        fields.push(String::from_utf8_lossy(&bytes[start..i]).to_string());
+    }
+    let (width, height): (usize, usize) = (fields[1].parse().unwrap(), fields[2].parse().unwrap());
+    let pixels = bytes[i + 1..].to_vec();
+    assert_eq!(pixels.len(), width * height);
+    PgmMap {
+        width,
+        height,
+        resolution,
+        origin: (o[0], o[1]),
+        pixels,
+    }
 }
 
 #[test]

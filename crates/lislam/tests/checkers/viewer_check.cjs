@@ -18,8 +18,10 @@ const { chromium } = require("playwright-core");
   await page.waitForFunction(() => window.lislam && window.lislam.tiles > 0 && window.lislam.pose, null, { timeout: 30000 });
   const first = await page.evaluate(() => ({ pose: window.lislam.pose, scans: window.lislam.scans }));
   await page.waitForFunction((s) => window.lislam.scans > s + 20, first.scans, { timeout: 30000 });
-  await page.waitForTimeout(300);
   const later = await page.evaluate(() => ({ pose: window.lislam.pose, scans: window.lislam.scans, tiles: window.lislam.tiles }));
+  // The run ends and the page shows the final map, the one written to map.pgm.
+  await page.waitForFunction(() => window.lislam.finished, null, { timeout: 60000 });
+  await page.waitForTimeout(500);
   // Count dark (wall) pixels and unknown-blue pixels on the map canvas.
   const pixels = await page.evaluate(() => {
     const c = document.getElementById("map");
@@ -31,7 +33,20 @@ const { chromium } = require("playwright-core");
       else if (r === 200 && g === 215 && b === 230) blue++;
       else if (r > 240 && g > 240 && b > 240) light++;
     }
-    return { dark, blue, light, total: d.length / 4 };
+    // World positions of up to 300 dark pixels, spread over the canvas.
+    const walls = [];
+    const step = Math.max(1, Math.floor(dark / 300));
+    let seen = 0;
+    for (let i = 0; i < d.length && walls.length < 300; i += 4) {
+      const p = (i / 4), px = p % c.width, py = Math.floor(p / c.width);
+      // Leave out the scale bar's box (bottom right).
+      if (px > c.width - 260 && py > c.height - 50) continue;
+      if (d[i] < 90 && d[i + 1] < 90 && d[i + 2] < 90 && seen++ % step === 0) {
+        walls.push(window.lislamToWorld(px + 0.5, py + 0.5));
+      }
+    }
+    const a = window.lislamToWorld(0, 0), b = window.lislamToWorld(1, 0);
+    return { dark, blue, light, total: d.length / 4, walls, pixel_m: Math.abs(b[0] - a[0]) };
   });
   const status = await page.evaluate(() => document.getElementById("s-scans").textContent);
   await page.screenshot({ path: shot });
