@@ -118,6 +118,10 @@ pub struct LoopClosureOptions {
     /// Intel log 1 gave 0.110 m on the relations metric at 97x real time, 2 gave
     /// 0.122 m at 194x, 3 gave 0.131 m (Cartographer samples 0.3 of its nodes).
     pub sample_every: usize,
+    /// Optimise on a thread of its own while mapping goes on (live mapping); the
+    /// result lands a few scans later. Default false: offline runs optimise in line,
+    /// so that they are reproducible.
+    pub background: bool,
     /// Optimise after this many new nodes when loop edges were added. Default 20.
     pub optimize_every: usize,
     /// Standard deviations of the frontend's relative pose between consecutive nodes
@@ -154,6 +158,7 @@ impl Default for LoopClosureOptions {
             ambiguity_distance: 0.5,
             min_node_gap: 60,
             optimize_every: 20,
+            background: false,
             sample_every: 2,
             frontend_sigma: [0.05, 0.05, 0.01],
             submap_sigma: [0.05, 0.05, 0.01],
@@ -278,7 +283,11 @@ pub struct GlobalSlam {
     loops_since_optimization: usize,
     stats: LoopStats,
     last_report: OptimizeReport,
+    /// A background optimisation and the number of vertices it covers.
+    job: Option<(BackgroundJob, usize)>,
 }
+
+type BackgroundJob = std::thread::JoinHandle<Result<(PoseGraph, OptimizeReport), GraphError>>;
 
 impl GlobalSlam {
     /// Global SLAM with the given frontend and loop-closure options; the frontend's
@@ -302,6 +311,7 @@ impl GlobalSlam {
             loops_since_optimization: 0,
             stats: LoopStats::default(),
             last_report: OptimizeReport::default(),
+            job: None,
         })
     }
 
@@ -346,13 +356,86 @@ impl GlobalSlam {
         for finished in self.frontend.take_finished() {
             self.freeze(finished)?;
         }
+        self.land_background()?;
         if self.loops_since_optimization > 0
             && self.nodes_since_optimization >= self.options.optimize_every
         {
-            self.optimize()?;
+            if self.options.background {
+                self.start_background();
+            } else {
+                self.optimize()?;
+            }
         }
         out.pose = self.global_pose(anchor, relative);
         Ok(out)
+    }
+
+    /// Starts optimising a copy of the graph on a thread of its own, unless one is
+    /// running: mapping goes on meanwhile.
+    fn start_background(&mut self) {
+        if self.job.is_some() {
+            return;
+        }
+        let mut copy = self.graph.clone();
+        let options = self.options.optimizer;
+        let vertices = copy.len();
+        let handle = std::thread::Builder::new()
+            .name("lislam-pose-graph".into())
+            .spawn(move || copy.optimize(&options).map(|r| (copy, r)));
+        match handle {
+            Ok(h) => {
+                self.job = Some((h, vertices));
+                self.nodes_since_optimization = 0;
+                self.loops_since_optimization = 0;
+            }
+            // No thread to be had: optimise here.
+            Err(_) => {
+                let _ = self.optimize();
+            }
+        }
+    }
+
+    /// Takes a finished background optimisation into the graph: vertices it covered
+    /// get their optimised poses, vertices added since move with the newest of them.
+    fn land_background(&mut self) -> Result<(), GlobalError> {
+        if !self.job.as_ref().is_some_and(|(h, _)| h.is_finished()) {
+            return Ok(());
+        }
+        let Some((handle, vertices)) = self.job.take() else {
+            return Ok(());
+        };
+        self.apply_job(handle, vertices)
+    }
+
+    fn apply_job(&mut self, handle: BackgroundJob, vertices: usize) -> Result<(), GlobalError> {
+        let (optimized, report) = match handle.join() {
+            Ok(r) => r?,
+            // The optimiser panicked: keep the current estimates.
+            Err(_) => return Ok(()),
+        };
+        // The correction of the newest node the job knew, for the ones added since.
+        let anchor = self
+            .nodes
+            .iter()
+            .rev()
+            .map(|n| n.vertex)
+            .find(|v| *v < vertices);
+        let correction = anchor
+            .and_then(|v| Some(optimized.pose(v)? * self.graph.pose(v)?.inverse()))
+            .unwrap_or(Pose2::IDENTITY);
+        for v in 0..self.graph.len() {
+            let pose = if v < vertices {
+                optimized.pose(v)
+            } else {
+                self.graph.pose(v).map(|p| correction * p)
+            };
+            if let Some(p) = pose {
+                self.graph.set_pose(v, p);
+            }
+        }
+        self.last_report = report;
+        self.stats.optimizations += 1;
+        Ok(())
     }
 
     /// Optimises the graph with every loop edge found so far.
@@ -366,6 +449,9 @@ impl GlobalSlam {
 
     /// Ends the run: closes loops into the submaps still active and optimises.
     pub fn finish(&mut self) -> Result<(), GlobalError> {
+        if let Some((handle, vertices)) = self.job.take() {
+            self.apply_job(handle, vertices)?;
+        }
         // The active submaps are complete for this run: search older nodes in them.
         let active: Vec<Submap> = self.frontend.active_submaps().to_vec();
         for s in active {
@@ -991,6 +1077,37 @@ mod tests {
         // not make the path worse than the frontend's.
         eprintln!("worst error with loop closure {with:.2} m, frontend {without:.2} m");
         assert!(slam.stats().ambiguous > 0, "{:?}", slam.stats());
+    }
+
+    /// With the optimiser on its own thread, results land while mapping goes on and
+    /// the path ends as good as with in-line optimisation.
+    #[test]
+    fn background_optimisation_lands_while_mapping() {
+        let corners = [
+            (1.5, 1.5),
+            (10.5, 1.5),
+            (10.5, 6.5),
+            (1.5, 6.5),
+            (1.5, 1.5),
+            (10.5, 1.5),
+            (10.5, 6.5),
+            (1.5, 6.5),
+            (1.5, 1.5),
+        ];
+        let truth = path(&corners, 0.4);
+        let options = LoopClosureOptions {
+            submap_nodes: 20,
+            min_node_gap: 20,
+            sample_every: 1,
+            optimize_every: 5,
+            background: true,
+            ..LoopClosureOptions::default()
+        };
+        let (slam, per_scan) = run(&walls(), 20.0, &truth, options, None);
+        let stats = *slam.stats();
+        assert!(stats.loops >= 10 && stats.optimizations >= 2, "{stats:?}");
+        let worst = worst_error(&slam, &per_scan);
+        assert!(worst < 0.1, "worst {worst}");
     }
 
     #[test]

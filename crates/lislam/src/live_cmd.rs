@@ -1,10 +1,11 @@
 //! `lislam live` and `lislam sensor info`: mapping from a Hokuyo over TCP (SCIP 2.0).
 
 use crate::config::RunConfig;
+use crate::map_cmd::Mapper;
 use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use lislam_core::{LaserScan, Pose2, ScanGeometry, ScanStatus, Slam, Stamp};
+use lislam_core::{LaserScan, Pose2, ScanGeometry, ScanStatus, Stamp};
 use lislam_io::export::{write_atomic, write_map, write_tum};
 use lislam_io::log::carmen::robotlaser1_line;
 use lislam_sensors::client::{ClientError, ScipClient, SensorInfo};
@@ -98,6 +99,10 @@ pub struct LiveArgs {
     /// No status line.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Global SLAM: submaps, loop closure and a pose graph optimised in the
+    /// background; the map and path shift when an optimisation lands.
+    #[arg(long)]
+    pub loop_closure: bool,
     /// Watch the map grow in the browser (default 127.0.0.1:8080).
     #[arg(long, num_args = 0..=1, default_missing_value = crate::view_cmd::DEFAULT_VIEW, value_name = "ADDR")]
     pub view: Option<String>,
@@ -192,12 +197,19 @@ fn now_ms() -> i64 {
         .map_or(0, |d| d.as_millis() as i64)
 }
 
-fn save(out: &Path, slam: &Slam, trajectory: &[(Stamp, Pose2)], config: &RunConfig) -> Result<()> {
+fn save(
+    out: &Path,
+    slam: &Mapper,
+    trajectory: &[(Stamp, Pose2)],
+    config: &RunConfig,
+) -> Result<()> {
     if slam.stats().inserted == 0 {
         return Ok(());
     }
-    write_map(out, slam.map(), &config.export)?;
-    write_tum(&out.join("trajectory.tum"), trajectory)?;
+    // With loop closure: the map redrawn and the trajectory as optimised so far.
+    let (map, trajectory) = slam.snapshot(trajectory)?;
+    write_map(out, &map, &config.export)?;
+    write_tum(&out.join("trajectory.tum"), &trajectory)?;
     write_atomic(&out.join("config.toml"), config.to_toml()?.as_bytes())?;
     Ok(())
 }
@@ -236,7 +248,14 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
         );
         b
     };
-    let mut slam = Slam::new(config.slam)?;
+    let mut config = config;
+    if a.loop_closure {
+        config.loop_closure.enabled = true;
+    }
+    // Live, the pose graph is optimised beside the mapping loop, not in it.
+    config.loop_closure.background = true;
+    let mut slam = Mapper::new(&config)?;
+    let mut seen_optimizations = 0;
     let mut view = match &a.view {
         Some(addr) => Some(crate::view_cmd::LiveView::start(
             addr,
@@ -334,17 +353,17 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
             if let Some(f) = record.as_mut() {
                 writeln!(f, "{}", robotlaser1_line(&scan, None))?;
             }
-            let o = slam.process(&scan);
+            let o = slam.process(&scan)?;
             trajectory.push((o.stamp, o.pose));
             if let Some(v) = view.as_mut() {
                 let lost = (dropped_total + dropped_now) as usize + slam.stats().rejected;
-                v.scan(
-                    slam.map(),
-                    slam.last_changed(),
-                    slam.last_points(),
-                    &o,
-                    lost,
-                );
+                if slam.optimizations() != seen_optimizations {
+                    seen_optimizations = slam.optimizations();
+                    let (map, t) = slam.snapshot(&trajectory)?;
+                    v.replace(&map, t.iter().map(|(_, p)| *p));
+                }
+                let (map, changed, points) = slam.view_parts();
+                v.scan(map, changed, points, &o, lost);
                 if v.command() == Some(lislam_viewer::Command::Save) {
                     save(&a.output, &slam, &trajectory, &config)?;
                     bar.suspend(|| eprintln!("saved to {}", a.output.display()));
@@ -382,18 +401,33 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
     if let Some(mut f) = record {
         f.flush()?;
     }
-    save(&a.output, &slam, &trajectory, &config)?;
-    let st = slam.stats();
+    let st = *slam.stats();
+    let scans = trajectory.len();
+    if st.inserted > 0 {
+        let (map, trajectory) = slam.finish(trajectory)?;
+        write_map(&a.output, &map, &config.export)?;
+        write_tum(&a.output.join("trajectory.tum"), &trajectory)?;
+        write_atomic(&a.output.join("config.toml"), config.to_toml()?.as_bytes())?;
+    }
     outln!(
         "{} scans in {:.1} s ({:.1} scans/s), {} dropped (checksum), {} reconnects; merged {}, rejected {}",
-        trajectory.len(),
+        scans,
         started.elapsed().as_secs_f64(),
-        trajectory.len() as f64 / started.elapsed().as_secs_f64().max(1e-9),
+        scans as f64 / started.elapsed().as_secs_f64().max(1e-9),
         dropped_total + dropped_now,
         reconnects,
         st.inserted,
         st.rejected
     );
+    if let Some(l) = slam.loop_stats() {
+        outln!(
+            "loop closure: {} nodes, {} submaps, {} loop edges, {} optimisations",
+            l.nodes,
+            l.submaps,
+            l.loops,
+            l.optimizations
+        );
+    }
     outln!(
         "wrote {}/map.pgm, map.yaml, map.png, trajectory.tum, config.toml",
         a.output.display()

@@ -178,13 +178,13 @@ pub struct RunSummary {
 }
 
 /// The frontend alone or global SLAM over it.
-enum Mapper {
+pub(crate) enum Mapper {
     Frontend(Box<Slam>),
     Global(Box<GlobalSlam>),
 }
 
 impl Mapper {
-    fn new(config: &RunConfig) -> Result<Self> {
+    pub(crate) fn new(config: &RunConfig) -> Result<Self> {
         Ok(if config.loop_closure.enabled {
             Mapper::Global(Box::new(
                 GlobalSlam::new(config.slam, config.loop_closure)
@@ -197,7 +197,7 @@ impl Mapper {
         })
     }
 
-    fn process(&mut self, scan: &LaserScan) -> Result<ScanOutcome> {
+    pub(crate) fn process(&mut self, scan: &LaserScan) -> Result<ScanOutcome> {
         match self {
             Mapper::Frontend(s) => Ok(s.process(scan)),
             Mapper::Global(g) => g.process(scan).context("pose graph failure"),
@@ -206,7 +206,7 @@ impl Mapper {
 
     /// What a viewer shows after a scan: the map, the cells that changed (in
     /// frontend mode) and the scan's points.
-    fn view_parts(
+    pub(crate) fn view_parts(
         &self,
     ) -> (
         &ProbabilityGrid,
@@ -219,8 +219,16 @@ impl Mapper {
         }
     }
 
+    /// Backend totals, with loop closure.
+    pub(crate) fn loop_stats(&self) -> Option<LoopStats> {
+        match self {
+            Mapper::Frontend(_) => None,
+            Mapper::Global(g) => Some(*g.stats()),
+        }
+    }
+
     /// Global SLAM's optimisations so far.
-    fn optimizations(&self) -> usize {
+    pub(crate) fn optimizations(&self) -> usize {
         match self {
             Mapper::Frontend(_) => 0,
             Mapper::Global(g) => g.stats().optimizations,
@@ -228,7 +236,7 @@ impl Mapper {
     }
 
     /// The current best map and trajectory, without ending the run.
-    fn snapshot(
+    pub(crate) fn snapshot(
         &self,
         trajectory: &[(Stamp, Pose2)],
     ) -> Result<(ProbabilityGrid, Vec<(Stamp, Pose2)>)> {
@@ -238,7 +246,7 @@ impl Mapper {
         }
     }
 
-    fn stats(&self) -> &SlamStats {
+    pub(crate) fn stats(&self) -> &SlamStats {
         match self {
             Mapper::Frontend(s) => s.stats(),
             Mapper::Global(g) => g.frontend().stats(),
@@ -246,7 +254,7 @@ impl Mapper {
     }
 
     /// Final map and trajectory (global SLAM optimises once more first).
-    fn finish(
+    pub(crate) fn finish(
         &mut self,
         trajectory: Vec<(Stamp, Pose2)>,
     ) -> Result<(ProbabilityGrid, Vec<(Stamp, Pose2)>)> {

@@ -263,3 +263,56 @@ fn polled_and_two_character_acquisition() {
         );
     }
 }
+
+#[test]
+fn live_global_slam_optimises_in_the_background() {
+    let (mut emu, addr) = emulator_with(&["--connections", "1", "--scenario", "walk"]);
+    let d = temp_dir("live-lc");
+    let (ok, s, err) = lislam(&[
+        "live",
+        "--tcp",
+        &addr,
+        "-o",
+        d.to_str().unwrap(),
+        "--max-scans",
+        "200",
+        "-q",
+        "--loop-closure",
+    ]);
+    let _ = emu.kill();
+    let _ = emu.wait();
+    assert!(
+        ok && s.contains("200 scans") && s.contains("loop closure:"),
+        "{s}{err}"
+    );
+    let sim = d.join("sim");
+    let (ok, _, err) = lislam(&[
+        "sim",
+        "--scenario",
+        "walk",
+        "--seed",
+        "1",
+        "-o",
+        sim.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let truth: String = std::fs::read_to_string(sim.join("truth.tum"))
+        .unwrap()
+        .lines()
+        .take(200)
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(d.join("truth200.tum"), truth).unwrap();
+    let (ok, p, err) = lislam(&[
+        "eval",
+        "pose",
+        "--trajectory",
+        d.join("trajectory.tum").to_str().unwrap(),
+        "--truth",
+        d.join("truth200.tum").to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    // Measured: RMSE 0.023 m, as the frontend alone (the walk has no loop to close;
+    // the background optimiser itself is tested in lislam-core).
+    assert!(number_after(&p, "RMSE") < 0.035, "{p}");
+}
