@@ -762,7 +762,6 @@ impl GlobalSlam {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scan::ScanGeometry;
 
     /// A 12 x 8 m floor with an inner block and some furniture, so that places differ.
     fn walls() -> Vec<(Point2, Point2)> {
@@ -788,45 +787,7 @@ mod tests {
     }
 
     fn scan_in(w: &[(Point2, Point2)], range_max: f64, pose: Pose2, stamp: Stamp) -> LaserScan {
-        let geometry = ScanGeometry {
-            angle_min: -std::f64::consts::PI,
-            angle_increment: std::f64::consts::TAU / 360.0,
-            beams: 360,
-            range_min: 0.05,
-            range_max,
-            robot_from_sensor: Pose2::IDENTITY,
-        };
-        let ranges = (0..360)
-            .map(|i| {
-                let a = pose.theta + geometry.angle(i);
-                let (dx, dy) = (a.cos(), a.sin());
-                let mut best = f64::INFINITY;
-                for (p, q) in w {
-                    let (ex, ey) = (q.x - p.x, q.y - p.y);
-                    let den = dx * ey - dy * ex;
-                    if den.abs() < 1e-12 {
-                        continue;
-                    }
-                    let (wx, wy) = (p.x - pose.x, p.y - pose.y);
-                    let t = (wx * ey - wy * ex) / den;
-                    let u = (wx * dy - wy * dx) / den;
-                    if t > 0.0 && (0.0..=1.0).contains(&u) {
-                        best = best.min(t);
-                    }
-                }
-                if best > range_max {
-                    f32::INFINITY
-                } else {
-                    best as f32
-                }
-            })
-            .collect();
-        LaserScan {
-            stamp,
-            geometry,
-            ranges,
-            odometry: None,
-        }
+        crate::test_world::scan_360(w, range_max, pose, stamp)
     }
 
     /// Two laps around the inner block: on the second lap every node is searched in

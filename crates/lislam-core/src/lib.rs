@@ -17,6 +17,9 @@ pub mod slam;
 pub mod stamp;
 pub mod update;
 
+#[cfg(test)]
+mod test_world;
+
 pub use grid::{CellIndex, GridOptions, MapLimits, ProbabilityGrid, UNKNOWN};
 pub use matcher::{MatchResult, MatcherOptions, ScanMatcher};
 pub use pose::{normalize_angle, Point2, Pose2};

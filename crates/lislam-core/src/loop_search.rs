@@ -409,24 +409,7 @@ mod tests {
         ]
     }
 
-    fn ray(walls: &[(Point2, Point2)], o: Point2, a: f64) -> Option<f64> {
-        let (dx, dy) = (a.cos(), a.sin());
-        let mut best: Option<f64> = None;
-        for (p, q) in walls {
-            let (ex, ey) = (q.x - p.x, q.y - p.y);
-            let den = dx * ey - dy * ex;
-            if den.abs() < 1e-12 {
-                continue;
-            }
-            let (wx, wy) = (p.x - o.x, p.y - o.y);
-            let t = (wx * ey - wy * ex) / den;
-            let u = (wx * dy - wy * dx) / den;
-            if t > 0.0 && (0.0..=1.0).contains(&u) && best.is_none_or(|b| t < b) {
-                best = Some(t);
-            }
-        }
-        best
-    }
+    use crate::test_world::ray;
 
     /// Robot-frame points seen from `pose`, 360 beams.
     fn scan(walls: &[(Point2, Point2)], pose: Pose2) -> Vec<Point2> {

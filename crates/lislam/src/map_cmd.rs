@@ -258,13 +258,10 @@ impl Mapper {
         &mut self,
         trajectory: Vec<(Stamp, Pose2)>,
     ) -> Result<(ProbabilityGrid, Vec<(Stamp, Pose2)>)> {
-        match self {
-            Mapper::Frontend(s) => Ok((s.map().clone(), trajectory)),
-            Mapper::Global(g) => {
-                g.finish().context("final pose graph optimisation failed")?;
-                Ok((g.render().context("cannot redraw the map")?, g.trajectory()))
-            }
+        if let Mapper::Global(g) = self {
+            g.finish().context("final pose graph optimisation failed")?;
         }
+        self.snapshot(&trajectory)
     }
 }
 

@@ -184,27 +184,28 @@ fn serial_path_through_a_pseudo_terminal() {
     assert!(!ok && err.contains("no such device"), "{err}");
 }
 
-#[test]
-fn live_mapping_of_the_simulated_walk_tracks_the_truth() {
-    // The emulator serves the simulator: the hand-carried walk, seed 1.
+/// Maps the first `scans` scans of the simulated walk live (the emulator serving the
+/// simulator, seed 1) with `extra` options; returns the summary and the RMSE (m)
+/// against the simulator's truth.
+fn live_walk(name: &str, scans: usize, extra: &[&str]) -> (String, f64) {
     let (mut emu, addr) = emulator_with(&["--connections", "1", "--scenario", "walk"]);
-    let d = temp_dir("live-sim");
-    let (ok, s, err) = lislam(&[
+    let d = temp_dir(name);
+    let n = scans.to_string();
+    let mut args = vec![
         "live",
         "--tcp",
         &addr,
         "-o",
         d.to_str().unwrap(),
         "--max-scans",
-        "150",
+        &n,
         "-q",
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let (ok, s, err) = lislam(&args);
     let _ = emu.kill();
     let _ = emu.wait();
-    assert!(
-        ok && s.contains("150 scans") && s.contains("rejected 0"),
-        "{s}{err}"
-    );
+    assert!(ok && s.contains(&format!("{scans} scans")), "{s}{err}");
     let sim = d.join("sim");
     let (ok, _, err) = lislam(&[
         "sim",
@@ -219,21 +220,30 @@ fn live_mapping_of_the_simulated_walk_tracks_the_truth() {
     let truth: String = std::fs::read_to_string(sim.join("truth.tum"))
         .unwrap()
         .lines()
-        .take(150)
+        .take(scans)
         .map(|l| format!("{l}\n"))
         .collect();
-    std::fs::write(d.join("truth150.tum"), truth).unwrap();
+    let truth_path = d.join("truth.tum");
+    std::fs::write(&truth_path, truth).unwrap();
     let (ok, p, err) = lislam(&[
         "eval",
         "pose",
         "--trajectory",
         d.join("trajectory.tum").to_str().unwrap(),
         "--truth",
-        d.join("truth150.tum").to_str().unwrap(),
+        truth_path.to_str().unwrap(),
     ]);
     assert!(ok, "{err}");
+    let rmse = number_after(&p, "RMSE");
+    (s, rmse)
+}
+
+#[test]
+fn live_mapping_of_the_simulated_walk_tracks_the_truth() {
+    let (s, rmse) = live_walk("live-sim", 150, &[]);
+    assert!(s.contains("rejected 0"), "{s}");
     // Measured: RMSE 0.023 m over the first 150 scans, as mapping the walk from its log.
-    assert!(number_after(&p, "RMSE") < 0.035, "{p}");
+    assert!(rmse < 0.035, "{rmse}");
 }
 
 #[test]
@@ -266,53 +276,9 @@ fn polled_and_two_character_acquisition() {
 
 #[test]
 fn live_global_slam_optimises_in_the_background() {
-    let (mut emu, addr) = emulator_with(&["--connections", "1", "--scenario", "walk"]);
-    let d = temp_dir("live-lc");
-    let (ok, s, err) = lislam(&[
-        "live",
-        "--tcp",
-        &addr,
-        "-o",
-        d.to_str().unwrap(),
-        "--max-scans",
-        "200",
-        "-q",
-        "--loop-closure",
-    ]);
-    let _ = emu.kill();
-    let _ = emu.wait();
-    assert!(
-        ok && s.contains("200 scans") && s.contains("loop closure:"),
-        "{s}{err}"
-    );
-    let sim = d.join("sim");
-    let (ok, _, err) = lislam(&[
-        "sim",
-        "--scenario",
-        "walk",
-        "--seed",
-        "1",
-        "-o",
-        sim.to_str().unwrap(),
-    ]);
-    assert!(ok, "{err}");
-    let truth: String = std::fs::read_to_string(sim.join("truth.tum"))
-        .unwrap()
-        .lines()
-        .take(200)
-        .map(|l| format!("{l}\n"))
-        .collect();
-    std::fs::write(d.join("truth200.tum"), truth).unwrap();
-    let (ok, p, err) = lislam(&[
-        "eval",
-        "pose",
-        "--trajectory",
-        d.join("trajectory.tum").to_str().unwrap(),
-        "--truth",
-        d.join("truth200.tum").to_str().unwrap(),
-    ]);
-    assert!(ok, "{err}");
+    let (s, rmse) = live_walk("live-lc", 200, &["--loop-closure"]);
+    assert!(s.contains("loop closure:"), "{s}");
     // Measured: RMSE 0.023 m, as the frontend alone (the walk has no loop to close;
     // the background optimiser itself is tested in lislam-core).
-    assert!(number_after(&p, "RMSE") < 0.035, "{p}");
+    assert!(rmse < 0.035, "{rmse}");
 }

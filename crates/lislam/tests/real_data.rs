@@ -161,23 +161,10 @@ fn intel_relations_metric_of_the_corrected_poses() {
     let dir = temp_dir("intel-ref");
     let p = dir.join("ref.tum");
     std::fs::write(&p, tum).unwrap();
-    let (ok, rep, err) = lislam(&[
-        "eval",
-        "relations",
-        "--trajectory",
-        p.to_str().unwrap(),
-        "--relations",
-        d.join("intel/intel.relations").to_str().unwrap(),
-        "--time-offset",
-        "976052857.337",
-    ]);
-    assert!(ok, "{err}");
-    assert_eq!(number_after(&rep, "Relations used:"), 146.0, "{rep}");
-    let t = number_after(&rep, "Abs translational error");
-    let r = number_after(&rep, "Abs rotational error");
+    let (t, r) = intel_relations(&p, &d);
     assert!(
         (t - 0.1033).abs() < 0.001 && (r - 1.906).abs() < 0.01,
-        "{rep}"
+        "{t} {r}"
     );
     // Without the offset no relation matches, and the error says what to do.
     let (ok, _, err) = lislam(&[
