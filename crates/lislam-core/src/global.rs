@@ -782,82 +782,51 @@ mod tests {
         ]
     }
 
-    fn scan_at(pose: Pose2, stamp: Stamp) -> LaserScan {
-        scan_in(&walls(), 20.0, pose, stamp)
-    }
-
     fn scan_in(w: &[(Point2, Point2)], range_max: f64, pose: Pose2, stamp: Stamp) -> LaserScan {
         crate::test_world::scan_360(w, range_max, pose, stamp)
     }
 
-    /// Two laps around the inner block: on the second lap every node is searched in
-    /// the first lap's submaps; the loop edges found must agree with the truth, and
-    /// the trajectory must stay on it.
-    #[test]
-    fn closes_loops_on_a_second_lap_and_every_edge_is_right() {
-        let corners: [(f64, f64); 4] = [(1.5, 1.5), (10.5, 1.5), (10.5, 6.5), (1.5, 6.5)];
-        let mut truth = Vec::new();
-        for _lap in 0..2 {
-            for k in 0..4 {
-                let (a, b) = (corners[k], corners[(k + 1) % 4]);
-                let heading = (b.1 - a.1).atan2(b.0 - a.0);
-                // Turn on the spot at the corner, 15 degrees a step.
-                for t in 1..6 {
-                    truth.push(Pose2::new(
-                        a.0,
-                        a.1,
-                        heading - std::f64::consts::FRAC_PI_2 * f64::from(6 - t) / 6.0,
-                    ));
-                }
-                let steps = 24;
-                for s in 0..steps {
-                    let t = f64::from(s) / f64::from(steps);
-                    truth.push(Pose2::new(
-                        a.0 + t * (b.0 - a.0),
-                        a.1 + t * (b.1 - a.1),
-                        heading,
-                    ));
-                }
-            }
-        }
+    /// Two laps around the inner block, optimising every 5 nodes in line or in the
+    /// background.
+    fn two_laps(background: bool) -> (GlobalSlam, Vec<Pose2>) {
+        let corners = [(1.5, 1.5), (10.5, 1.5), (10.5, 6.5), (1.5, 6.5)];
+        let laps: Vec<(f64, f64)> = corners
+            .iter()
+            .chain(&corners)
+            .chain(&corners[..1])
+            .copied()
+            .collect();
         let options = LoopClosureOptions {
             submap_nodes: 20,
-            min_node_gap: 60,
+            min_node_gap: 20,
             sample_every: 1,
+            optimize_every: 5,
+            background,
             ..LoopClosureOptions::default()
         };
-        let mut slam = GlobalSlam::new(SlamOptions::default(), options).unwrap();
-        // A 10 Hz sensor sees each place several times: three scans per pose (one node).
-        let mut trajectory_truth = Vec::new();
-        for (k, p) in truth.iter().enumerate() {
-            for r in 0..3 {
-                let stamp = Stamp::from_micros((k * 3 + r) as i64 * 100_000);
-                let out = slam.process(&scan_at(*p, stamp)).unwrap();
-                assert_ne!(out.status, ScanStatus::Rejected, "scan {k}");
-                trajectory_truth.push(*p);
-            }
-        }
-        slam.finish().unwrap();
+        run(&walls(), 20.0, &path(&laps, 0.4), options, None)
+    }
+
+    /// On the second lap every node is searched in the first lap's submaps; the loop
+    /// edges found must agree with the truth, and the trajectory must stay on it.
+    #[test]
+    fn closes_loops_on_a_second_lap_and_every_edge_is_right() {
+        let (slam, per_scan) = two_laps(false);
         let stats = *slam.stats();
         assert!(stats.loops >= 10, "{stats:?}");
-        let first = truth[0];
+        let stamps: Vec<Stamp> = slam.node_stamps().collect();
+        let truth_of = |s: Stamp| per_scan[(s.0 / 100_000_000) as usize];
         for e in slam.loop_edges() {
-            let expected = truth[e.from].between(truth[e.to]);
+            let expected = truth_of(stamps[e.from]).between(truth_of(stamps[e.to]));
             let err = expected.between(e.measurement);
             assert!(
                 err.translation().norm() < 0.1 && err.theta.abs() < 0.02,
                 "{e:?} vs {expected:?}"
             );
         }
-        let worst = slam
-            .trajectory()
-            .iter()
-            .zip(&trajectory_truth)
-            .map(|((_, p), t)| (first * *p).translation().distance(t.translation()))
-            .fold(0.0, f64::max);
+        let worst = worst_error(&slam, &per_scan);
         assert!(worst < 0.1, "worst trajectory error {worst}");
-        let map = slam.render().unwrap();
-        assert!(map.known_bounds().is_some());
+        assert!(slam.render().unwrap().known_bounds().is_some());
     }
 
     /// Runs global SLAM over `truth` (three scans per pose) in `world`; returns it and
@@ -1044,27 +1013,7 @@ mod tests {
     /// the path ends as good as with in-line optimisation.
     #[test]
     fn background_optimisation_lands_while_mapping() {
-        let corners = [
-            (1.5, 1.5),
-            (10.5, 1.5),
-            (10.5, 6.5),
-            (1.5, 6.5),
-            (1.5, 1.5),
-            (10.5, 1.5),
-            (10.5, 6.5),
-            (1.5, 6.5),
-            (1.5, 1.5),
-        ];
-        let truth = path(&corners, 0.4);
-        let options = LoopClosureOptions {
-            submap_nodes: 20,
-            min_node_gap: 20,
-            sample_every: 1,
-            optimize_every: 5,
-            background: true,
-            ..LoopClosureOptions::default()
-        };
-        let (slam, per_scan) = run(&walls(), 20.0, &truth, options, None);
+        let (slam, per_scan) = two_laps(true);
         let stats = *slam.stats();
         assert!(stats.loops >= 10 && stats.optimizations >= 2, "{stats:?}");
         let worst = worst_error(&slam, &per_scan);
