@@ -468,14 +468,6 @@ impl GlobalSlam {
             .collect()
     }
 
-    /// The optimised pose of every node.
-    pub fn node_poses(&self) -> Vec<Pose2> {
-        self.nodes
-            .iter()
-            .filter_map(|n| self.graph.pose(n.vertex))
-            .collect()
-    }
-
     /// Redraws the map from the nodes' optimised poses with the frontend's updater.
     pub fn render(&self) -> Result<ProbabilityGrid, GlobalError> {
         let options = self.frontend.options();
@@ -814,14 +806,10 @@ mod tests {
         let (slam, per_scan) = two_laps(false);
         let stats = *slam.stats();
         assert!(stats.loops >= 10, "{stats:?}");
-        let stamps: Vec<Stamp> = slam.node_stamps().collect();
-        let truth_of = |s: Stamp| per_scan[(s.0 / 100_000_000) as usize];
-        for e in slam.loop_edges() {
-            let expected = truth_of(stamps[e.from]).between(truth_of(stamps[e.to]));
-            let err = expected.between(e.measurement);
+        for (e, err) in loop_errors(&slam, &per_scan) {
             assert!(
                 err.translation().norm() < 0.1 && err.theta.abs() < 0.02,
-                "{e:?} vs {expected:?}"
+                "{e:?}: {err:?}"
             );
         }
         let worst = worst_error(&slam, &per_scan);
@@ -885,6 +873,20 @@ mod tests {
         out
     }
 
+    /// Every loop edge with its error against the truth (`per_scan`: the truth of
+    /// each scan, 100 ms apart, as [`run`] makes them).
+    fn loop_errors(slam: &GlobalSlam, per_scan: &[Pose2]) -> Vec<(LoopEdge, Pose2)> {
+        let stamps: Vec<Stamp> = slam.node_stamps().collect();
+        let truth_of = |s: Stamp| per_scan[(s.0 / 100_000_000) as usize];
+        slam.loop_edges()
+            .iter()
+            .map(|e| {
+                let expected = truth_of(stamps[e.from]).between(truth_of(stamps[e.to]));
+                (*e, expected.between(e.measurement))
+            })
+            .collect()
+    }
+
     fn worst_error(slam: &GlobalSlam, truth: &[Pose2]) -> f64 {
         let first = truth[0];
         slam.trajectory()
@@ -945,12 +947,7 @@ mod tests {
         let (slam, per_scan) = run(&world, 20.0, &truth, options, None);
         let nodes = slam.node_stamps().count();
         assert!(nodes > 60, "{nodes} nodes");
-        let stamps: Vec<Stamp> = slam.node_stamps().collect();
-        // Node k's truth: the truth of the scan with its stamp.
-        let truth_of = |s: Stamp| per_scan[(s.0 / 100_000_000) as usize];
-        for e in slam.loop_edges() {
-            let expected = truth_of(stamps[e.from]).between(truth_of(stamps[e.to]));
-            let err = expected.between(e.measurement);
+        for (e, err) in loop_errors(&slam, &per_scan) {
             assert!(
                 err.translation().norm() < 0.3,
                 "a loop into the other room: {e:?}"

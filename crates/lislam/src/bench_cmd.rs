@@ -3,7 +3,7 @@
 
 use crate::config::RunConfig;
 use crate::eval_cmd::{read_reference, read_tum};
-use crate::map_cmd::map_log;
+use crate::map_cmd::{map_log, Replay};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use lislam_io::metrics::{
@@ -199,8 +199,16 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                     .join(&dataset)
                     .join(if enabled { "loop-closure" } else { "frontend" });
             eprintln!("{dataset}: {mode} ...");
-            let s = map_log(log, &out, &config, None, false, &stop)
-                .with_context(|| format!("mapping {} failed", log.display()))?;
+            let s = map_log(
+                log,
+                &out,
+                &config,
+                None,
+                false,
+                &stop,
+                &mut Replay::default(),
+            )
+            .with_context(|| format!("mapping {} failed", log.display()))?;
             let trajectory = read_tum(&out.join("trajectory.tum"))?;
             let relations_text = relations.as_ref().map(|r| {
                 let offset = guess_time_offset(&trajectory, r);

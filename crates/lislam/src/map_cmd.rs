@@ -265,27 +265,6 @@ impl Mapper {
     }
 }
 
-/// Maps a whole log; writes outputs into `out`. The map built so far is written even
-/// when reading fails part-way or the user interrupts.
-pub fn map_log(
-    log: &Path,
-    out: &Path,
-    config: &RunConfig,
-    max_scans: Option<usize>,
-    progress: bool,
-    stop: &AtomicBool,
-) -> Result<RunSummary> {
-    map_log_with(
-        log,
-        out,
-        config,
-        max_scans,
-        progress,
-        stop,
-        &mut Replay::default(),
-    )
-}
-
 /// Options of a replay beyond mapping: the browser view and pacing.
 #[derive(Default)]
 pub struct Replay {
@@ -295,8 +274,10 @@ pub struct Replay {
     pub realtime: Option<f64>,
 }
 
-/// [`map_log`] with a viewer and pacing.
-pub fn map_log_with(
+/// Maps a whole log; writes outputs into `out`. The map built so far is written even
+/// when reading fails part-way or the user interrupts. `replay` adds a viewer and
+/// pacing (`Replay::default()` for neither).
+pub fn map_log(
     log: &Path,
     out: &Path,
     config: &RunConfig,
@@ -551,7 +532,7 @@ pub fn run(args: &MapArgs) -> Result<()> {
         },
         realtime: args.realtime.then_some(args.speed),
     };
-    let s = map_log_with(
+    let s = map_log(
         &args.log,
         &args.output,
         &config,

@@ -196,29 +196,6 @@ impl PoseGraph {
         }
     }
 
-    /// The edges.
-    pub fn edges(&self) -> &[Edge] {
-        &self.edges
-    }
-
-    /// Removes the edges for which `keep` is false.
-    pub fn retain_edges(&mut self, keep: impl FnMut(&Edge) -> bool) {
-        self.edges.retain(keep);
-    }
-
-    /// The weighted residual of an edge at the current estimates, and its Huber weight.
-    pub fn residual(&self, edge: &Edge, huber: f64) -> Option<(Vector3<f64>, f64)> {
-        let (a, b) = (self.poses.get(edge.from)?, self.poses.get(edge.to)?);
-        let (r, _, _) = linearise(edge, *a, *b);
-        let norm = r.norm();
-        let w = if edge.robust && norm > huber {
-            huber / norm
-        } else {
-            1.0
-        };
-        Some((r, w))
-    }
-
     fn cost(&self, poses: &[Pose2], huber: f64) -> f64 {
         self.edges
             .iter()
