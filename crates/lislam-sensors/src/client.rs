@@ -30,6 +30,12 @@ pub enum ClientError {
     /// No reply in time.
     #[error("no reply from the sensor within {0} ms (is it a SCIP 2.0 device, and powered?)")]
     Timeout(u64),
+    /// The unit refused to switch to SCIP 2.0.
+    #[error(
+        "the sensor speaks only SCIP 1.1: update its firmware to one with SCIP 2.0 \
+         (URG-04LX: firmware 3.0 or later, from Hokuyo)"
+    )]
+    Scip11Only,
 }
 
 /// What status codes mean (SCIP 2.0 specification, common to the URG family).
@@ -276,11 +282,19 @@ impl<T: Read + Write> ScipClient<T> {
     /// `QT` (stop whatever runs), `SCIP2.0`, `VV`, `PP`, `BM`: the sensor's identity and
     /// geometry, laser on.
     pub fn handshake(&mut self) -> Result<SensorInfo, ClientError> {
-        // A unit left streaming by a previous client answers with scans first.
-        self.expect_ok(&Command::Qt, &["00"])?;
-        // SCIP 1.1 units answer 0, units already in 2.0 answer 0E.
+        // A unit left streaming by a previous client answers with scans first (skipped
+        // up to the echo); a unit booted in SCIP 1.1 does not know QT and says `E`.
+        // Either way it is quiet afterwards, which is all QT is for here.
+        self.request(&Command::Qt)?;
+        // SCIP 1.1 units switch and answer 0, units already in 2.0 answer 0E.
         self.expect_ok(&Command::Scip20, &["00", "0E"])?;
-        let version = self.expect_ok(&Command::Vv, &["00"])?.params();
+        let version = match self.expect_ok(&Command::Vv, &["00"]) {
+            // `0E` twice: the unit did not switch, and 2.0's VV is unknown to it.
+            Err(ClientError::Status { status, .. }) if status == "0E" => {
+                return Err(ClientError::Scip11Only)
+            }
+            r => r?.params(),
+        };
         let params = self.expect_ok(&Command::Pp, &["00"])?.params();
         self.expect_ok(&Command::Bm, &["00", "02"])?;
         let get = |k: &'static str| -> Result<u32, ClientError> {
@@ -391,7 +405,7 @@ impl<T: Read + Write> ScipClient<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::emulator::{Emulator, Faults, SensorProfile};
+    use crate::emulator::{Boot, Emulator, Faults, SensorProfile};
     use std::collections::VecDeque;
 
     /// An in-memory transport wired to an emulator, advancing 10 ms per read.
@@ -436,13 +450,17 @@ mod tests {
     }
 
     fn client(faults: Faults) -> ScipClient<Loopback<impl crate::emulator::ScanFeed>> {
+        booted(faults, Boot::Scip20)
+    }
+
+    fn booted(faults: Faults, boot: Boot) -> ScipClient<Loopback<impl crate::emulator::ScanFeed>> {
         let mut k = 0u32;
         let feed = move || {
             k += 1;
             Some(vec![1000 + k; 682])
         };
         let lb = Loopback {
-            emu: Emulator::new(SensorProfile::urg_04lx(), feed, faults),
+            emu: Emulator::new(SensorProfile::urg_04lx(), feed, faults).with_boot(boot),
             inbox: Vec::new(),
             outbox: VecDeque::new(),
             now: 0,
@@ -471,6 +489,19 @@ mod tests {
     }
 
     #[test]
+    fn units_booted_in_scip_1_1_are_switched_or_named() {
+        let mut c = booted(Faults::default(), Boot::Scip11);
+        let info = c.handshake().unwrap();
+        assert_eq!(info.get("PROT"), Some("SCIP 2.0"));
+        c.start_stream(&info, Encoding::Three).unwrap();
+        assert_eq!(c.next_scan().unwrap().values.len(), 682);
+        let mut old = booted(Faults::default(), Boot::Scip11Only);
+        let e = old.handshake().unwrap_err();
+        assert!(matches!(e, ClientError::Scip11Only), "{e}");
+        assert!(e.to_string().contains("firmware"), "{e}");
+    }
+
+    #[test]
     fn polling_and_two_character_streaming() {
         let mut c = client(Faults::default());
         let info = c.handshake().unwrap();
@@ -487,7 +518,7 @@ mod tests {
     fn corrupted_scans_are_counted_and_dropped() {
         let mut c = client(Faults {
             bad_checksum_every: 3,
-            drop_after: 0,
+            ..Faults::default()
         });
         let info = c.handshake().unwrap();
         c.start_stream(&info, Encoding::Three).unwrap();

@@ -1,10 +1,11 @@
 //! A SCIP 2.0 sensor emulator: answers commands like a Hokuyo unit, serving scans from
 //! any source (a recorded log, the simulator). The responder is pure (command bytes in,
-//! reply bytes out, the clock passed in); [`serve_tcp`] puts it on a TCP port.
+//! reply bytes out, the clock passed in); [`serve_tcp`] puts it on a TCP port and
+//! [`crate::pty::serve_pty`] on a pseudo-terminal, as a USB unit appears.
 
 use crate::scip::{checksum, encode, Encoding};
 use std::io::{ErrorKind, Read, Write};
-use std::net::{TcpListener, TcpStream};
+use std::net::TcpListener;
 use std::time::{Duration, Instant};
 
 /// What a unit reports about itself (`VV`, `PP`).
@@ -88,6 +89,13 @@ impl SensorProfile {
 pub trait ScanFeed {
     /// The next scan, or `None` when the source has run dry.
     fn next_scan(&mut self) -> Option<Vec<u32>>;
+
+    /// Milliseconds from the scan last served to the next one, when the source has its
+    /// own timing (a recorded log plays back at the pace it was recorded); `None`: one
+    /// turn of the mirror, as a live unit.
+    fn gap_ms(&self) -> Option<u32> {
+        None
+    }
 }
 
 impl<F: FnMut() -> Option<Vec<u32>>> ScanFeed for F {
@@ -104,6 +112,22 @@ pub struct Faults {
     /// Drop the connection after this many streamed scans (0 = never), as an unplugged
     /// cable would.
     pub drop_after: u32,
+    /// Fall silent after this many streamed scans (0 = never): the connection stays
+    /// open but nothing more comes, as from a unit whose firmware hung.
+    pub stall_after: u32,
+}
+
+/// The protocol a unit speaks when powered on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Boot {
+    /// SCIP 2.0 (UG01, UTM, UST, and URG-04LX units set to boot in 2.0).
+    #[default]
+    Scip20,
+    /// SCIP 1.1, switched to 2.0 by the `SCIP2.0` command (URG-04LX firmware 3.x as
+    /// shipped).
+    Scip11,
+    /// SCIP 1.1 only (URG-04LX firmware before 3.0): `SCIP2.0` is an unknown command.
+    Scip11Only,
 }
 
 /// Which steps to send and how.
@@ -139,6 +163,8 @@ pub struct Emulator<F: ScanFeed> {
     stream_echo: Vec<u8>,
     last_scan: Vec<u32>,
     streamed: u32,
+    boot: Boot,
+    scip2: bool,
 }
 
 fn line(out: &mut Vec<u8>, payload: &[u8]) {
@@ -172,6 +198,33 @@ impl<F: ScanFeed> Emulator<F> {
             stream_echo: Vec::new(),
             last_scan: Vec::new(),
             streamed: 0,
+            boot: Boot::Scip20,
+            scip2: true,
+        }
+    }
+
+    /// The same emulator powered on in `boot`'s protocol.
+    pub fn with_boot(mut self, boot: Boot) -> Self {
+        self.boot = boot;
+        self.scip2 = boot == Boot::Scip20;
+        self
+    }
+
+    /// Whether the injected stall has begun: nothing more is sent.
+    fn stalled(&self) -> bool {
+        self.faults.stall_after > 0 && self.streamed >= self.faults.stall_after
+    }
+
+    /// SCIP 1.1's answers: a one-character status without checksum. Only the switch to
+    /// 2.0 is emulated; every other command is answered `E` (unknown), which is what a
+    /// SCIP 2.0 client sees before it switches.
+    fn handle_scip11(&mut self, cmd: &[u8], out: &mut Vec<u8>) {
+        out.extend_from_slice(cmd);
+        if cmd == b"SCIP2.0" && self.boot == Boot::Scip11 {
+            out.extend_from_slice(b"\n0\n\n");
+            self.scip2 = true;
+        } else {
+            out.extend_from_slice(b"\nE\n\n");
         }
     }
 
@@ -218,6 +271,12 @@ impl<F: ScanFeed> Emulator<F> {
 
     /// Answers one command line (without its LF) at sensor time `now_ms`.
     pub fn handle(&mut self, cmd: &[u8], now_ms: u32, out: &mut Vec<u8>) {
+        if self.stalled() {
+            return;
+        }
+        if !self.scip2 {
+            return self.handle_scip11(cmd, out);
+        }
         let p = &self.profile;
         match cmd {
             b"SCIP2.0" => {
@@ -411,8 +470,7 @@ impl<F: ScanFeed> Emulator<F> {
         let Some(mut s) = self.stream else {
             return false;
         };
-        let period = self.profile.period_ms() * (s.skip + 1);
-        while now_ms >= s.next_due {
+        while now_ms >= s.next_due && !self.stalled() {
             let remaining_after = s.remaining.map(|r| r.saturating_sub(1));
             let mut echo = self.stream_echo[..s.echo_len].to_vec();
             echo.extend_from_slice(format!("{:02}", remaining_after.unwrap_or(0)).as_bytes());
@@ -429,7 +487,8 @@ impl<F: ScanFeed> Emulator<F> {
                 encoding: s.encoding,
             };
             self.data(out, &scan, w, s.next_due, corrupt);
-            s.next_due += period;
+            let turn = self.feed.gap_ms().unwrap_or(self.profile.period_ms());
+            s.next_due += turn * (s.skip + 1);
             s.remaining = remaining_after;
             if s.remaining == Some(0) {
                 self.stream = None;
@@ -441,41 +500,68 @@ impl<F: ScanFeed> Emulator<F> {
     }
 }
 
+/// How the emulator's clock runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ServeOptions {
+    /// Sensor milliseconds per host millisecond (default 1: real time). Above 1 an
+    /// hour of scanning is served in less than an hour, with the unit's own clock and
+    /// stamps running as fast.
+    pub speed: f64,
+    /// The unit's clock when it is connected (ms since power-on, default 0). The 24-bit
+    /// counter wraps after 4.66 h; start near that to see the wrap early.
+    pub uptime_ms: u32,
+}
+
+impl Default for ServeOptions {
+    fn default() -> Self {
+        Self {
+            speed: 1.0,
+            uptime_ms: 0,
+        }
+    }
+}
+
 /// Serves the emulator on `listener`, one connection at a time, until `max_connections`
-/// have been served (`None`: forever). `make` builds the responder of each connection.
+/// have been served (`None`: forever). `make` builds the responder of each connection,
+/// as a unit powered on afresh.
 pub fn serve_tcp<F: ScanFeed>(
     listener: &TcpListener,
     max_connections: Option<usize>,
+    options: ServeOptions,
     mut make: impl FnMut() -> Emulator<F>,
 ) -> std::io::Result<()> {
     let mut served = 0;
     while max_connections.is_none_or(|m| served < m) {
         let (stream, _) = listener.accept()?;
         served += 1;
+        stream.set_read_timeout(Some(Duration::from_millis(2)))?;
+        stream.set_nodelay(true)?;
         // A client that goes away is the end of its session, not of the server.
-        let _ = serve_connection(stream, &mut make());
+        let _ = serve(stream, &mut make(), options);
     }
     Ok(())
 }
 
-fn serve_connection<F: ScanFeed>(
-    mut stream: TcpStream,
+/// Runs one session on `port` (whose reads time out after a millisecond or two) until
+/// the peer closes it (a read of 0 bytes) or a fault drops it.
+pub(crate) fn serve<F: ScanFeed>(
+    mut port: impl Read + Write,
     emu: &mut Emulator<F>,
+    options: ServeOptions,
 ) -> std::io::Result<()> {
-    stream.set_read_timeout(Some(Duration::from_millis(2)))?;
-    stream.set_nodelay(true)?;
     let t0 = Instant::now();
     let mut pending = Vec::new();
     let mut buf = [0u8; 512];
     let mut out = Vec::new();
     loop {
-        match stream.read(&mut buf) {
+        match port.read(&mut buf) {
             Ok(0) => return Ok(()),
             Ok(n) => pending.extend_from_slice(&buf[..n]),
             Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
             Err(e) => return Err(e),
         }
-        let now = t0.elapsed().as_millis() as u32;
+        let elapsed = t0.elapsed().as_secs_f64() * 1000.0 * options.speed;
+        let now = options.uptime_ms.wrapping_add(elapsed as u32);
         while let Some(i) = pending.iter().position(|b| *b == b'\n' || *b == b'\r') {
             let cmd: Vec<u8> = pending.drain(..=i).collect();
             let cmd = &cmd[..cmd.len() - 1];
@@ -485,7 +571,7 @@ fn serve_connection<F: ScanFeed>(
         }
         emu.poll(now, &mut out);
         if !out.is_empty() {
-            stream.write_all(&out)?;
+            port.write_all(&out)?;
             out.clear();
         }
         if emu.should_drop() {
@@ -572,7 +658,7 @@ mod tests {
             || Some((0..682).map(|i| 5000 - i).collect::<Vec<u32>>()),
             Faults {
                 bad_checksum_every: 2,
-                drop_after: 0,
+                ..Faults::default()
             },
         );
         let mut out = Vec::new();

@@ -8,6 +8,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use lislam_core::{LaserScan, Pose2, ScanGeometry, ScanStatus, Stamp};
 use lislam_io::export::{write_atomic, write_map, write_tum};
 use lislam_io::log::carmen::robotlaser1_line;
+use lislam_sensors::acquisition::{Acquire, Acquisition};
 use lislam_sensors::client::{ClientError, ScipClient, SensorInfo};
 use lislam_sensors::scip::Encoding;
 use std::io::Write;
@@ -15,7 +16,7 @@ use std::net::{TcpStream, ToSocketAddrs};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 /// Where the sensor is: exactly one of a serial device or a TCP address.
 #[derive(Debug, Args, Clone)]
@@ -103,9 +104,28 @@ pub struct LiveArgs {
     /// background; the map and path shift when an optimisation lands.
     #[arg(long)]
     pub loop_closure: bool,
+    /// Where the sensor sits on the robot: "x,y,theta" (m, m, deg; x forward, theta
+    /// counter-clockwise). The trajectory is the robot's; default the sensor's own.
+    #[arg(long, value_parser = parse_mount, default_value = "0,0,0", allow_hyphen_values = true)]
+    pub mount: Pose2,
+    /// Which clock stamps the scans: `host` (the sensor's clock mapped to host time,
+    /// offset and drift estimated) or `sensor` (the unit's own clock from the first
+    /// scan's arrival on: its intervals exactly, whatever the host's load or the
+    /// emulator's speed).
+    #[arg(long, value_enum, default_value = "host")]
+    pub clock: ClockArg,
     /// Watch the map grow in the browser (default 127.0.0.1:8080).
     #[arg(long, num_args = 0..=1, default_missing_value = crate::view_cmd::DEFAULT_VIEW, value_name = "ADDR")]
     pub view: Option<String>,
+}
+
+/// Scan stamps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ClockArg {
+    /// The sensor clock mapped to host time.
+    Host,
+    /// The sensor clock as it counts.
+    Sensor,
 }
 
 /// SCIP acquisition commands.
@@ -156,14 +176,29 @@ fn connect(sensor: &SensorAddr) -> Result<ScipClient<Transport>> {
     Ok(ScipClient::new(Transport::Tcp(stream), 3000))
 }
 
-fn geometry(info: &SensorInfo) -> ScanGeometry {
+/// Parses `--mount x,y,theta_deg`.
+fn parse_mount(text: &str) -> Result<Pose2, String> {
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("{text:?}: {e}; expected x,y,theta_deg"))?;
+    match v[..] {
+        [x, y, deg] if v.iter().all(|c| c.is_finite()) => Ok(Pose2::new(x, y, deg.to_radians())),
+        _ => Err(format!(
+            "{text:?}: expected three finite numbers x,y,theta_deg"
+        )),
+    }
+}
+
+fn geometry(info: &SensorInfo, robot_from_sensor: Pose2) -> ScanGeometry {
     ScanGeometry {
         angle_min: info.angle(info.amin),
         angle_increment: std::f64::consts::TAU / f64::from(info.ares.max(1)),
         beams: (info.amax.saturating_sub(info.amin) + 1) as usize,
         range_min: f64::from(info.dmin) / 1000.0,
         range_max: f64::from(info.dmax) / 1000.0,
-        robot_from_sensor: Pose2::IDENTITY,
+        robot_from_sensor,
     }
 }
 
@@ -177,7 +212,7 @@ pub fn run_info(sensor: &SensorAddr) -> Result<()> {
     for (k, v) in info.version.iter().chain(&info.params) {
         outln!("{k}: {v}");
     }
-    let g = geometry(&info);
+    let g = geometry(&info, Pose2::IDENTITY);
     outln!(
         "geometry: {} beams from {:.2} to {:.2} deg, {:.3}-{:.3} m, {:.1} Hz",
         g.beams,
@@ -189,12 +224,6 @@ pub fn run_info(sensor: &SensorAddr) -> Result<()> {
     );
     c.stop().ok();
     Ok(())
-}
-
-fn now_ms() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as i64)
 }
 
 fn save(
@@ -267,11 +296,21 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
     let mut trajectory: Vec<(Stamp, Pose2)> = Vec::new();
     let mut last_save = Instant::now();
     let started = Instant::now();
-    // Checksum drops of finished connections, and of the current one.
+    // Checksum drops of finished connections (the current one's are added at its end).
     let mut dropped_total = 0u64;
-    let mut dropped_now = 0u64;
+    // Scans the sensor took that never arrived (gaps in its clock), and how far mapping
+    // fell behind the arrivals.
+    let mut missed = 0u64;
+    let mut max_lag = Duration::ZERO;
     let mut reconnects = 0u32;
-    // Sensor time -> host time, per connection (a reconnected unit may have reset).
+    // With `--clock sensor`: host time minus sensor time at the first scan.
+    let mut sensor_epoch: Option<f64> = None;
+    let acquire = match a.mode {
+        ModeArg::Md => Acquire::Stream(Encoding::Three),
+        ModeArg::Ms => Acquire::Stream(Encoding::Two),
+        ModeArg::Gd => Acquire::Poll(Encoding::Three),
+        ModeArg::Gs => Acquire::Poll(Encoding::Two),
+    };
     'connection: loop {
         let mut client = match connect(&a.sensor) {
             Ok(c) => c,
@@ -289,32 +328,20 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
         let info = client
             .handshake()
             .with_context(|| format!("{}: handshake failed", a.sensor.name()))?;
-        let g = geometry(&info);
-        let (polling, encoding) = match a.mode {
-            ModeArg::Md => (false, Encoding::Three),
-            ModeArg::Ms => (false, Encoding::Two),
-            ModeArg::Gd => (true, Encoding::Three),
-            ModeArg::Gs => (true, Encoding::Two),
-        };
-        if !polling {
-            client.start_stream(&info, encoding)?;
-        }
-        let mut clock = lislam_sensors::client::ClockMapper::default();
+        let g = geometry(&info, a.mount);
+        let acquisition = Acquisition::start(client, &info, acquire)
+            .with_context(|| format!("{}: could not start scanning", a.sensor.name()))?;
         loop {
             if stop.load(Ordering::Relaxed) || a.max_scans.is_some_and(|m| trajectory.len() >= m) {
-                client.stop().ok();
+                dropped_total += acquisition.checksum_errors();
+                acquisition.stop();
                 break 'connection;
             }
-            let got = if polling {
-                client.poll_scan(&info, encoding)
-            } else {
-                client.next_scan()
-            };
-            let s = match got {
-                Ok(s) => s,
+            let got = match acquisition.next(Duration::from_millis(100)) {
+                Ok(Some(s)) => s,
+                Ok(None) => continue,
                 Err(e @ (ClientError::Io(_) | ClientError::Timeout(_))) => {
-                    dropped_total += client.checksum_errors;
-                    dropped_now = 0;
+                    dropped_total += acquisition.checksum_errors();
                     save(&a.output, &slam, &trajectory, &config)?;
                     bar.suspend(|| {
                         eprintln!(
@@ -332,18 +359,26 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
                 }
                 Err(e) => return Err(e.into()),
             };
-            dropped_now = client.checksum_errors;
-            let host = now_ms() as f64 / 1000.0;
+            let dropped = dropped_total + acquisition.checksum_errors();
+            missed += got.missed;
+            let taken_s = match a.clock {
+                ClockArg::Host => got.host_s,
+                ClockArg::Sensor => {
+                    let t = got.scan.time_ms as f64 / 1000.0;
+                    t + *sensor_epoch.get_or_insert(got.host_s - t)
+                }
+            };
             // Whole milliseconds (the sensor's own resolution), increasing across
             // reconnects.
-            let mapped_ms = (clock.map(s.time_ms, host) * 1000.0).round() as i64;
+            let mapped_ms = (taken_s * 1000.0).round() as i64;
             let after_last = trajectory
                 .last()
                 .map_or(i64::MIN, |(t, _)| t.0 / 1_000_000 + 1);
             let scan = LaserScan {
                 stamp: Stamp::from_nanos(mapped_ms.max(after_last) * 1_000_000),
                 geometry: g,
-                ranges: s
+                ranges: got
+                    .scan
                     .values
                     .iter()
                     .map(|v| if *v < 20 { 0.0 } else { *v as f32 / 1000.0 })
@@ -355,8 +390,9 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
             }
             let o = slam.process(&scan)?;
             trajectory.push((o.stamp, o.pose));
+            max_lag = max_lag.max(got.received.elapsed());
             if let Some(v) = view.as_mut() {
-                let lost = (dropped_total + dropped_now) as usize + slam.stats().rejected;
+                let lost = (dropped + missed) as usize + slam.stats().rejected;
                 if slam.optimizations() != seen_optimizations {
                     seen_optimizations = slam.optimizations();
                     let (map, t) = slam.snapshot(&trajectory)?;
@@ -373,10 +409,12 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
             if n.is_multiple_of(5) {
                 let el = started.elapsed().as_secs_f64().max(1e-9);
                 bar.set_message(format!(
-                    "{n} scans, {:.1} scans/s, {} dropped (checksum), {} rejected, q {:.2}, pose {:+.2} {:+.2} {:+.1} deg",
+                    "{n} scans, {:.1} scans/s, {} dropped (checksum), {} missed, {} rejected, lag {} ms, q {:.2}, pose {:+.2} {:+.2} {:+.1} deg",
                     n as f64 / el,
-                    dropped_total + dropped_now,
+                    dropped,
+                    missed,
                     slam.stats().rejected,
+                    got.received.elapsed().as_millis(),
                     o.quality,
                     o.pose.x,
                     o.pose.y,
@@ -410,14 +448,16 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
         write_atomic(&a.output.join("config.toml"), config.to_toml()?.as_bytes())?;
     }
     outln!(
-        "{} scans in {:.1} s ({:.1} scans/s), {} dropped (checksum), {} reconnects; merged {}, rejected {}",
+        "{} scans in {:.1} s ({:.1} scans/s), {} dropped (checksum), {} missed (gaps in the sensor clock), {} reconnects; merged {}, rejected {}; max lag {:.1} ms",
         scans,
         started.elapsed().as_secs_f64(),
         scans as f64 / started.elapsed().as_secs_f64().max(1e-9),
-        dropped_total + dropped_now,
+        dropped_total,
+        missed,
         reconnects,
         st.inserted,
-        st.rejected
+        st.rejected,
+        max_lag.as_secs_f64() * 1000.0
     );
     if let Some(l) = slam.loop_stats() {
         outln!(

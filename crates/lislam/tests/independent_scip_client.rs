@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::Command;
 
 mod common;
-use common::emulator;
+use common::{emulator, emulator_on_pty};
 
 fn available() -> Option<std::path::PathBuf> {
     let data = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -71,47 +71,33 @@ fn hokuyolx_reads_what_the_emulator_serves() {
 }
 
 /// MRPT's separately written Hokuyo driver (CHokuyoURG in `rawlog-grabber`, Debian
-/// `mrpt-apps`) records from the emulator over `transport` (TCP, or a socat
+/// `mrpt-apps`) records from the emulator over `transport` (TCP, or the emulator's
 /// pseudo-terminal standing in for the USB serial port); `rawlog-edit` exports what it
 /// recorded, which must be exp1.dat's scans in order (ranges to its 1 mm export
 /// precision, error codes as invalid).
 fn mrpt_records_the_emulator(transport: &str) {
     let Some(log) = available() else { return };
-    for tool in ["rawlog-grabber", "socat"] {
-        if Command::new(tool).arg("-h").output().is_err() {
-            if std::env::var("CI").is_ok_and(|v| v == "true") {
-                panic!("CI=true but {tool} is missing (.ci/run installs mrpt-apps and socat)");
-            }
-            eprintln!("SKIPPED: {tool} not installed");
-            return;
+    if Command::new("rawlog-grabber").arg("-h").output().is_err() {
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("CI=true but rawlog-grabber is missing (.ci/run installs mrpt-apps)");
         }
+        eprintln!("SKIPPED: rawlog-grabber not installed");
+        return;
     }
     let d = std::env::temp_dir().join(format!("lislam-mrpt-{transport}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    let (mut emu, addr) = emulator(&log, &["--connections", "1"]);
-    let port = addr.trim_start_matches("127.0.0.1:").to_string();
-    let mut socat = None;
-    let link = match transport {
-        "tcp" => format!("IP_DIR = 127.0.0.1\nPORT_DIR = {port}\n"),
+    let (mut emu, link) = match transport {
+        "tcp" => {
+            let (emu, addr) = emulator(&log, &["--connections", "1"]);
+            let port = addr.trim_start_matches("127.0.0.1:").to_string();
+            (emu, format!("IP_DIR = 127.0.0.1\nPORT_DIR = {port}\n"))
+        }
         _ => {
+            // The emulator's own pseudo-terminal, as the USB unit's /dev/ttyACM0.
             let tty = d.join("ttyURG");
-            socat = Some(
-                Command::new("socat")
-                    .args([
-                        format!("pty,raw,echo=0,link={}", tty.display()),
-                        format!("tcp:127.0.0.1:{port}"),
-                    ])
-                    .spawn()
-                    .unwrap(),
-            );
-            for _ in 0..50 {
-                if tty.exists() {
-                    break;
-                }
-                std::thread::sleep(std::time::Duration::from_millis(50));
-            }
-            format!("COM_port_LIN = {}\n", tty.display())
+            let emu = emulator_on_pty(&tty, &["--log", log.to_str().unwrap()]);
+            (emu, format!("COM_port_LIN = {}\n", tty.display()))
         }
     };
     let ini = d.join("grab.ini");
@@ -136,10 +122,6 @@ fn mrpt_records_the_emulator(transport: &str) {
         ))
         .status()
         .unwrap();
-    if let Some(mut s) = socat {
-        let _ = s.kill();
-        let _ = s.wait();
-    }
     let _ = emu.kill();
     let _ = emu.wait();
     assert!(status.success(), "rawlog-grabber failed");

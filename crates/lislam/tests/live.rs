@@ -6,10 +6,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 mod common;
-use common::{emulator, emulator_with, lislam, number_after, temp_dir};
+use common::{emulator, emulator_on_pty, emulator_with, lislam, number_after, temp_dir};
 
 fn exp1() -> Option<PathBuf> {
     let d = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -132,30 +131,10 @@ fn a_missing_sensor_is_a_clear_error() {
 #[test]
 fn serial_path_through_a_pseudo_terminal() {
     let Some(log) = exp1() else { return };
-    if Command::new("socat").arg("-V").output().is_err() {
-        if std::env::var("CI").is_ok_and(|v| v == "true") {
-            panic!("CI=true but socat (Debian socat) is missing");
-        }
-        eprintln!("SKIPPED: socat not installed");
-        return;
-    }
-    let (mut emu, addr) = emulator(&log, &["--connections", "1"]);
     let d = temp_dir("live-pty");
+    // The emulator's own pseudo-terminal plays the USB port.
     let tty = d.join("ttyURG");
-    // socat plays the USB cable: a pseudo-terminal wired to the emulator's socket.
-    let mut socat = Command::new("socat")
-        .args([
-            format!("pty,raw,echo=0,link={}", tty.display()),
-            format!("tcp:{addr}"),
-        ])
-        .spawn()
-        .unwrap();
-    for _ in 0..50 {
-        if tty.exists() {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
+    let mut emu = emulator_on_pty(&tty, &["--log", log.to_str().unwrap()]);
     let (ok, s, err) = lislam(&[
         "live",
         "--device",
@@ -166,8 +145,6 @@ fn serial_path_through_a_pseudo_terminal() {
         "20",
         "-q",
     ]);
-    let _ = socat.kill();
-    let _ = socat.wait();
     let _ = emu.kill();
     let _ = emu.wait();
     assert!(ok, "{err}");
@@ -281,4 +258,201 @@ fn live_global_slam_optimises_in_the_background() {
     // Measured: RMSE 0.023 m, as the frontend alone (the walk has no loop to close;
     // the background optimiser itself is tested in lislam-core).
     assert!(rmse < 0.035, "{rmse}");
+}
+
+/// exp1.dat with its stamps rounded to whole milliseconds, SCIP's resolution: the log
+/// the emulator can serve exactly.
+fn exp1_in_milliseconds(log: &Path, d: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(log).unwrap();
+    let out: String = text
+        .lines()
+        .map(|l| {
+            let (us, rest) = l.split_once(' ').unwrap();
+            let ms = (us.parse::<i64>().unwrap() + 500) / 1000;
+            format!("{} {rest}\n", ms * 1000)
+        })
+        .collect();
+    let p = d.join("exp1-ms.dat");
+    std::fs::write(&p, out).unwrap();
+    p
+}
+
+fn tum(path: &Path) -> Vec<Vec<f64>> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| l.split(' ').map(|v| v.parse().unwrap()).collect())
+        .collect()
+}
+
+#[test]
+fn live_mapping_equals_offline_mapping_of_the_served_log() {
+    let Some(exp1) = exp1() else { return };
+    let d = temp_dir("live-equal");
+    let log = exp1_in_milliseconds(&exp1, &d);
+    let offline = d.join("offline");
+    let (ok, s, err) = lislam(&[
+        "map",
+        log.to_str().unwrap(),
+        "--no-odometry",
+        "-o",
+        offline.to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(ok, "{s}{err}");
+    // "N scans in ...".
+    let scans: usize = s.split_whitespace().next().unwrap().parse().unwrap();
+    // Ten times real time: the unit's clock runs as fast, and the scans are stamped by
+    // it, so the mapping sees the log's own intervals.
+    let (mut emu, addr) = emulator(&log, &["--connections", "1", "--speed", "10"]);
+    let live = d.join("live");
+    let n = scans.to_string();
+    let (ok, s, err) = lislam(&[
+        "live",
+        "--tcp",
+        &addr,
+        "--clock",
+        "sensor",
+        // Where exp1.dat's robot carries its URG (the .dat reader's default).
+        "--mount",
+        "0.145,0,0",
+        "-o",
+        live.to_str().unwrap(),
+        "--max-scans",
+        &n,
+        "-q",
+    ]);
+    let _ = emu.wait();
+    assert!(ok, "{err}");
+    assert!(s.contains(&format!("{scans} scans")), "{s}");
+    assert!(s.contains(" 0 dropped"), "{s}");
+    // The gaps the log itself has (intervals of two or more turns) are what is missed.
+    let stamps: Vec<f64> = tum(&offline.join("trajectory.tum"))
+        .iter()
+        .map(|r| r[0])
+        .collect();
+    let gaps: f64 = stamps
+        .windows(2)
+        .map(|w| ((w[1] - w[0]) / 0.1).round() - 1.0)
+        .filter(|g| *g > 0.0)
+        .sum();
+    assert_eq!(number_after(&s, "(checksum),"), gaps, "{s}");
+    let (a, b) = (
+        tum(&live.join("trajectory.tum")),
+        tum(&offline.join("trajectory.tum")),
+    );
+    assert_eq!(a.len(), b.len());
+    for (k, (l, o)) in a.iter().zip(&b).enumerate() {
+        assert_eq!(l[1..], o[1..], "pose {k} differs");
+        if k > 0 {
+            let (dl, dof) = (l[0] - a[k - 1][0], o[0] - b[k - 1][0]);
+            assert!((dl - dof).abs() < 1e-6, "interval {k}: {dl} vs {dof}");
+        }
+    }
+    assert_eq!(
+        std::fs::read(live.join("map.pgm")).unwrap(),
+        std::fs::read(offline.join("map.pgm")).unwrap(),
+        "the live map is the offline map"
+    );
+}
+
+#[test]
+fn a_stalled_sensor_is_reconnected() {
+    let Some(log) = exp1() else { return };
+    let (mut emu, addr) = emulator(&log, &["--connections", "2", "--stall-after", "8"]);
+    let d = temp_dir("live-stall");
+    let (ok, s, err) = lislam(&[
+        "live",
+        "--tcp",
+        &addr,
+        "-o",
+        d.to_str().unwrap(),
+        "--max-scans",
+        "12",
+        "-q",
+    ]);
+    let _ = emu.kill();
+    let _ = emu.wait();
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("no reply") && err.contains("reconnecting"),
+        "{err}"
+    );
+    assert!(s.contains("12 scans") && s.contains("1 reconnects"), "{s}");
+}
+
+#[test]
+fn units_booted_in_scip_1_1() {
+    let Some(log) = exp1() else { return };
+    let (mut emu, addr) = emulator(&log, &["--connections", "1", "--boot", "scip1.1"]);
+    let d = temp_dir("live-scip11");
+    let (ok, s, err) = lislam(&[
+        "live",
+        "--tcp",
+        &addr,
+        "-o",
+        d.to_str().unwrap(),
+        "--max-scans",
+        "5",
+        "-q",
+    ]);
+    let _ = emu.wait();
+    assert!(ok && s.contains("5 scans"), "{s}{err}");
+    let (mut emu, addr) = emulator(&log, &["--connections", "1", "--boot", "scip1.1-only"]);
+    let (ok, _, err) = lislam(&["sensor", "info", "--tcp", &addr]);
+    let _ = emu.kill();
+    let _ = emu.wait();
+    assert!(
+        !ok && err.contains("only SCIP 1.1") && err.contains("firmware"),
+        "{err}"
+    );
+}
+
+#[test]
+fn forty_hertz_for_two_emulated_minutes_across_the_clock_wrap_without_a_lost_scan() {
+    // A UTM-30LX in the simulated room at eight times real time (320 scans/s), its
+    // 24-bit clock wrapping (at 16777.216 s) seven seconds in.
+    let (mut emu, addr) = emulator_with(&[
+        "--connections",
+        "1",
+        "--scenario",
+        "room",
+        "--minutes",
+        "2",
+        "--model",
+        "utm30lx",
+        "--speed",
+        "8",
+        "--uptime",
+        "16770",
+    ]);
+    let d = temp_dir("live-40hz");
+    let (ok, s, err) = lislam(&[
+        "live",
+        "--tcp",
+        &addr,
+        "--clock",
+        "sensor",
+        "-o",
+        d.to_str().unwrap(),
+        "--max-scans",
+        "4800",
+        "-q",
+    ]);
+    let _ = emu.kill();
+    let _ = emu.wait();
+    assert!(ok, "{err}");
+    assert!(
+        s.contains("4800 scans") && s.contains(" 0 dropped") && s.contains(" 0 missed"),
+        "{s}"
+    );
+    assert!(s.contains("rejected 0"), "{s}");
+    // Stamped by the unit's clock, unwrapped: 25 ms apart throughout.
+    let t: Vec<f64> = tum(&d.join("trajectory.tum"))
+        .iter()
+        .map(|r| r[0])
+        .collect();
+    for w in t.windows(2) {
+        assert!((w[1] - w[0] - 0.025).abs() < 1.5e-3, "{} -> {}", w[0], w[1]);
+    }
 }

@@ -70,3 +70,25 @@ pub fn emulator_with(extra: &[&str]) -> (std::process::Child, String) {
         .to_string();
     (child, addr)
 }
+
+/// Starts `lislam sensor emulate --pty LINK ARGS...` (a USB unit on a pseudo-terminal
+/// the emulator opens itself); returns the child once `link` leads to the device.
+pub fn emulator_on_pty(link: &std::path::Path, extra: &[&str]) -> std::process::Child {
+    use std::io::BufRead;
+    let mut args = vec!["sensor", "emulate", "--pty", link.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lislam"))
+        .args(&args)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    std::io::BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut first)
+        .unwrap();
+    assert!(
+        first.contains("/dev/pts/") && link.exists(),
+        "no pseudo-terminal: {first:?}"
+    );
+    child
+}
