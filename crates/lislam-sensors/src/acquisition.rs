@@ -2,7 +2,7 @@
 //! mapping loop is doing, so a slow map update or a pose-graph redraw never costs a
 //! scan, and every scan is stamped when it arrived, not when it was processed.
 
-use crate::client::{ClientError, ClockMapper, ScipClient, SensorInfo, SensorScan};
+use crate::client::{ClientError, ClockMapper, ScipClient, SensorInfo, SensorScan, TimeSync};
 use crate::scip::Encoding;
 use std::io::{Read, Write};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -67,6 +67,7 @@ impl GapCounter {
 
 /// A running reader thread of one connection.
 pub struct Acquisition {
+    sync: Option<TimeSync>,
     rx: Receiver<Result<Arrival, ClientError>>,
     stop: Arc<AtomicBool>,
     checksum_errors: Arc<AtomicU64>,
@@ -80,14 +81,21 @@ fn host_now() -> f64 {
 }
 
 impl Acquisition {
-    /// Starts acquiring from a client that has done its handshake. Streaming is started
-    /// here, so a refusal is this call's error; afterwards errors arrive in order with
-    /// the scans, and the thread ends after the first.
+    /// Starts acquiring from a client that has done its handshake: the unit's clock is
+    /// measured against the host's with `TM` (units without it are mapped from the
+    /// scans' arrivals alone), then streaming is started, so a refusal is this call's
+    /// error; afterwards errors arrive in order with the scans, and the thread ends
+    /// after the first.
     pub fn start<T: Read + Write + Send + 'static>(
         mut client: ScipClient<T>,
         info: &SensorInfo,
         acquire: Acquire,
     ) -> Result<Self, ClientError> {
+        let sync = match client.time_sync(10, host_now) {
+            Ok(s) => Some(s),
+            Err(ClientError::Status { .. }) => None,
+            Err(e) => return Err(e),
+        };
         if let Acquire::Stream(encoding) = acquire {
             client.start_stream(info, encoding)?;
         }
@@ -101,7 +109,7 @@ impl Acquisition {
         let thread = std::thread::Builder::new()
             .name("lislam-acquisition".into())
             .spawn(move || {
-                let mut clock = ClockMapper::default();
+                let mut clock = sync.map_or_else(ClockMapper::default, ClockMapper::seeded);
                 let mut gaps = GapCounter::new(60_000.0 / f64::from(info.scan_rpm.max(1)));
                 while !stop_t.load(Ordering::Relaxed) {
                     let got = match acquire {
@@ -131,6 +139,7 @@ impl Acquisition {
                 let _ = client.stop();
             })?;
         Ok(Self {
+            sync,
             rx,
             stop,
             checksum_errors,
@@ -148,6 +157,11 @@ impl Acquisition {
                 "the acquisition thread ended",
             ))),
         }
+    }
+
+    /// The `TM` measurement of the unit's clock, if the unit has time adjustment.
+    pub fn time_sync(&self) -> Option<TimeSync> {
+        self.sync
     }
 
     /// Scans dropped so far on this connection because a checksum failed.
@@ -189,5 +203,51 @@ mod tests {
         // A clock reset (reconnected unit) is not a gap.
         assert_eq!(g.missed(5), 0);
         assert_eq!(g.missed(30), 0);
+    }
+
+    #[test]
+    fn time_adjustment_and_streaming_over_tcp() {
+        use crate::emulator::{serve_tcp, Emulator, Faults, SensorProfile, ServeOptions};
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        std::thread::spawn(move || {
+            serve_tcp(&listener, Some(1), ServeOptions::default(), || {
+                let mut k = 0u32;
+                let feed = move || {
+                    k += 1;
+                    Some(vec![3000 + k; 682])
+                };
+                Emulator::new(SensorProfile::urg_04lx(), feed, Faults::default())
+            })
+        });
+        let before = host_now();
+        let s = std::net::TcpStream::connect(addr).unwrap();
+        s.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
+        let mut c = ScipClient::new(s, 2000);
+        let info = c.handshake().unwrap();
+        assert_eq!(info.get("LASR"), Some("OFF"));
+        let a = Acquisition::start(c, &info, Acquire::Stream(Encoding::Three)).unwrap();
+        // The emulated unit's clock starts at 0 when it is connected.
+        let sync = a.time_sync().unwrap();
+        assert!(sync.round_trip_s < 0.05, "{sync:?}");
+        assert!((sync.offset_s - before).abs() < 0.1, "{sync:?} vs {before}");
+        let (x, y) = loop {
+            if let (Some(x), Some(y)) = (
+                a.next(Duration::from_secs(1)).unwrap(),
+                a.next(Duration::from_secs(1)).unwrap(),
+            ) {
+                break (x, y);
+            }
+        };
+        assert_eq!(y.scan.values[0], x.scan.values[0] + 1);
+        assert_eq!((x.missed, y.missed), (0, 0));
+        // Mapped with the measured offset: the unit's 100 ms exactly (to the 0.2 us an
+        // f64 resolves at today's epoch seconds).
+        let interval = y.host_s - x.host_s;
+        assert!((interval - 0.1).abs() < 1e-6, "{interval}");
+        // Stamped when taken: before it arrived, and not long before.
+        let lag = host_now() - y.host_s;
+        assert!((0.0..0.5).contains(&lag), "{lag}");
+        a.stop();
     }
 }

@@ -64,6 +64,8 @@ pub struct SensorInfo {
     pub version: Vec<(String, String)>,
     /// `PP` fields.
     pub params: Vec<(String, String)>,
+    /// `II` fields (LASR, SCSP, MESM, SBPS, TIME, STAT), empty if the unit has no `II`.
+    pub state: Vec<(String, String)>,
     /// Shortest range (mm).
     pub dmin: u32,
     /// Longest range (mm).
@@ -91,6 +93,7 @@ impl SensorInfo {
         self.version
             .iter()
             .chain(&self.params)
+            .chain(&self.state)
             .find(|(k, _)| k == key)
             .map(|(_, v)| v.as_str())
     }
@@ -126,6 +129,15 @@ impl ClockUnwrapper {
     }
 }
 
+/// The unit's clock against the host's, measured in SCIP's time adjustment mode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimeSync {
+    /// Host time minus sensor time (s), from the quickest exchange.
+    pub offset_s: f64,
+    /// That exchange's round trip (s): the offset is good to half of it.
+    pub round_trip_s: f64,
+}
+
 /// Maps the sensor's clock to host time, so that stamps stay right over hours.
 ///
 /// Each scan gives `host receive time - sensor time`: the true clock offset plus a
@@ -138,9 +150,20 @@ pub struct ClockMapper {
     window: Option<(f64, f64)>,
     minima: std::collections::VecDeque<(f64, f64)>,
     fit: Option<(f64, f64)>,
+    seed: Option<f64>,
 }
 
 impl ClockMapper {
+    /// A mapper that starts from an offset measured by `TM` ([`ScipClient::time_sync`]):
+    /// until two windows of scans give a fit, the first stamps are then as good as the
+    /// exchange, not late by a whole scan's transfer.
+    pub fn seeded(sync: TimeSync) -> Self {
+        Self {
+            seed: Some(sync.offset_s),
+            ..Self::default()
+        }
+    }
+
     /// Seconds of sensor time per window.
     const WINDOW: f64 = 10.0;
     /// Windows kept for the fit (one hour).
@@ -169,7 +192,8 @@ impl ClockMapper {
             // The fit, unless the current window shows a smaller offset (the line can
             // only be as good as the minima it was fitted to).
             Some((a, b)) => t + (a + b * t).min(current),
-            None => t + current,
+            // Arrivals can only be late, so the smaller offset is the better one.
+            None => t + self.seed.map_or(current, |s| s.min(current)),
         }
     }
 
@@ -296,6 +320,13 @@ impl<T: Read + Write> ScipClient<T> {
             r => r?.params(),
         };
         let params = self.expect_ok(&Command::Pp, &["00"])?.params();
+        // Stop whatever state a previous program left (time adjustment, motor speed).
+        // Not every firmware knows RS; a refusal is no reason to stop.
+        self.request(&Command::Rs)?;
+        let state = match self.request(&Command::Ii) {
+            Ok(r) if r.status_str() == "00" => r.params(),
+            _ => Vec::new(),
+        };
         self.expect_ok(&Command::Bm, &["00", "02"])?;
         let get = |k: &'static str| -> Result<u32, ClientError> {
             params
@@ -314,7 +345,40 @@ impl<T: Read + Write> ScipClient<T> {
             scan_rpm: get("SCAN")?,
             version,
             params,
+            state,
         })
+    }
+
+    /// SCIP's time adjustment (`TM0`, `TM1` `samples` times, `TM2`): the unit's clock
+    /// against `host_now` (s), from the exchange with the shortest round trip. Call it
+    /// before streaming.
+    pub fn time_sync(
+        &mut self,
+        samples: usize,
+        host_now: impl Fn() -> f64,
+    ) -> Result<TimeSync, ClientError> {
+        self.expect_ok(&Command::Tm(0), &["00", "02"])?;
+        let mut best: Option<TimeSync> = None;
+        for _ in 0..samples.max(1) {
+            let t0 = host_now();
+            let r = self.expect_ok(&Command::Tm(1), &["00"])?;
+            let t1 = host_now();
+            let raw = r
+                .lines
+                .first()
+                .ok_or_else(|| ScipError::Malformed("TM1 reply without a time".into()))
+                .and_then(|l| crate::scip::decode(l))?;
+            let sensor_s = self.clock.unwrap(raw) as f64 / 1000.0;
+            let sync = TimeSync {
+                offset_s: 0.5 * (t0 + t1) - sensor_s,
+                round_trip_s: t1 - t0,
+            };
+            if best.is_none_or(|b| sync.round_trip_s < b.round_trip_s) {
+                best = Some(sync);
+            }
+        }
+        self.expect_ok(&Command::Tm(2), &["00", "03"])?;
+        best.ok_or(ClientError::MissingParameter("TM1"))
     }
 
     /// Starts continuous scanning of all steps: `MD` (3-character values) or `MS`

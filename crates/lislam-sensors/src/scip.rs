@@ -92,6 +92,8 @@ pub enum Command {
     Qt,
     /// Reset.
     Rs,
+    /// Time adjustment: `TM0` enter, `TM1` read the unit's clock, `TM2` leave.
+    Tm(u8),
     /// One scan (`GD` 3-char or `GS` 2-char).
     Get {
         /// First step.
@@ -131,6 +133,7 @@ impl Command {
             Self::Bm => "BM".into(),
             Self::Qt => "QT".into(),
             Self::Rs => "RS".into(),
+            Self::Tm(k) => format!("TM{}", k.min(&2)),
             Self::Get {
                 start,
                 end,

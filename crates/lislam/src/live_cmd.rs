@@ -209,7 +209,7 @@ pub fn run_info(sensor: &SensorAddr) -> Result<()> {
     let info = c.handshake().with_context(|| {
         format!("{addr}: handshake failed: is this a Hokuyo speaking SCIP 2.0?")
     })?;
-    for (k, v) in info.version.iter().chain(&info.params) {
+    for (k, v) in info.version.iter().chain(&info.params).chain(&info.state) {
         outln!("{k}: {v}");
     }
     let g = geometry(&info, Pose2::IDENTITY);
