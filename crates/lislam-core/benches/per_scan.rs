@@ -48,7 +48,7 @@ fn bench(c: &mut Criterion) {
         let mut pose = Pose2::IDENTITY;
         let mut step = |k: usize, pose: &mut Pose2| {
             let points = pre.process(&scans[k]);
-            let m = matcher.match_scan(&grid, &pyramid, points, *pose, Some(0.1));
+            let m = matcher.match_scan(&grid, &pyramid, points, *pose, Some(0.1), 0.0);
             *pose = m.pose;
             hits.clear();
             hits.extend(points.iter().map(|p| pose.transform(*p)));

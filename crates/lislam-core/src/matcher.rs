@@ -238,6 +238,11 @@ impl ScanMatcher {
     /// Matches `points` (robot frame) against the map, starting from `guess`
     /// (`world_from_robot`). `interval` is the time since the previous scan (s), which
     /// bounds how far the search looks; `None` searches the largest windows.
+    ///
+    /// A search candidate replaces the refinement from the guess only if its quality is
+    /// higher by 0.02 plus `margin_per_m` per metre (and per radian, as if at 1 m) it
+    /// lies from that refinement: how much a trusted guess (odometry) outweighs a
+    /// half-built map, which often scores a wrong offset about as well as the right one.
     pub fn match_scan(
         &mut self,
         grid: &ProbabilityGrid,
@@ -245,6 +250,7 @@ impl ScanMatcher {
         points: &[Point2],
         guess: Pose2,
         interval: Option<f64>,
+        margin_per_m: f32,
     ) -> MatchResult {
         let o = self.options;
         let levels = pyramid.level_count().min(o.levels.max(1));
@@ -261,7 +267,9 @@ impl ScanMatcher {
                 let (q2, k2) = self.quality(grid, pyramid, points, candidate);
                 // Prefer the refinement from the prediction unless a candidate is
                 // clearly better: symmetric places score alike.
-                if q2 > quality + 0.02 {
+                let d = refined.between(candidate);
+                let jump = (d.translation().norm() + d.theta.abs()) as f32;
+                if q2 > quality + 0.02 + margin_per_m * jump {
                     pose = candidate;
                     quality = q2;
                     known = k2;
@@ -596,7 +604,7 @@ mod tests {
             Pose2::new(0.0, 0.0, 0.2),
         ] {
             let pts = room_points(truth);
-            let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None);
+            let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None, 0.0);
             assert!(r.accepted, "{truth:?}: {r:?}");
             assert!(
                 (r.pose.x - truth.x).abs() < 0.02
@@ -621,14 +629,20 @@ mod tests {
             search_below_quality: 0.0,
             ..two_levels
         };
-        let r =
-            ScanMatcher::new(no_search, 0.05).match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None);
+        let r = ScanMatcher::new(no_search, 0.05).match_scan(
+            &grid,
+            &pyr,
+            &pts,
+            Pose2::IDENTITY,
+            None,
+            0.0,
+        );
         assert!(
             (r.pose.theta - truth.theta).abs() > 0.05,
             "refinement alone: {r:?}"
         );
         let mut m = ScanMatcher::new(two_levels, 0.05);
-        let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None);
+        let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None, 0.0);
         assert!(r.searched && r.accepted, "{r:?}");
         assert!((r.pose.theta - truth.theta).abs() < 0.01, "{r:?}");
         assert!(
@@ -648,7 +662,7 @@ mod tests {
                 Point2::new(1.2 * a.cos(), 1.2 * a.sin())
             })
             .collect();
-        let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None);
+        let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None, 0.0);
         assert!(!r.accepted, "{r:?}");
     }
 

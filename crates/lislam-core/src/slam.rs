@@ -20,6 +20,15 @@ pub struct MotionOptions {
     /// or unusable stamps predict no motion and leave it to the matcher's search:
     /// measured on the Radish logs, extrapolating over such gaps does worse. Default 1.
     pub max_gap: f64,
+    /// When odometry predicts the pose, a search candidate must beat the refinement
+    /// from that prediction by this much more quality per metre it jumps (see
+    /// [`crate::matcher::ScanMatcher::match_scan`]); a constant-velocity guess gets no
+    /// such trust. Default 0.1, chosen over every log of `lislam bench datasets` at
+    /// once (ATE summed over the 11 logs with a reference, frontend and loop closure:
+    /// 71.1 m with 0, 37.0 m with 0.05, 16.5 m with 0.1, 37.5 m with 0.2; Intel
+    /// relations 0.891 -> 0.096 m): in-place turns of the Intel log had been matched
+    /// 0.4 m off where odometry was right.
+    pub odometry_margin_per_m: f32,
 }
 
 impl Default for MotionOptions {
@@ -27,6 +36,7 @@ impl Default for MotionOptions {
         Self {
             use_odometry: true,
             max_gap: 1.0,
+            odometry_margin_per_m: 0.1,
         }
     }
 }
@@ -124,6 +134,10 @@ pub struct ScanOutcome {
     pub status: ScanStatus,
     /// Points used after preprocessing.
     pub points: usize,
+    /// Of those, the points that landed on observed cells at the matched pose: a
+    /// quality computed from a handful of them means little, and such a scan is
+    /// rejected (see [`crate::matcher::MatcherOptions::min_known_points`]).
+    pub known_points: usize,
     /// Whether the scan passed the motion filter (see [`SubmapOptions`]): a node of the
     /// pose graph. The first inserted scan is always one.
     pub node: bool,
@@ -345,6 +359,7 @@ impl Slam {
             searched: false,
             status: ScanStatus::Empty,
             points: n,
+            known_points: 0,
             node: false,
         };
         if n < MIN_POINTS {
@@ -354,6 +369,13 @@ impl Slam {
             outcome.quality = 1.0;
         } else {
             let interval = self.last.map(|l| scan.stamp.seconds_since(l.stamp));
+            let odometry_predicts =
+                odometry.is_some() && self.last.is_some_and(|l| l.odometry.is_some());
+            let margin = if odometry_predicts {
+                self.options.motion.odometry_margin_per_m
+            } else {
+                0.0
+            };
             let always = self.options.submaps.match_whole_map;
             let t = if always {
                 self.whole.as_ref().unwrap_or(&self.active[0])
@@ -362,7 +384,7 @@ impl Slam {
             };
             let mut m = self
                 .matcher
-                .match_scan(&t.grid, &t.pyramid, points, guess, interval);
+                .match_scan(&t.grid, &t.pyramid, points, guess, interval, margin);
             // A submap match that failed or came out poor gets a second chance on the
             // whole map (same frame: both are drawn at the frontend's poses).
             let fallback = self.options.submaps.whole_map_fallback_below;
@@ -370,7 +392,7 @@ impl Slam {
                 if !m.accepted || m.quality < fallback {
                     let m2 = self
                         .matcher
-                        .match_scan(&w.grid, &w.pyramid, points, guess, interval);
+                        .match_scan(&w.grid, &w.pyramid, points, guess, interval, margin);
                     if m2.accepted && (!m.accepted || m2.quality > m.quality) {
                         m = m2;
                         self.stats.fallbacks += 1;
@@ -379,6 +401,7 @@ impl Slam {
             }
             outcome.searched = m.searched;
             outcome.quality = m.quality;
+            outcome.known_points = m.known_points;
             if m.searched {
                 self.stats.searched += 1;
             }

@@ -424,8 +424,10 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
             if o.status == ScanStatus::Rejected && slam.stats().rejected <= 3 {
                 bar.suspend(|| {
                     eprintln!(
-                        "warning: scan {n} could not be matched (quality {:.2}); not merged",
-                        o.quality
+                        "warning: scan {n} could not be matched (quality {:.2} from {} of {} points on mapped cells); not merged",
+                        o.quality,
+                        o.known_points,
+                        o.points
                     )
                 });
             }

@@ -373,10 +373,12 @@ pub fn map_log(
             if slam.stats().rejected <= 3 {
                 bar.suspend(|| {
                     eprintln!(
-                        "warning: {}: line {}: scan could not be matched (quality {:.2}); not merged into the map",
+                        "warning: {}: line {}: scan could not be matched (quality {:.2} from {} of {} points on mapped cells); not merged into the map",
                         log.display(),
                         record.line,
-                        outcome.quality
+                        outcome.quality,
+                        outcome.known_points,
+                        outcome.points
                     )
                 });
             } else {

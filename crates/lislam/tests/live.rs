@@ -161,6 +161,52 @@ fn serial_path_through_a_pseudo_terminal() {
     assert!(!ok && err.contains("no such device"), "{err}");
 }
 
+#[test]
+fn a_device_without_permission_says_what_to_do() {
+    let d = temp_dir("live-perm");
+    let dev = d.join("ttyACM0");
+    std::fs::write(&dev, b"").unwrap();
+    std::process::Command::new("chmod")
+        .args(["000", dev.to_str().unwrap()])
+        .status()
+        .unwrap();
+    let out = std::env::temp_dir().join(format!("lislam-perm-{}", std::process::id()));
+    let bin = env!("CARGO_BIN_EXE_lislam");
+    let args = [
+        "live",
+        "--device",
+        dev.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "-q",
+    ];
+    let root = std::process::Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|o| o.stdout.starts_with(b"0\n"));
+    // Root opens anything: run as nobody to see what a user not in `dialout` sees.
+    let run = if root {
+        std::process::Command::new("setpriv")
+            .args(["--reuid=65534", "--regid=65534", "--clear-groups", bin])
+            .args(args)
+            .output()
+    } else {
+        std::process::Command::new(bin).args(args).output()
+    };
+    let Ok(run) = run else {
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("CI=true but setpriv (util-linux) is missing");
+        }
+        eprintln!("SKIPPED: cannot drop root without setpriv");
+        return;
+    };
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success() && err.contains("permission denied") && err.contains("dialout"),
+        "{err}"
+    );
+}
+
 /// Maps the first `scans` scans of the simulated walk live (the emulator serving the
 /// simulator, seed 1) with `extra` options; returns the summary and the RMSE (m)
 /// against the simulator's truth.

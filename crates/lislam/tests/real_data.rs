@@ -285,7 +285,7 @@ fn intel_relations(trajectory: &Path, d: &Path) -> (f64, f64) {
 }
 
 #[test]
-fn loop_closure_takes_the_intel_relations_error_down() {
+fn intel_with_odometry_beats_its_corrected_poses_on_the_relations() {
     let Some(d) = data_dir() else { return };
     let log = d.join("intel/intel.gfs.log");
     let dir = temp_dir("intel-lc");
@@ -296,12 +296,12 @@ fn loop_closure_takes_the_intel_relations_error_down() {
     assert!(summary.contains("loop closure:"), "{summary}");
     let (t0, r0) = intel_relations(&front.join("trajectory.tum"), &d);
     let (t1, r1) = intel_relations(&global.join("trajectory.tum"), &d);
-    // Measured: frontend 0.891 m / 7.5 deg, global SLAM 0.122 m / 1.89 deg.
-    assert!(t1 < 0.14 && r1 < 2.1, "with loop closure {t1} m {r1} deg");
-    assert!(
-        t1 < t0 / 3.0 && r1 < r0 / 2.0,
-        "frontend {t0} m {r0} deg, global {t1} m {r1} deg"
-    );
+    // The corrected poses score 0.103 m / 1.91 deg (the test above). Measured: the
+    // single map 0.096 m / 1.88 deg (0.891 m / 7.6 deg before search candidates had to
+    // beat the odometry prediction by more the farther they jump), global SLAM
+    // 0.102 m / 1.82 deg.
+    assert!(t0 < 0.103 && r0 < 1.91, "single map {t0} m {r0} deg");
+    assert!(t1 < 0.11 && r1 < 1.9, "with loop closure {t1} m {r1} deg");
     // The redrawn map is exported like the frontend's.
     for f in [
         "map.pgm",
@@ -340,9 +340,9 @@ fn bench_datasets_prints_both_modes_and_writes_the_maps() {
         rows[0].contains("frontend") && rows[1].contains("loop closure"),
         "{out}"
     );
-    // ATE after alignment (the last cell), measured: frontend 0.122 m, global SLAM
-    // 0.589 m (loop closure does worse than the single map on this log; see README).
-    for (row, limit) in rows.iter().zip([0.15, 0.65]) {
+    // ATE after alignment (the last cell), measured: frontend 0.053 m, global SLAM
+    // 0.042 m.
+    for (row, limit) in rows.iter().zip([0.07, 0.06]) {
         let cells: Vec<&str> = row.split('|').map(str::trim).collect();
         assert_eq!(cells[3], "241", "{row}");
         let ate: f64 = cells[cells.len() - 2].parse().unwrap();
