@@ -12,7 +12,7 @@
 //! thin walls.
 
 use crate::graph::{Edge, GraphError, OptimizeReport, OptimizerOptions, PoseGraph};
-use crate::grid::ProbabilityGrid;
+use crate::grid::{CellIndex, ProbabilityGrid, TiledGrid, TILE_SIZE};
 use crate::loop_search::{
     Ambiguity, BranchAndBound, LoopSearchOptions, PrecomputedGrids, SearchWindow,
 };
@@ -110,6 +110,15 @@ pub struct LoopClosureOptions {
     pub consistency_distance: f64,
     /// ... and within this angle (rad). Default 0.05.
     pub consistency_angle: f64,
+    /// A finished submap is trimmed (its grids dropped and never searched, the scans of
+    /// nodes only it held left out of the final map) when at least this share of its
+    /// occupied cells fall on observed cells of one kept submap that loop edges from
+    /// `trim_min_loops` of its nodes tie it to: that place is mapped already. This
+    /// bounds memory and search time by the area mapped, not by the time spent in it.
+    /// Default 0.9; above 1, never trim.
+    pub trim_coverage: f64,
+    /// See `trim_coverage`. Default 2.
+    pub trim_min_loops: usize,
     /// Nodes closer than this in sequence to a submap's own nodes are not searched in
     /// it: the frontend already ties them. Default 60.
     pub min_node_gap: usize,
@@ -155,6 +164,8 @@ impl Default for LoopClosureOptions {
             max_heading_drift: 0.05,
             consistency_distance: 0.3,
             consistency_angle: 0.05,
+            trim_coverage: 0.9,
+            trim_min_loops: 2,
             ambiguity_distance: 0.5,
             min_node_gap: 60,
             optimize_every: 20,
@@ -202,6 +213,8 @@ pub struct LoopStats {
     pub candidates: usize,
     /// Optimisations run.
     pub optimizations: usize,
+    /// Finished submaps trimmed as covering a place mapped already.
+    pub trimmed: usize,
 }
 
 /// A loop edge as found, for evaluation against ground truth.
@@ -232,6 +245,8 @@ struct Pending {
     at: Point2,
     /// Whether it is in the graph.
     added: bool,
+    /// The submap the node was matched in.
+    submap: usize,
 }
 
 #[derive(Debug, Clone)]
@@ -263,6 +278,10 @@ struct SubmapRecord {
     first_node: usize,
     last_node: usize,
     frozen: Option<Frozen>,
+    /// Loop edges from this submap's nodes, per kept submap they reach.
+    ties: Vec<(usize, usize)>,
+    /// Trimmed when finished (see [`LoopClosureOptions::trim_radius`]).
+    trimmed: bool,
 }
 
 /// Global SLAM over a [`Slam`] frontend with submaps.
@@ -542,6 +561,8 @@ impl GlobalSlam {
                     first_node: id,
                     last_node: id,
                     frozen: None,
+                    ties: Vec::new(),
+                    trimmed: false,
                 });
             }
             if let Some(record) = self.submaps[sid].as_mut() {
@@ -573,12 +594,9 @@ impl GlobalSlam {
         let Some(Some(record)) = self.submaps.get_mut(sid) else {
             return Ok(());
         };
-        if record.frozen.is_some() {
+        if record.frozen.is_some() || record.trimmed {
             return Ok(());
         }
-        let Some(grids) = PrecomputedGrids::new(&submap.grid, self.options.search.depth) else {
-            return Ok(());
-        };
         let centre = match submap.grid.known_bounds() {
             Some((lo, hi)) => {
                 let l = submap.grid.limits();
@@ -586,6 +604,16 @@ impl GlobalSlam {
                 Point2::new(0.5 * (a.x + b.x), 0.5 * (a.y + b.y))
             }
             None => record.origin_local.translation(),
+        };
+        if self.redundant(sid, &submap.grid) {
+            self.trim(sid);
+            return Ok(());
+        }
+        let Some(grids) = PrecomputedGrids::new(&submap.grid, self.options.search.depth) else {
+            return Ok(());
+        };
+        let Some(Some(record)) = self.submaps.get_mut(sid) else {
+            return Ok(());
         };
         record.frozen = Some(Frozen {
             submap,
@@ -697,6 +725,7 @@ impl GlobalSlam {
             correction,
             at: g_node.translation(),
             added: false,
+            submap: sid,
         })
     }
 
@@ -730,24 +759,115 @@ impl GlobalSlam {
         for k in to_add {
             if let Some(p) = self.pending.get_mut(k) {
                 p.added = true;
-                let (edge, found) = (p.edge, p.found);
-                self.add_loop(edge, found)?;
+                let (edge, found, sid) = (p.edge, p.found, p.submap);
+                self.add_loop(edge, found, sid)?;
             }
         }
         if confirmed {
             candidate.added = true;
-            self.add_loop(candidate.edge, candidate.found)?;
+            self.add_loop(candidate.edge, candidate.found, candidate.submap)?;
         }
         self.pending.push(candidate);
         Ok(())
     }
 
-    fn add_loop(&mut self, edge: Edge, found: LoopEdge) -> Result<(), GlobalError> {
+    fn add_loop(&mut self, edge: Edge, found: LoopEdge, sid: usize) -> Result<(), GlobalError> {
         self.graph.add_edge(edge)?;
         self.loop_edges.push(found);
         self.stats.loops += 1;
         self.loops_since_optimization += 1;
+        // The node's own submaps, still being built, are now tied to `sid`.
+        for record in self.submaps.iter_mut().flatten() {
+            let holds = (record.first_node..=record.last_node).contains(&found.to);
+            if holds && record.frozen.is_none() && !record.trimmed {
+                match record.ties.iter_mut().find(|(k, _)| *k == sid) {
+                    Some((_, n)) => *n += 1,
+                    None => record.ties.push((sid, 1)),
+                }
+            }
+        }
         Ok(())
+    }
+
+    /// `world_from_grid` of a submap: its grid's frame in the graph's.
+    fn graph_from_grid(&self, record: &SubmapRecord) -> Option<Pose2> {
+        Some(self.graph.pose(record.vertex)? * record.origin_local.inverse())
+    }
+
+    /// Whether a submap just finished maps nothing that a kept submap it is tied to by
+    /// loop edges does not map already.
+    fn redundant(&self, sid: usize, grid: &ProbabilityGrid) -> bool {
+        let o = &self.options;
+        let Some(Some(record)) = self.submaps.get(sid) else {
+            return false;
+        };
+        if o.trim_coverage > 1.0 {
+            return false;
+        }
+        let Some(world_from_new) = self.graph_from_grid(record) else {
+            return false;
+        };
+        let occupied: Vec<Point2> = grid
+            .cells()
+            .tiles()
+            .flat_map(|(t, cells)| {
+                let origin = TiledGrid::<f32>::tile_origin(t);
+                cells.iter().enumerate().filter_map(move |(k, p)| {
+                    let (x, y) = (k as i32 % TILE_SIZE, k as i32 / TILE_SIZE);
+                    (*p >= 0.5).then(|| CellIndex::new(origin.x + x, origin.y + y))
+                })
+            })
+            .map(|c| grid.limits().cell_center(c))
+            .collect();
+        if occupied.is_empty() {
+            return false;
+        }
+        record.ties.iter().any(|(k, n)| {
+            let Some(kept) = self.submaps.get(*k).and_then(Option::as_ref) else {
+                return false;
+            };
+            let (Some(f), Some(world_from_kept)) = (&kept.frozen, self.graph_from_grid(kept))
+            else {
+                return false;
+            };
+            let kept_from_new = world_from_kept.inverse() * world_from_new;
+            let limits = f.submap.grid.limits();
+            let covered = occupied
+                .iter()
+                .filter(|p| {
+                    f.submap
+                        .grid
+                        .get(limits.cell_of(kept_from_new.transform(**p)))
+                        >= 0.0
+                })
+                .count();
+            *n >= o.trim_min_loops.max(1)
+                && covered as f64 >= o.trim_coverage * occupied.len() as f64
+        })
+    }
+
+    /// Trims submap `sid`: nothing of it is kept but its vertex, and the scans of the
+    /// nodes no kept or active submap holds are dropped from the final map.
+    fn trim(&mut self, sid: usize) {
+        let Some(Some(record)) = self.submaps.get_mut(sid) else {
+            return;
+        };
+        record.trimmed = true;
+        record.ties = Vec::new();
+        let range = record.first_node..=record.last_node;
+        self.stats.trimmed += 1;
+        for node in range {
+            let elsewhere = self.submaps.iter().enumerate().any(|(k, r)| {
+                r.as_ref().is_some_and(|r| {
+                    k != sid && !r.trimmed && (r.first_node..=r.last_node).contains(&node)
+                })
+            });
+            if !elsewhere {
+                if let Some(n) = self.nodes.get_mut(node) {
+                    n.points = Vec::new();
+                }
+            }
+        }
     }
 }
 
@@ -781,12 +901,15 @@ mod tests {
     /// Two laps around the inner block, optimising every 5 nodes in line or in the
     /// background.
     fn two_laps(background: bool) -> (GlobalSlam, Vec<Pose2>) {
+        laps(2, background)
+    }
+
+    /// `n` laps around the inner block.
+    fn laps(n: usize, background: bool) -> (GlobalSlam, Vec<Pose2>) {
         let corners = [(1.5, 1.5), (10.5, 1.5), (10.5, 6.5), (1.5, 6.5)];
-        let laps: Vec<(f64, f64)> = corners
-            .iter()
-            .chain(&corners)
-            .chain(&corners[..1])
-            .copied()
+        let laps: Vec<(f64, f64)> = std::iter::repeat_n(corners, n)
+            .flatten()
+            .chain(corners[..1].iter().copied())
             .collect();
         let options = LoopClosureOptions {
             submap_nodes: 20,
@@ -815,6 +938,52 @@ mod tests {
         let worst = worst_error(&slam, &per_scan);
         assert!(worst < 0.1, "worst trajectory error {worst}");
         assert!(slam.render().unwrap().known_bounds().is_some());
+    }
+
+    /// Going round the same floor again and again, submaps of places mapped already are
+    /// trimmed: what is kept and searched grows with the area, not the time, and the
+    /// trajectory stays on the truth. Measured: 2 laps keep 9 submaps and trim 10,
+    /// 4 laps keep 9 and trim 29; without trimming 4 laps keep 38.
+    #[test]
+    fn laps_in_one_area_keep_the_submaps_bounded() {
+        let (two, truth_two) = laps(2, false);
+        let (four, truth_four) = laps(4, false);
+        let (a, b) = (*two.stats(), *four.stats());
+        assert!(b.nodes > 2 * a.nodes, "{a:?} {b:?}");
+        assert!(
+            b.trimmed > a.trimmed && b.submaps <= a.submaps + 1,
+            "{a:?} {b:?}"
+        );
+        let kept = |s: &GlobalSlam| s.nodes.iter().filter(|n| !n.points.is_empty()).count();
+        assert!(
+            kept(&four) <= kept(&two) + 20,
+            "{} vs {}",
+            kept(&four),
+            kept(&two)
+        );
+        assert!(worst_error(&two, &truth_two) < 0.1);
+        assert!(
+            worst_error(&four, &truth_four) < 0.1,
+            "{}",
+            worst_error(&four, &truth_four)
+        );
+        // Without trimming every lap's submaps stay.
+        let untrimmed = LoopClosureOptions {
+            trim_coverage: 2.0,
+            ..four.options
+        };
+        let corners = [(1.5, 1.5), (10.5, 1.5), (10.5, 6.5), (1.5, 6.5)];
+        let wp: Vec<(f64, f64)> = std::iter::repeat_n(corners, 4)
+            .flatten()
+            .chain(corners[..1].iter().copied())
+            .collect();
+        let (all, _) = run(&walls(), 20.0, &path(&wp, 0.4), untrimmed, None);
+        assert_eq!(all.stats().trimmed, 0);
+        assert!(
+            all.stats().submaps > 2 * b.submaps,
+            "{:?} {b:?}",
+            all.stats()
+        );
     }
 
     /// Runs global SLAM over `truth` (three scans per pose) in `world`; returns it and

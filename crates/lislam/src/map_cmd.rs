@@ -575,8 +575,8 @@ pub fn run(args: &MapArgs) -> Result<()> {
     );
     if let Some(l) = &s.loops {
         outln!(
-            "loop closure: {} nodes, {} submaps, {} searches, {} loop edges ({} candidates refused), {} optimisations",
-            l.nodes, l.submaps, l.searches, l.loops, l.rejected, l.optimizations
+            "loop closure: {} nodes, {} submaps ({} trimmed), {} searches, {} loop edges ({} candidates refused: {} by refinement, {} ambiguous, {} implausible), {} optimisations",
+            l.nodes, l.submaps, l.trimmed, l.searches, l.loops, l.rejected + l.ambiguous + l.implausible, l.rejected, l.ambiguous, l.implausible, l.optimizations
         );
     }
     outln!(
