@@ -119,6 +119,10 @@ pub struct LoopClosureOptions {
     pub trim_coverage: f64,
     /// See `trim_coverage`. Default 2.
     pub trim_min_loops: usize,
+    /// A new node is searched in at most this many finished submaps, the nearest
+    /// (0: all within `max_distance`), so that the cost of a node does not grow with
+    /// the submaps kept. Default 6.
+    pub max_searches_per_node: usize,
     /// Nodes closer than this in sequence to a submap's own nodes are not searched in
     /// it: the frontend already ties them. Default 60.
     pub min_node_gap: usize,
@@ -166,6 +170,7 @@ impl Default for LoopClosureOptions {
             consistency_angle: 0.05,
             trim_coverage: 0.9,
             trim_min_loops: 2,
+            max_searches_per_node: 6,
             ambiguity_distance: 0.5,
             min_node_gap: 60,
             optimize_every: 20,
@@ -582,11 +587,40 @@ impl GlobalSlam {
         }
         self.stats.nodes += 1;
         self.nodes_since_optimization += 1;
-        // Search the new node in every finished submap near it.
-        for sid in 0..self.submaps.len() {
+        // Search the new node in the finished submaps nearest it.
+        let mut near: Vec<(f64, usize)> = (0..self.submaps.len())
+            .filter_map(|sid| self.loop_guess(sid, id).map(|(d, _)| (d, sid)))
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let cap = self.options.max_searches_per_node;
+        for (_, sid) in near
+            .into_iter()
+            .take(if cap == 0 { usize::MAX } else { cap })
+        {
             self.try_loop(sid, id)?;
         }
         Ok(())
+    }
+
+    /// Whether `node` is to be searched in submap `sid` (finished, sampled, not its own
+    /// neighbour, within reach): the distance from the submap's centre and the guess,
+    /// `submap_from_node`.
+    fn loop_guess(&self, sid: usize, node: usize) -> Option<(f64, Pose2)> {
+        let o = &self.options;
+        let record = self.submaps.get(sid)?.as_ref()?;
+        let frozen = record.frozen.as_ref()?;
+        if !(node + sid).is_multiple_of(o.sample_every.max(1)) {
+            return None;
+        }
+        let gap = o.min_node_gap;
+        if node + gap >= record.first_node && node <= record.last_node + gap {
+            return None;
+        }
+        let g_origin = self.graph.pose(record.vertex)?;
+        let g_node = self.graph.pose(self.nodes.get(node)?.vertex)?;
+        let guess = record.origin_local * g_origin.between(g_node);
+        let d = guess.translation().distance(frozen.centre);
+        (d <= o.max_distance).then_some((d, guess))
     }
 
     fn freeze(&mut self, submap: Submap) -> Result<(), GlobalError> {
@@ -632,30 +666,17 @@ impl GlobalSlam {
     /// adds a loop edge when the match passes.
     fn try_loop(&mut self, sid: usize, node: usize) -> Result<(), GlobalError> {
         let o = self.options;
-        let Some(Some(record)) = self.submaps.get(sid) else {
+        let Some((_, guess)) = self.loop_guess(sid, node) else {
             return Ok(());
         };
-        let Some(frozen) = &record.frozen else {
+        let (Some(Some(record)), Some(n)) = (self.submaps.get(sid), self.nodes.get(node)) else {
             return Ok(());
         };
-        if !(node + sid).is_multiple_of(o.sample_every.max(1)) {
-            return Ok(());
-        }
-        let gap = o.min_node_gap;
-        if node + gap >= record.first_node && node <= record.last_node + gap {
-            return Ok(());
-        }
-        let (Some(g_origin), Some(g_node)) = (
+        let (Some(frozen), Some(g_origin), Some(g_node)) = (
+            &record.frozen,
             self.graph.pose(record.vertex),
-            self.nodes.get(node).and_then(|n| self.graph.pose(n.vertex)),
+            self.graph.pose(n.vertex),
         ) else {
-            return Ok(());
-        };
-        let guess = record.origin_local * g_origin.between(g_node);
-        if guess.translation().distance(frozen.centre) > o.max_distance {
-            return Ok(());
-        }
-        let Some(n) = self.nodes.get(node) else {
             return Ok(());
         };
         self.stats.searches += 1;
