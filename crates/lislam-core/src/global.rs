@@ -123,6 +123,10 @@ pub struct LoopClosureOptions {
     /// (0: all within `max_distance`), so that the cost of a node does not grow with
     /// the submaps kept. Default 6.
     pub max_searches_per_node: usize,
+    /// A newly finished submap is searched for at most this many older nodes, the
+    /// nearest (0: all within `max_distance`): in a place visited for an hour, every
+    /// pass need not be searched again. Default 300.
+    pub max_searches_per_submap: usize,
     /// Nodes closer than this in sequence to a submap's own nodes are not searched in
     /// it: the frontend already ties them. Default 60.
     pub min_node_gap: usize,
@@ -171,6 +175,7 @@ impl Default for LoopClosureOptions {
             trim_coverage: 0.9,
             trim_min_loops: 2,
             max_searches_per_node: 6,
+            max_searches_per_submap: 300,
             ambiguity_distance: 0.5,
             min_node_gap: 60,
             optimize_every: 20,
@@ -655,8 +660,16 @@ impl GlobalSlam {
             centre,
         });
         self.stats.submaps += 1;
-        // Older nodes that pass through this submap's area.
-        for node in 0..self.nodes.len() {
+        // Older nodes that pass through this submap's area, the nearest first.
+        let mut near: Vec<(f64, usize)> = (0..self.nodes.len())
+            .filter_map(|node| self.loop_guess(sid, node).map(|(d, _)| (d, node)))
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let cap = self.options.max_searches_per_submap;
+        for (_, node) in near
+            .into_iter()
+            .take(if cap == 0 { usize::MAX } else { cap })
+        {
             self.try_loop(sid, node)?;
         }
         Ok(())

@@ -10,6 +10,23 @@ use std::path::{Path, PathBuf};
 mod common;
 use common::{emulator, emulator_on_pty, emulator_with, lislam, number_after, temp_dir};
 
+/// Runs `lislam live --tcp ADDR -o DIR --max-scans N -q EXTRA...`.
+fn live(addr: &str, dir: &Path, scans: usize, extra: &[&str]) -> (bool, String, String) {
+    let n = scans.to_string();
+    let mut args = vec![
+        "live",
+        "--tcp",
+        addr,
+        "-o",
+        dir.to_str().unwrap(),
+        "--max-scans",
+        &n,
+        "-q",
+    ];
+    args.extend_from_slice(extra);
+    lislam(&args)
+}
+
 fn exp1() -> Option<PathBuf> {
     let d = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../../shared/data/breezyslam-mines/exp1.dat");
@@ -36,18 +53,7 @@ fn live_recording_replays_to_the_same_trajectory() {
         info.contains("AMIN: 44") && info.contains("682 beams"),
         "{info}"
     );
-    let (ok, s, err) = lislam(&[
-        "live",
-        "--tcp",
-        &addr,
-        "-o",
-        d.to_str().unwrap(),
-        "--record",
-        rec.to_str().unwrap(),
-        "--max-scans",
-        "40",
-        "-q",
-    ]);
+    let (ok, s, err) = live(&addr, &d, 40, &["--record", rec.to_str().unwrap()]);
     let _ = emu.wait();
     assert!(ok, "{err}");
     assert!(s.contains("40 scans") && s.contains("rejected 0"), "{s}");
@@ -86,16 +92,7 @@ fn dropped_connections_and_bad_checksums_are_survived() {
         ],
     );
     let d = temp_dir("live-faults");
-    let (ok, s, err) = lislam(&[
-        "live",
-        "--tcp",
-        &addr,
-        "-o",
-        d.to_str().unwrap(),
-        "--max-scans",
-        "20",
-        "-q",
-    ]);
+    let (ok, s, err) = live(&addr, &d, 20, &[]);
     let _ = emu.kill();
     let _ = emu.wait();
     assert!(ok, "{err}");
@@ -213,19 +210,7 @@ fn a_device_without_permission_says_what_to_do() {
 fn live_walk(name: &str, scans: usize, extra: &[&str]) -> (String, f64) {
     let (mut emu, addr) = emulator_with(&["--connections", "1", "--scenario", "walk"]);
     let d = temp_dir(name);
-    let n = scans.to_string();
-    let mut args = vec![
-        "live",
-        "--tcp",
-        &addr,
-        "-o",
-        d.to_str().unwrap(),
-        "--max-scans",
-        &n,
-        "-q",
-    ];
-    args.extend_from_slice(extra);
-    let (ok, s, err) = lislam(&args);
+    let (ok, s, err) = live(&addr, &d, scans, extra);
     let _ = emu.kill();
     let _ = emu.wait();
     assert!(ok && s.contains(&format!("{scans} scans")), "{s}{err}");
@@ -275,18 +260,7 @@ fn polled_and_two_character_acquisition() {
     for mode in ["gd", "gs", "ms"] {
         let (mut emu, addr) = emulator(&log, &["--connections", "1"]);
         let d = temp_dir(&format!("live-{mode}"));
-        let (ok, s, err) = lislam(&[
-            "live",
-            "--tcp",
-            &addr,
-            "--mode",
-            mode,
-            "-o",
-            d.to_str().unwrap(),
-            "--max-scans",
-            "15",
-            "-q",
-        ]);
+        let (ok, s, err) = live(&addr, &d, 15, &["--mode", mode]);
         let _ = emu.kill();
         let _ = emu.wait();
         assert!(ok, "{mode}: {err}");
@@ -351,23 +325,10 @@ fn live_mapping_equals_offline_mapping_of_the_served_log() {
     // Ten times real time: the unit's clock runs as fast, and the scans are stamped by
     // it, so the mapping sees the log's own intervals.
     let (mut emu, addr) = emulator(&log, &["--connections", "1", "--speed", "10"]);
-    let live = d.join("live");
-    let n = scans.to_string();
-    let (ok, s, err) = lislam(&[
-        "live",
-        "--tcp",
-        &addr,
-        "--clock",
-        "sensor",
-        // Where exp1.dat's robot carries its URG (the .dat reader's default).
-        "--mount",
-        "0.145,0,0",
-        "-o",
-        live.to_str().unwrap(),
-        "--max-scans",
-        &n,
-        "-q",
-    ]);
+    let online = d.join("live");
+    // The mount is where exp1.dat's robot carries its URG (the .dat reader's default).
+    let extra = ["--clock", "sensor", "--mount", "0.145,0,0"];
+    let (ok, s, err) = live(&addr, &online, scans, &extra);
     let _ = emu.wait();
     assert!(ok, "{err}");
     assert!(s.contains(&format!("{scans} scans")), "{s}");
@@ -384,7 +345,7 @@ fn live_mapping_equals_offline_mapping_of_the_served_log() {
         .sum();
     assert_eq!(number_after(&s, "(checksum),"), gaps, "{s}");
     let (a, b) = (
-        tum(&live.join("trajectory.tum")),
+        tum(&online.join("trajectory.tum")),
         tum(&offline.join("trajectory.tum")),
     );
     assert_eq!(a.len(), b.len());
@@ -396,7 +357,7 @@ fn live_mapping_equals_offline_mapping_of_the_served_log() {
         }
     }
     assert_eq!(
-        std::fs::read(live.join("map.pgm")).unwrap(),
+        std::fs::read(online.join("map.pgm")).unwrap(),
         std::fs::read(offline.join("map.pgm")).unwrap(),
         "the live map is the offline map"
     );
@@ -407,16 +368,7 @@ fn a_stalled_sensor_is_reconnected() {
     let Some(log) = exp1() else { return };
     let (mut emu, addr) = emulator(&log, &["--connections", "2", "--stall-after", "8"]);
     let d = temp_dir("live-stall");
-    let (ok, s, err) = lislam(&[
-        "live",
-        "--tcp",
-        &addr,
-        "-o",
-        d.to_str().unwrap(),
-        "--max-scans",
-        "12",
-        "-q",
-    ]);
+    let (ok, s, err) = live(&addr, &d, 12, &[]);
     let _ = emu.kill();
     let _ = emu.wait();
     assert!(ok, "{err}");
@@ -432,16 +384,7 @@ fn units_booted_in_scip_1_1() {
     let Some(log) = exp1() else { return };
     let (mut emu, addr) = emulator(&log, &["--connections", "1", "--boot", "scip1.1"]);
     let d = temp_dir("live-scip11");
-    let (ok, s, err) = lislam(&[
-        "live",
-        "--tcp",
-        &addr,
-        "-o",
-        d.to_str().unwrap(),
-        "--max-scans",
-        "5",
-        "-q",
-    ]);
+    let (ok, s, err) = live(&addr, &d, 5, &[]);
     let _ = emu.wait();
     assert!(ok && s.contains("5 scans"), "{s}{err}");
     let (mut emu, addr) = emulator(&log, &["--connections", "1", "--boot", "scip1.1-only"]);
@@ -473,18 +416,7 @@ fn forty_hertz_for_two_emulated_minutes_across_the_clock_wrap_without_a_lost_sca
         "16770",
     ]);
     let d = temp_dir("live-40hz");
-    let (ok, s, err) = lislam(&[
-        "live",
-        "--tcp",
-        &addr,
-        "--clock",
-        "sensor",
-        "-o",
-        d.to_str().unwrap(),
-        "--max-scans",
-        "4800",
-        "-q",
-    ]);
+    let (ok, s, err) = live(&addr, &d, 4800, &["--clock", "sensor"]);
     let _ = emu.kill();
     let _ = emu.wait();
     assert!(ok, "{err}");

@@ -48,14 +48,11 @@ pub fn emulator(log: &std::path::Path, extra: &[&str]) -> (std::process::Child, 
     emulator_with(&args)
 }
 
-/// Starts `lislam sensor emulate --tcp 127.0.0.1:0 ARGS...`; returns the child and its
-/// address.
-pub fn emulator_with(extra: &[&str]) -> (std::process::Child, String) {
+/// Starts `lislam ARGS...` and returns it with the first line it printed.
+fn spawn_printing(args: &[&str]) -> (std::process::Child, String) {
     use std::io::BufRead;
-    let mut args = vec!["sensor", "emulate", "--tcp", "127.0.0.1:0"];
-    args.extend_from_slice(extra);
     let mut child = Command::new(env!("CARGO_BIN_EXE_lislam"))
-        .args(&args)
+        .args(args)
         .stdout(std::process::Stdio::piped())
         .spawn()
         .unwrap();
@@ -63,6 +60,15 @@ pub fn emulator_with(extra: &[&str]) -> (std::process::Child, String) {
     std::io::BufReader::new(child.stdout.take().unwrap())
         .read_line(&mut first)
         .unwrap();
+    (child, first)
+}
+
+/// Starts `lislam sensor emulate --tcp 127.0.0.1:0 ARGS...`; returns the child and its
+/// address.
+pub fn emulator_with(extra: &[&str]) -> (std::process::Child, String) {
+    let mut args = vec!["sensor", "emulate", "--tcp", "127.0.0.1:0"];
+    args.extend_from_slice(extra);
+    let (child, first) = spawn_printing(&args);
     let addr = first
         .split_ascii_whitespace()
         .find(|t| t.starts_with("127.0.0.1:"))
@@ -74,18 +80,9 @@ pub fn emulator_with(extra: &[&str]) -> (std::process::Child, String) {
 /// Starts `lislam sensor emulate --pty LINK ARGS...` (a USB unit on a pseudo-terminal
 /// the emulator opens itself); returns the child once `link` leads to the device.
 pub fn emulator_on_pty(link: &std::path::Path, extra: &[&str]) -> std::process::Child {
-    use std::io::BufRead;
     let mut args = vec!["sensor", "emulate", "--pty", link.to_str().unwrap()];
     args.extend_from_slice(extra);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_lislam"))
-        .args(&args)
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut first = String::new();
-    std::io::BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut first)
-        .unwrap();
+    let (child, first) = spawn_printing(&args);
     assert!(
         first.contains("/dev/pts/") && link.exists(),
         "no pseudo-terminal: {first:?}"
