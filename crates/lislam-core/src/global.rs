@@ -593,18 +593,26 @@ impl GlobalSlam {
         self.stats.nodes += 1;
         self.nodes_since_optimization += 1;
         // Search the new node in the finished submaps nearest it.
-        let mut near: Vec<(f64, usize)> = (0..self.submaps.len())
-            .filter_map(|sid| self.loop_guess(sid, id).map(|(d, _)| (d, sid)))
-            .collect();
-        near.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let cap = self.options.max_searches_per_node;
-        for (_, sid) in near
-            .into_iter()
-            .take(if cap == 0 { usize::MAX } else { cap })
-        {
-            self.try_loop(sid, id)?;
+        let pairs = (0..self.submaps.len()).map(|sid| (sid, id));
+        for (sid, node) in self.nearest(pairs, self.options.max_searches_per_node) {
+            self.try_loop(sid, node)?;
         }
         Ok(())
+    }
+
+    /// Of the `(submap, node)` pairs, those to search (see [`Self::loop_guess`]), the
+    /// nearest first, at most `cap` of them (0: all).
+    fn nearest(
+        &self,
+        pairs: impl Iterator<Item = (usize, usize)>,
+        cap: usize,
+    ) -> Vec<(usize, usize)> {
+        let mut near: Vec<(f64, (usize, usize))> = pairs
+            .filter_map(|(sid, node)| self.loop_guess(sid, node).map(|(d, _)| (d, (sid, node))))
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        near.truncate(if cap == 0 { usize::MAX } else { cap });
+        near.into_iter().map(|(_, pair)| pair).collect()
     }
 
     /// Whether `node` is to be searched in submap `sid` (finished, sampled, not its own
@@ -661,15 +669,8 @@ impl GlobalSlam {
         });
         self.stats.submaps += 1;
         // Older nodes that pass through this submap's area, the nearest first.
-        let mut near: Vec<(f64, usize)> = (0..self.nodes.len())
-            .filter_map(|node| self.loop_guess(sid, node).map(|(d, _)| (d, node)))
-            .collect();
-        near.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let cap = self.options.max_searches_per_submap;
-        for (_, node) in near
-            .into_iter()
-            .take(if cap == 0 { usize::MAX } else { cap })
-        {
+        let pairs = (0..self.nodes.len()).map(|node| (sid, node));
+        for (sid, node) in self.nearest(pairs, self.options.max_searches_per_submap) {
             self.try_loop(sid, node)?;
         }
         Ok(())
