@@ -115,13 +115,14 @@ impl ScanFeed for LogFeed {
     }
 
     fn gap_ms(&self) -> Option<u32> {
-        let n = self.scans.len();
-        let (next, last) = (self.k % n.max(1), (self.k + n.max(1) - 1) % n.max(1));
-        // Wrapping to the first scan again: a turn of the mirror.
-        (next > last).then(|| {
-            let gap = self.scans.get(next)?.0 - self.scans.get(last)?.0;
-            u32::try_from(gap).ok()
-        })?
+        // `k` scans served: the next is `k % n`. Wrapping to the first again (or before
+        // any): a turn of the mirror.
+        let next = self.k % self.scans.len().max(1);
+        if next == 0 {
+            return None;
+        }
+        let gap = self.scans.get(next)?.0 - self.scans.get(next - 1)?.0;
+        u32::try_from(gap).ok()
     }
 }
 
