@@ -553,6 +553,34 @@ mod tests {
     }
 
     #[test]
+    fn geometry_comes_from_pp_for_any_model() {
+        for (profile, beams, first_deg) in [
+            (SensorProfile::urg_04lx(), 682, -119.53),
+            (SensorProfile::utm_30lx(), 1081, -135.0),
+            (SensorProfile::ust_10lx(), 1081, -135.0),
+        ] {
+            let feed = || Some(vec![1500u32; 1081]);
+            let lb = Loopback {
+                emu: Emulator::new(profile.clone(), feed, Faults::default()),
+                inbox: Vec::new(),
+                outbox: VecDeque::new(),
+                now: 0,
+            };
+            let info = ScipClient::new(lb, 2000).handshake().unwrap();
+            assert_eq!(
+                (info.amax - info.amin + 1) as usize,
+                beams,
+                "{}",
+                profile.model
+            );
+            let a = info.angle(info.amin).to_degrees();
+            assert!((a - first_deg).abs() < 0.01, "{}: {a}", profile.model);
+            assert_eq!(info.get("MODL"), Some(profile.model.as_str()));
+            assert_eq!((info.dmin, info.dmax), (profile.dmin, profile.dmax));
+        }
+    }
+
+    #[test]
     fn units_booted_in_scip_1_1_are_switched_or_named() {
         let mut c = booted(Faults::default(), Boot::Scip11);
         let info = c.handshake().unwrap();

@@ -17,6 +17,8 @@ pub enum ModelArg {
     Urg04lx,
     /// UTM-30LX (steps 0..1080 of 1440, 0.1-30 m, 40 Hz).
     Utm30lx,
+    /// UST-10LX (steps 0..1080 of 1440, 0.02-30 m, 40 Hz).
+    Ust10lx,
 }
 
 /// `lislam sensor` subcommands.
@@ -193,6 +195,7 @@ fn emulate(a: &EmulateArgs) -> Result<()> {
     let profile = match a.model {
         ModelArg::Urg04lx => SensorProfile::urg_04lx(),
         ModelArg::Utm30lx => SensorProfile::utm_30lx(),
+        ModelArg::Ust10lx => SensorProfile::ust_10lx(),
     };
     anyhow::ensure!(
         a.speed.is_finite() && a.speed > 0.0,
@@ -209,7 +212,8 @@ fn emulate(a: &EmulateArgs) -> Result<()> {
             let mut scenario = crate::sim_cmd::builtin_scenario(sc, a.minutes, 0.8, a.seed);
             scenario.sensor = match a.model {
                 ModelArg::Urg04lx => lislam_sim::SensorModel::urg_04lx(),
-                ModelArg::Utm30lx => lislam_sim::SensorModel::utm_30lx(),
+                // The simulator's 270 deg, 1081-beam model stands for both.
+                ModelArg::Utm30lx | ModelArg::Ust10lx => lislam_sim::SensorModel::utm_30lx(),
             };
             let source = format!(
                 "the simulated scenario {:?} (seed {})",
