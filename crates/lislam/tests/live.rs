@@ -434,3 +434,26 @@ fn forty_hertz_for_two_emulated_minutes_across_the_clock_wrap_without_a_lost_sca
         assert!((w[1] - w[0] - 0.025).abs() < 1.5e-3, "{} -> {}", w[0], w[1]);
     }
 }
+
+#[test]
+fn a_device_that_is_not_a_urg_is_named() {
+    // A server that answers every line like a web server would.
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    std::thread::spawn(move || {
+        use std::io::{Read, Write};
+        if let Ok((mut s, _)) = listener.accept() {
+            let mut buf = [0u8; 256];
+            while let Ok(n) = s.read(&mut buf) {
+                if n == 0 || s.write_all(b"HTTP/1.1 400 Bad Request\r\n\r\n").is_err() {
+                    break;
+                }
+            }
+        }
+    });
+    let (ok, _, err) = lislam(&["sensor", "info", "--tcp", &addr]);
+    assert!(
+        !ok && err.contains("handshake failed") && err.contains("SCIP 2.0"),
+        "{err}"
+    );
+}
