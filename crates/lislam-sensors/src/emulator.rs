@@ -74,21 +74,15 @@ impl SensorProfile {
         }
     }
 
-    /// A UST-10LX: 1081 steps of 0.25 deg, 0.02-30 m (10 m guaranteed), 40 Hz.
+    /// A UST-10LX: the UTM-30LX's 1081 steps of 0.25 deg at 40 Hz, from 0.02 m.
     pub fn ust_10lx() -> Self {
         Self {
-            vendor: "Hokuyo Automatic Co.,Ltd.".into(),
             product: "SOKUIKI Sensor UST-10LX".into(),
             firmware: "1.0.0(lislam emulator)".into(),
             serial: "H0000002".into(),
             model: "UST-10LX".into(),
             dmin: 20,
-            dmax: 30000,
-            ares: 1440,
-            amin: 0,
-            amax: 1080,
-            afrt: 540,
-            scan_rpm: 2400,
+            ..Self::utm_30lx()
         }
     }
 
