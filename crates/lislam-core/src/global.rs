@@ -594,25 +594,28 @@ impl GlobalSlam {
         self.nodes_since_optimization += 1;
         // Search the new node in the finished submaps nearest it.
         let pairs = (0..self.submaps.len()).map(|sid| (sid, id));
-        for (sid, node) in self.nearest(pairs, self.options.max_searches_per_node) {
-            self.try_loop(sid, node)?;
+        for (sid, node, guess) in self.nearest(pairs, self.options.max_searches_per_node) {
+            self.try_loop(sid, node, guess)?;
         }
         Ok(())
     }
 
-    /// Of the `(submap, node)` pairs, those to search (see [`Self::loop_guess`]), the
-    /// nearest first, at most `cap` of them (0: all).
+    /// Of the `(submap, node)` pairs, those to search (see [`Self::loop_guess`]) with
+    /// their guesses, the nearest first, at most `cap` of them (0: all).
     fn nearest(
         &self,
         pairs: impl Iterator<Item = (usize, usize)>,
         cap: usize,
-    ) -> Vec<(usize, usize)> {
-        let mut near: Vec<(f64, (usize, usize))> = pairs
-            .filter_map(|(sid, node)| self.loop_guess(sid, node).map(|(d, _)| (d, (sid, node))))
+    ) -> Vec<(usize, usize, Pose2)> {
+        let mut near: Vec<(f64, (usize, usize, Pose2))> = pairs
+            .filter_map(|(sid, node)| {
+                let (d, guess) = self.loop_guess(sid, node)?;
+                Some((d, (sid, node, guess)))
+            })
             .collect();
         near.sort_by(|a, b| a.0.total_cmp(&b.0));
         near.truncate(if cap == 0 { usize::MAX } else { cap });
-        near.into_iter().map(|(_, pair)| pair).collect()
+        near.into_iter().map(|(_, found)| found).collect()
     }
 
     /// Whether `node` is to be searched in submap `sid` (finished, sampled, not its own
@@ -670,19 +673,16 @@ impl GlobalSlam {
         self.stats.submaps += 1;
         // Older nodes that pass through this submap's area, the nearest first.
         let pairs = (0..self.nodes.len()).map(|node| (sid, node));
-        for (sid, node) in self.nearest(pairs, self.options.max_searches_per_submap) {
-            self.try_loop(sid, node)?;
+        for (sid, node, guess) in self.nearest(pairs, self.options.max_searches_per_submap) {
+            self.try_loop(sid, node, guess)?;
         }
         Ok(())
     }
 
-    /// Searches `node` in submap `sid` if it is finished, near and not the node's own;
-    /// adds a loop edge when the match passes.
-    fn try_loop(&mut self, sid: usize, node: usize) -> Result<(), GlobalError> {
+    /// Searches `node` in submap `sid` around `guess` (`submap_from_node`, from
+    /// [`Self::nearest`]); adds a loop edge when the match passes.
+    fn try_loop(&mut self, sid: usize, node: usize, guess: Pose2) -> Result<(), GlobalError> {
         let o = self.options;
-        let Some((_, guess)) = self.loop_guess(sid, node) else {
-            return Ok(());
-        };
         let (Some(Some(record)), Some(n)) = (self.submaps.get(sid), self.nodes.get(node)) else {
             return Ok(());
         };

@@ -24,7 +24,8 @@ pub struct MotionOptions {
     /// from that prediction by this much more quality per metre it jumps (see
     /// [`crate::matcher::ScanMatcher::match_scan`]); a constant-velocity guess gets no
     /// such trust. Default 0.1, chosen over every log of `lislam bench datasets` at
-    /// once (ATE summed over the 11 logs with a reference, frontend and loop closure:
+    /// once (ATE summed over the 11 logs with a reference, frontend and loop closure,
+    /// `lislam bench datasets --config C` with `[slam.motion] odometry_margin_per_m`:
     /// 71.1 m with 0, 37.0 m with 0.05, 16.5 m with 0.1, 37.5 m with 0.2; Intel
     /// relations 0.891 -> 0.096 m): in-place turns of the Intel log had been matched
     /// 0.4 m off where odometry was right.

@@ -5,6 +5,7 @@
 // Test code: a failed unwrap is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use lislam_io::Trajectory;
 use std::path::{Path, PathBuf};
 
 mod common;
@@ -297,11 +298,15 @@ fn exp1_in_milliseconds(log: &Path, d: &Path) -> PathBuf {
     p
 }
 
-fn tum(path: &Path) -> Vec<Vec<f64>> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .map(|l| l.split(' ').map(|v| v.parse().unwrap()).collect())
+fn tum(path: &Path) -> Trajectory {
+    Trajectory::parse_tum(&std::fs::read_to_string(path).unwrap(), path).unwrap()
+}
+
+/// Seconds between consecutive stamps.
+fn intervals(t: &Trajectory) -> Vec<f64> {
+    t.stamps
+        .windows(2)
+        .map(|w| w[1].seconds_since(w[0]))
         .collect()
 }
 
@@ -334,13 +339,9 @@ fn live_mapping_equals_offline_mapping_of_the_served_log() {
     assert!(s.contains(&format!("{scans} scans")), "{s}");
     assert!(s.contains(" 0 dropped"), "{s}");
     // The gaps the log itself has (intervals of two or more turns) are what is missed.
-    let stamps: Vec<f64> = tum(&offline.join("trajectory.tum"))
+    let gaps: f64 = intervals(&tum(&offline.join("trajectory.tum")))
         .iter()
-        .map(|r| r[0])
-        .collect();
-    let gaps: f64 = stamps
-        .windows(2)
-        .map(|w| ((w[1] - w[0]) / 0.1).round() - 1.0)
+        .map(|dt| (dt / 0.1).round() - 1.0)
         .filter(|g| *g > 0.0)
         .sum();
     assert_eq!(number_after(&s, "(checksum),"), gaps, "{s}");
@@ -349,12 +350,11 @@ fn live_mapping_equals_offline_mapping_of_the_served_log() {
         tum(&offline.join("trajectory.tum")),
     );
     assert_eq!(a.len(), b.len());
-    for (k, (l, o)) in a.iter().zip(&b).enumerate() {
-        assert_eq!(l[1..], o[1..], "pose {k} differs");
-        if k > 0 {
-            let (dl, dof) = (l[0] - a[k - 1][0], o[0] - b[k - 1][0]);
-            assert!((dl - dof).abs() < 1e-6, "interval {k}: {dl} vs {dof}");
-        }
+    for (k, (l, o)) in a.poses.iter().zip(&b.poses).enumerate() {
+        assert_eq!(l, o, "pose {k} differs");
+    }
+    for (k, (dl, dof)) in intervals(&a).iter().zip(intervals(&b)).enumerate() {
+        assert!((dl - dof).abs() < 1e-6, "interval {}: {dl} vs {dof}", k + 1);
     }
     assert_eq!(
         std::fs::read(online.join("map.pgm")).unwrap(),
@@ -426,12 +426,11 @@ fn forty_hertz_for_two_emulated_minutes_across_the_clock_wrap_without_a_lost_sca
     );
     assert!(s.contains("rejected 0"), "{s}");
     // Stamped by the unit's clock, unwrapped: 25 ms apart throughout.
-    let t: Vec<f64> = tum(&d.join("trajectory.tum"))
+    for (k, dt) in intervals(&tum(&d.join("trajectory.tum")))
         .iter()
-        .map(|r| r[0])
-        .collect();
-    for w in t.windows(2) {
-        assert!((w[1] - w[0] - 0.025).abs() < 1.5e-3, "{} -> {}", w[0], w[1]);
+        .enumerate()
+    {
+        assert!((dt - 0.025).abs() < 1.5e-3, "interval {}: {dt} s", k + 1);
     }
 }
 
