@@ -197,6 +197,12 @@ pub struct RelativeErrors {
     pub used: usize,
     /// Relations whose stamps had no pose within the tolerance.
     pub unmatched: usize,
+    /// Relations whose two stamps resolved to the same pose of the trajectory. They are
+    /// left out: such a relation spans less than the tolerance (the Intel relations hold
+    /// 28 pairs 6 ms apart that move 0.3 m), so no trajectory of a log lacking one of its
+    /// scans can score it, and counting it would put a floor under the metric (0.058 m
+    /// on the Intel subset) that says nothing about the trajectory.
+    pub same_pose: usize,
     /// Absolute translational error (m).
     pub translation: MeanStd,
     /// Squared translational error (m^2).
@@ -218,6 +224,7 @@ impl RelativeErrors {
         Self {
             used: errors.len(),
             unmatched,
+            same_pose: 0,
             translation: MeanStd::of(&t),
             translation_sq: MeanStd::of(&sq(&t)),
             rotation_deg: MeanStd::of(&r),
@@ -232,7 +239,7 @@ impl RelativeErrors {
              Sqr translational error {:.5} +/- {:.5} m^2\n\
              Abs rotational error {:.5} +/- {:.5} deg\n\
              Sqr rotational error {:.5} +/- {:.5} deg^2\n\
-             Relations used: {} (without a pose within the tolerance: {})",
+             Relations used: {} (without a pose within the tolerance: {}{})",
             self.translation.mean,
             self.translation.std,
             self.translation_sq.mean,
@@ -242,14 +249,20 @@ impl RelativeErrors {
             self.rotation_sq_deg.mean,
             self.rotation_sq_deg.std,
             self.used,
-            self.unmatched
+            self.unmatched,
+            if self.same_pose > 0 {
+                format!("; both stamps on one pose: {}", self.same_pose)
+            } else {
+                String::new()
+            }
         )
     }
 }
 
 /// The relations metric: for each relation with poses at both stamps (after adding
 /// `time_offset` seconds to the trajectory's stamps), the error
-/// `expected^-1 * (pose(t1)^-1 * pose(t2))`.
+/// `expected^-1 * (pose(t1)^-1 * pose(t2))`. A relation whose stamps both resolve to
+/// the same pose is counted in [`RelativeErrors::same_pose`], not scored.
 pub fn relations_metric(
     trajectory: &Trajectory,
     relations: &[Relation],
@@ -259,15 +272,20 @@ pub fn relations_metric(
     let offset = Stamp((time_offset * 1e9).round() as i64);
     let mut errors = Vec::new();
     let mut unmatched = 0;
+    let mut same_pose = 0;
     for r in relations {
         let a = trajectory.lookup(Stamp(r.t1.0 - offset.0), tolerance);
         let b = trajectory.lookup(Stamp(r.t2.0 - offset.0), tolerance);
         match (a, b) {
+            (Some((i, _)), Some((j, _))) if i == j => same_pose += 1,
             (Some((_, p1)), Some((_, p2))) => errors.push(r.delta.inverse() * p1.between(p2)),
             _ => unmatched += 1,
         }
     }
-    RelativeErrors::from_errors(&errors, unmatched)
+    RelativeErrors {
+        same_pose,
+        ..RelativeErrors::from_errors(&errors, unmatched)
+    }
 }
 
 /// How the poses of two trajectories were paired.
@@ -504,6 +522,34 @@ mod tests {
             poses: vec![Pose2::IDENTITY; 3],
         };
         assert!(reference_metric(&e, &short, 0.01, 1).is_err());
+    }
+
+    #[test]
+    fn relations_whose_stamps_meet_one_pose_are_not_scored() {
+        // Poses at 0, 1 and 2 s along x; the second relation's stamps are 6 ms apart
+        // and both fall on the pose at 1 s.
+        let t = Trajectory {
+            stamps: vec![Stamp(0), Stamp(1_000_000_000), Stamp(2_000_000_000)],
+            poses: (0..3).map(|k| Pose2::new(f64::from(k), 0.0, 0.0)).collect(),
+        };
+        let rel = |t1: i64, t2: i64, dx: f64| Relation {
+            t1: Stamp(t1),
+            t2: Stamp(t2),
+            delta: Pose2::new(dx, 0.0, 0.0),
+        };
+        let relations = [
+            rel(0, 2_000_000_000, 2.0),
+            rel(998_000_000, 1_004_000_000, 0.3),
+            rel(0, 5_000_000_000, 5.0),
+        ];
+        let m = relations_metric(&t, &relations, 0.0, 0.01);
+        assert_eq!((m.used, m.same_pose, m.unmatched), (1, 1, 1));
+        assert!(m.translation.mean < 1e-12, "{m:?}");
+        assert!(
+            m.report().contains("both stamps on one pose: 1"),
+            "{}",
+            m.report()
+        );
     }
 
     #[test]

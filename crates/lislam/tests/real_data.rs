@@ -138,8 +138,9 @@ fn radish_logs_without_odometry_track_the_corrected_poses() {
 #[test]
 fn intel_relations_metric_of_the_corrected_poses() {
     let Some(d) = data_dir() else { return };
-    // The corrected poses of the log itself, as a TUM file, score about 0.10 m / 1.9 deg
-    // on the 146 relations the subset covers.
+    // The corrected poses of the log itself, as a TUM file, score 0.056 m / 1.13 deg on
+    // the 118 relations the subset covers (and 0.103 m / 1.91 deg when the 28 whose
+    // stamps, 6 ms apart, fall on one scan are counted too).
     let log = d.join("intel/intel.gfs.log");
     let text = std::fs::read_to_string(&log).unwrap();
     let mut tum = String::new();
@@ -163,7 +164,7 @@ fn intel_relations_metric_of_the_corrected_poses() {
     std::fs::write(&p, tum).unwrap();
     let (t, r) = intel_relations(&p, &d);
     assert!(
-        (t - 0.1033).abs() < 0.001 && (r - 1.906).abs() < 0.01,
+        (t - 0.0557).abs() < 0.001 && (r - 1.132).abs() < 0.01,
         "{t} {r}"
     );
     // Without the offset no relation matches, and the error says what to do.
@@ -277,7 +278,8 @@ fn intel_relations(trajectory: &Path, d: &Path) -> (f64, f64) {
         "976052857.337",
     ]);
     assert!(ok, "{err}");
-    assert_eq!(number_after(&rep, "Relations used:"), 146.0, "{rep}");
+    assert_eq!(number_after(&rep, "Relations used:"), 118.0, "{rep}");
+    assert_eq!(number_after(&rep, "on one pose:"), 28.0, "{rep}");
     (
         number_after(&rep, "Abs translational error"),
         number_after(&rep, "Abs rotational error"),
@@ -296,12 +298,12 @@ fn intel_with_odometry_beats_its_corrected_poses_on_the_relations() {
     assert!(summary.contains("loop closure:"), "{summary}");
     let (t0, r0) = intel_relations(&front.join("trajectory.tum"), &d);
     let (t1, r1) = intel_relations(&global.join("trajectory.tum"), &d);
-    // The corrected poses score 0.103 m / 1.91 deg (the test above). Measured: the
-    // single map 0.096 m / 1.88 deg (0.891 m / 7.6 deg before search candidates had to
-    // beat the odometry prediction by more the farther they jump), global SLAM
-    // 0.102 m / 1.82 deg.
-    assert!(t0 < 0.103 && r0 < 1.91, "single map {t0} m {r0} deg");
-    assert!(t1 < 0.11 && r1 < 1.9, "with loop closure {t1} m {r1} deg");
+    // The corrected poses score 0.0557 m / 1.13 deg (the test above). Measured: the
+    // single map 0.0461 m / 1.09 deg (about 0.85 m before search candidates had to beat
+    // the odometry prediction by more the farther they jump), global SLAM
+    // 0.0531 m / 1.02 deg.
+    assert!(t0 < 0.0557 && r0 < 1.13, "single map {t0} m {r0} deg");
+    assert!(t1 < 0.056 && r1 < 1.05, "with loop closure {t1} m {r1} deg");
     // The redrawn map is exported like the frontend's.
     for f in [
         "map.pgm",

@@ -36,7 +36,7 @@ pub fn number_after(text: &str, label: &str) -> f64 {
     text[i + label.len()..]
         .split_ascii_whitespace()
         .next()
-        .and_then(|t| t.trim_end_matches([',', ';']).parse().ok())
+        .and_then(|t| t.trim_end_matches([',', ';', ')']).parse().ok())
         .unwrap_or_else(|| panic!("no number after {label:?} in {text}"))
 }
 
