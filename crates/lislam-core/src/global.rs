@@ -111,14 +111,24 @@ pub struct LoopClosureOptions {
     /// ... and within this angle (rad). Default 0.05.
     pub consistency_angle: f64,
     /// A finished submap is trimmed (its grids dropped and never searched, the scans of
-    /// nodes only it held left out of the final map) when at least this share of its
-    /// occupied cells fall on observed cells of one kept submap that loop edges from
-    /// `trim_min_loops` of its nodes tie it to: that place is mapped already. This
-    /// bounds memory and search time by the area mapped, not by the time spent in it.
-    /// Default 0.9; above 1, never trim.
+    /// the nodes only it held left out of the final map, and past
+    /// `keep_nodes_of_passes` those nodes taken out of the pose graph) when at least
+    /// this share of its occupied cells fall on observed cells of the kept submaps
+    /// that loop edges from `trim_min_loops` of its nodes tie it to: that place is
+    /// mapped already. This bounds memory, search and optimisation time by the area
+    /// mapped, not by the time spent in it. Default 0.9; above 1, never trim.
     pub trim_coverage: f64,
     /// See `trim_coverage`. Default 2.
     pub trim_min_loops: usize,
+    /// The nodes of the first this many submaps trimmed as covered by one kept submap
+    /// stay in the pose graph (their scans still leave the map); those of later
+    /// passes leave it, hanging from the kept submap from then on. Default 2: the loop
+    /// edges of the first passes over a place help hold the graph together, while an
+    /// hour in one place makes dozens of passes. Measured (`--config` with
+    /// `[loop_closure] keep_nodes_of_passes`): 10 laps of the simulated walk, ATE
+    /// 0.640 m with 1, 0.571 m with 2, 0.677 m with 4; `lislam bench datasets`
+    /// Freiburg campus 0.318 m with 1, 0.287 m with 2, the other logs unchanged.
+    pub keep_nodes_of_passes: usize,
     /// A new node is searched in at most this many finished submaps, the nearest
     /// (0: all within `max_distance`), so that the cost of a node does not grow with
     /// the submaps kept. Default 6.
@@ -174,6 +184,7 @@ impl Default for LoopClosureOptions {
             consistency_angle: 0.05,
             trim_coverage: 0.9,
             trim_min_loops: 2,
+            keep_nodes_of_passes: 2,
             max_searches_per_node: 6,
             max_searches_per_submap: 300,
             ambiguity_distance: 0.5,
@@ -225,6 +236,9 @@ pub struct LoopStats {
     pub optimizations: usize,
     /// Finished submaps trimmed as covering a place mapped already.
     pub trimmed: usize,
+    /// Nodes taken out of the pose graph (only trimmed submaps held them): each now
+    /// hangs from the kept submap that covers its place.
+    pub removed: usize,
 }
 
 /// A loop edge as found, for evaluation against ground truth.
@@ -263,6 +277,8 @@ struct Pending {
 struct Node {
     /// Its vertex in the pose graph.
     vertex: usize,
+    /// Once taken out of the graph: the vertex it hangs from and `vertex_from_node`.
+    anchor: Option<(usize, Pose2)>,
     stamp: Stamp,
     local: Pose2,
     /// Path length travelled by the frontend up to this node (m).
@@ -290,8 +306,10 @@ struct SubmapRecord {
     frozen: Option<Frozen>,
     /// Loop edges from this submap's nodes, per kept submap they reach.
     ties: Vec<(usize, usize)>,
-    /// Trimmed when finished (see [`LoopClosureOptions::trim_radius`]).
+    /// Trimmed when finished (see [`LoopClosureOptions::trim_coverage`]).
     trimmed: bool,
+    /// Submaps trimmed as covered by this one.
+    hosted: usize,
 }
 
 /// Global SLAM over a [`Slam`] frontend with submaps.
@@ -447,6 +465,7 @@ impl GlobalSlam {
             .nodes
             .iter()
             .rev()
+            .filter(|n| n.anchor.is_none())
             .map(|n| n.vertex)
             .find(|v| *v < vertices);
         let correction = anchor
@@ -505,7 +524,7 @@ impl GlobalSlam {
         let mut hits = Vec::new();
         let mut changed = Vec::new();
         for node in &self.nodes {
-            let Some(pose) = self.graph.pose(node.vertex) else {
+            let Some(pose) = self.node_pose(node) else {
                 continue;
             };
             hits.clear();
@@ -516,10 +535,18 @@ impl GlobalSlam {
         Ok(grid)
     }
 
+    /// A node's `world_from_robot`: its vertex's, or that of the vertex it hangs from.
+    fn node_pose(&self, node: &Node) -> Option<Pose2> {
+        match node.anchor {
+            Some((v, rel)) => Some(self.graph.pose(v)? * rel),
+            None => self.graph.pose(node.vertex),
+        }
+    }
+
     fn global_pose(&self, anchor: Option<usize>, relative: Pose2) -> Pose2 {
         match anchor
             .and_then(|n| self.nodes.get(n))
-            .and_then(|n| self.graph.pose(n.vertex))
+            .and_then(|n| self.node_pose(n))
         {
             Some(g) => g * relative,
             None => relative,
@@ -529,9 +556,7 @@ impl GlobalSlam {
     fn add_node(&mut self, scan: &LaserScan, local: Pose2) -> Result<(), GlobalError> {
         let id = self.nodes.len();
         let estimate = match self.nodes.last() {
-            Some(prev) => {
-                self.graph.pose(prev.vertex).unwrap_or(prev.local) * prev.local.between(local)
-            }
+            Some(prev) => self.node_pose(prev).unwrap_or(prev.local) * prev.local.between(local),
             None => local,
         };
         let g = self.graph.add_node(estimate);
@@ -548,6 +573,7 @@ impl GlobalSlam {
         }
         self.nodes.push(Node {
             vertex: g,
+            anchor: None,
             stamp: scan.stamp,
             local,
             points: self.frontend.last_points().to_vec(),
@@ -573,6 +599,7 @@ impl GlobalSlam {
                     frozen: None,
                     ties: Vec::new(),
                     trimmed: false,
+                    hosted: 0,
                 });
             }
             if let Some(record) = self.submaps[sid].as_mut() {
@@ -633,7 +660,11 @@ impl GlobalSlam {
             return None;
         }
         let g_origin = self.graph.pose(record.vertex)?;
-        let g_node = self.graph.pose(self.nodes.get(node)?.vertex)?;
+        let n = self.nodes.get(node)?;
+        if n.points.is_empty() {
+            return None;
+        }
+        let g_node = self.node_pose(n)?;
         let guess = record.origin_local * g_origin.between(g_node);
         let d = guess.translation().distance(frozen.centre);
         (d <= o.max_distance).then_some((d, guess))
@@ -689,7 +720,7 @@ impl GlobalSlam {
         let (Some(frozen), Some(g_origin), Some(g_node)) = (
             &record.frozen,
             self.graph.pose(record.vertex),
-            self.graph.pose(n.vertex),
+            self.node_pose(n),
         ) else {
             return Ok(());
         };
@@ -807,6 +838,10 @@ impl GlobalSlam {
     }
 
     fn add_loop(&mut self, edge: Edge, found: LoopEdge, sid: usize) -> Result<(), GlobalError> {
+        // A candidate waiting for confirmation may name a node trimmed since.
+        if self.graph.is_removed(edge.from) || self.graph.is_removed(edge.to) {
+            return Ok(());
+        }
         self.graph.add_edge(edge)?;
         self.loop_edges.push(found);
         self.stats.loops += 1;
@@ -857,51 +892,127 @@ impl GlobalSlam {
         if occupied.is_empty() {
             return false;
         }
-        record.ties.iter().any(|(k, n)| {
-            let Some(kept) = self.submaps.get(*k).and_then(Option::as_ref) else {
-                return false;
-            };
-            let (Some(f), Some(world_from_kept)) = (&kept.frozen, self.graph_from_grid(kept))
-            else {
-                return false;
-            };
-            let kept_from_new = world_from_kept.inverse() * world_from_new;
-            let limits = f.submap.grid.limits();
-            let covered = occupied
-                .iter()
-                .filter(|p| {
-                    f.submap
-                        .grid
-                        .get(limits.cell_of(kept_from_new.transform(**p)))
-                        >= 0.0
+        // The kept submaps tied to this one by enough loop edges, with
+        // `kept_from_new`: together they must cover it (a lap's submaps begin and end
+        // elsewhere than the last lap's, so one alone rarely does).
+        let tied: Vec<(&ProbabilityGrid, Pose2)> = record
+            .ties
+            .iter()
+            .filter(|(_, n)| *n >= o.trim_min_loops.max(1))
+            .filter_map(|(k, _)| {
+                let kept = self.submaps.get(*k)?.as_ref()?;
+                let f = kept.frozen.as_ref()?;
+                let world_from_kept = self.graph_from_grid(kept)?;
+                Some((&f.submap.grid, world_from_kept.inverse() * world_from_new))
+            })
+            .collect();
+        if tied.is_empty() {
+            return false;
+        }
+        let covered = occupied
+            .iter()
+            .filter(|p| {
+                tied.iter().any(|(g, kept_from_new)| {
+                    g.get(g.limits().cell_of(kept_from_new.transform(**p))) >= 0.0
                 })
-                .count();
-            *n >= o.trim_min_loops.max(1)
-                && covered as f64 >= o.trim_coverage * occupied.len() as f64
-        })
+            })
+            .count();
+        covered as f64 >= o.trim_coverage * occupied.len() as f64
     }
 
-    /// Trims submap `sid`: nothing of it is kept but its vertex, and the scans of the
-    /// nodes no kept or active submap holds are dropped from the final map.
+    /// Trims submap `sid`: the scans of the nodes no kept or active submap holds are
+    /// dropped from the final map. Once the kept submap most loop edges tie `sid` to
+    /// has covered more than [`LoopClosureOptions::keep_nodes_of_passes`] submaps,
+    /// `sid`'s vertex and those nodes also leave the pose graph: each (with the scans
+    /// hanging from it) hangs from then on from that kept submap, where it is now. A
+    /// chain of frontend edges through removed nodes is replaced by one edge between
+    /// the nodes either side, its measurement the frontend's and its standard
+    /// deviation grown with the square root of the nodes it spans. The graph then
+    /// grows with the area mapped, not with the time spent in it.
     fn trim(&mut self, sid: usize) {
         let Some(Some(record)) = self.submaps.get_mut(sid) else {
             return;
         };
         record.trimmed = true;
-        record.ties = Vec::new();
-        let range = record.first_node..=record.last_node;
+        let ties = std::mem::take(&mut record.ties);
+        let (range, submap_vertex) = (record.first_node..=record.last_node, record.vertex);
         self.stats.trimmed += 1;
-        for node in range {
+        let host_id = ties.iter().max_by_key(|(_, n)| *n).map(|(k, _)| *k);
+        let host_record = host_id.and_then(|k| self.submaps.get_mut(k)?.as_mut());
+        let hosted = host_record.map_or(0, |r| {
+            r.hosted += 1;
+            r.hosted
+        });
+        let host = host_id
+            .and_then(|k| self.submaps.get(k)?.as_ref())
+            .map(|r| r.vertex)
+            .and_then(|v| Some((v, self.graph.pose(v)?)))
+            .filter(|_| hosted > self.options.keep_nodes_of_passes);
+        let mut removed = if host.is_some() {
+            vec![submap_vertex]
+        } else {
+            Vec::new()
+        };
+        for node in range.clone() {
             let elsewhere = self.submaps.iter().enumerate().any(|(k, r)| {
                 r.as_ref().is_some_and(|r| {
                     k != sid && !r.trimmed && (r.first_node..=r.last_node).contains(&node)
                 })
             });
-            if !elsewhere {
-                if let Some(n) = self.nodes.get_mut(node) {
-                    n.points = Vec::new();
-                }
+            if elsewhere {
+                continue;
             }
+            let pose = self.nodes.get(node).and_then(|n| self.node_pose(n));
+            let Some(n) = self.nodes.get_mut(node) else {
+                continue;
+            };
+            n.points = Vec::new();
+            if let (Some((v, world_from_host)), Some(pose), None) = (host, pose, n.anchor) {
+                n.anchor = Some((v, world_from_host.between(pose)));
+                removed.push(n.vertex);
+                self.stats.removed += 1;
+            }
+        }
+        self.bridge(range, &removed);
+        self.graph.remove_nodes(&removed);
+    }
+
+    /// Frontend edges over each run of nodes of `range` about to leave the graph
+    /// (their vertices in `removed`): one edge from the last node before the run still
+    /// in the graph to the first after it.
+    fn bridge(&mut self, range: std::ops::RangeInclusive<usize>, removed: &[usize]) {
+        let leaving = |n: &Node| n.anchor.is_some() && removed.contains(&n.vertex);
+        let end = (*range.end() + 1).min(self.nodes.len());
+        let mut k = *range.start();
+        while k < end {
+            if !self.nodes.get(k).is_some_and(leaving) {
+                k += 1;
+                continue;
+            }
+            let start = k;
+            while self.nodes.get(k).is_some_and(leaving) {
+                k += 1;
+            }
+            let before = self.nodes[..start].iter().rposition(|n| n.anchor.is_none());
+            let (Some(b), Some(after)) = (before, self.nodes.get(k)) else {
+                continue;
+            };
+            if after.anchor.is_some() {
+                continue;
+            }
+            let before = &self.nodes[b];
+            let scale = ((k - b) as f64).sqrt();
+            let sigma = self.options.frontend_sigma.map(|s| s * scale);
+            let edge = Edge::with_sigma(
+                before.vertex,
+                after.vertex,
+                before.local.between(after.local),
+                sigma,
+                false,
+            );
+            // Both ends are in the graph: this cannot fail but on bad options, and then
+            // the submap and loop edges still hold the nodes.
+            let _ = self.graph.add_edge(edge);
         }
     }
 }
@@ -976,9 +1087,13 @@ mod tests {
     }
 
     /// Going round the same floor again and again, submaps of places mapped already are
-    /// trimmed: what is kept and searched grows with the area, not the time, and the
-    /// trajectory stays on the truth. Measured: 2 laps keep 9 submaps and trim 10,
-    /// 4 laps keep 9 and trim 29; without trimming 4 laps keep 38.
+    /// trimmed and their nodes leave the pose graph: what is kept, searched and
+    /// optimised grows with the area, not the time, and the trajectory stays on the
+    /// truth. Measured: 2 laps keep 6 submaps (13 trimmed), 4 laps keep 6 (32 trimmed);
+    /// the graph has 132 nodes and 585 edges after 2 laps (186 nodes made), 143 and 665
+    /// after 4 and after 6 (378 and 570 made), 154 and 745 after 8 (762 made): at most
+    /// the nodes of `keep_nodes_of_passes` passes per kept submap stay. Without
+    /// trimming 4 laps keep 38 submaps.
     #[test]
     fn laps_in_one_area_keep_the_submaps_bounded() {
         let (two, truth_two) = laps(2, false);
@@ -990,6 +1105,22 @@ mod tests {
             "{a:?} {b:?}"
         );
         let kept = |s: &GlobalSlam| s.nodes.iter().filter(|n| !n.points.is_empty()).count();
+        let (g2, g4) = (&two.graph, &four.graph);
+        assert!(
+            b.removed > a.removed && b.removed > b.nodes / 2,
+            "{a:?} {b:?}"
+        );
+        // Two more laps made 192 nodes; the graph took 11 of them and 80 edges.
+        let made = b.nodes - a.nodes;
+        assert!(
+            g4.active_count() <= g2.active_count() + made / 10
+                && g4.edge_count() <= g2.edge_count() + made / 2,
+            "graph: {} nodes, {} edges after two laps; {}, {} after four",
+            g2.active_count(),
+            g2.edge_count(),
+            g4.active_count(),
+            g4.edge_count()
+        );
         assert!(
             kept(&four) <= kept(&two) + 20,
             "{} vs {}",

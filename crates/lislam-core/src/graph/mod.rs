@@ -104,6 +104,9 @@ pub enum GraphError {
     /// An edge names a node that does not exist.
     #[error("edge {0} -> {1} names a node that does not exist ({2} nodes)")]
     NoSuchNode(usize, usize, usize),
+    /// An edge names a node taken out of the graph.
+    #[error("edge {0} -> {1} names a node removed from the graph")]
+    Removed(usize, usize),
     /// The information or the measurement is not finite, or a standard deviation is
     /// not positive.
     #[error(
@@ -131,6 +134,7 @@ pub struct OptimizeReport {
 pub struct PoseGraph {
     poses: Vec<Pose2>,
     fixed: Vec<bool>,
+    removed: Vec<bool>,
     edges: Vec<Edge>,
 }
 
@@ -144,13 +148,44 @@ impl PoseGraph {
     pub fn add_node(&mut self, pose: Pose2) -> usize {
         self.poses.push(pose);
         self.fixed.push(false);
+        self.removed.push(false);
         self.poses.len() - 1
+    }
+
+    /// Takes nodes out of the graph: their edges go and they are no longer optimised
+    /// (they keep their last estimate), so the cost of an optimisation is that of the
+    /// nodes left. Indices of the other nodes do not change.
+    pub fn remove_nodes(&mut self, nodes: &[usize]) {
+        for &v in nodes {
+            if let (Some(f), Some(r)) = (self.fixed.get_mut(v), self.removed.get_mut(v)) {
+                *f = true;
+                *r = true;
+            }
+        }
+        let removed = &self.removed;
+        self.edges.retain(|e| !removed[e.from] && !removed[e.to]);
+    }
+
+    /// Whether a node was taken out with [`Self::remove_nodes`].
+    pub fn is_removed(&self, node: usize) -> bool {
+        self.removed.get(node).copied().unwrap_or(false)
+    }
+
+    /// Number of edges.
+    pub fn edge_count(&self) -> usize {
+        self.edges.len()
+    }
+
+    /// Number of nodes still in the graph.
+    pub fn active_count(&self) -> usize {
+        self.removed.iter().filter(|r| !**r).count()
     }
 
     /// Holds a node where it is (the gauge: one fixed node pins the whole graph).
     pub fn set_fixed(&mut self, node: usize, fixed: bool) {
         if let Some(f) = self.fixed.get_mut(node) {
-            *f = fixed;
+            // A removed node stays out of the optimisation.
+            *f = fixed || self.removed[node];
         }
     }
 
@@ -159,6 +194,9 @@ impl PoseGraph {
         let n = self.poses.len();
         if edge.from >= n || edge.to >= n || edge.from == edge.to {
             return Err(GraphError::NoSuchNode(edge.from, edge.to, n));
+        }
+        if self.removed[edge.from] || self.removed[edge.to] {
+            return Err(GraphError::Removed(edge.from, edge.to));
         }
         let u = &edge.sqrt_information;
         let diagonal_positive = (0..3).all(|k| u[(k, k)] > 0.0);
@@ -557,5 +595,43 @@ mod tests {
             ))
             .is_err());
         assert!(g.add_edge(Edge { to: 1, ..e }).is_ok());
+    }
+
+    #[test]
+    fn removed_nodes_leave_the_optimisation_and_take_their_edges() {
+        // A chain 0-1-2-3 pulled by a loop 0-3; node 1 goes, a bridge 0-2 replaces it.
+        let mut g = PoseGraph::new();
+        for k in 0..4 {
+            g.add_node(Pose2::new(f64::from(k) * 1.1, 0.1, 0.0));
+        }
+        g.set_fixed(0, true);
+        let step = Pose2::new(1.0, 0.0, 0.0);
+        for k in 0..3 {
+            g.add_edge(Edge::with_sigma(k, k + 1, step, [0.1, 0.1, 0.01], false))
+                .unwrap();
+        }
+        let far = Pose2::new(3.0, 0.0, 0.0);
+        g.add_edge(Edge::with_sigma(0, 3, far, [0.1, 0.1, 0.01], false))
+            .unwrap();
+        g.remove_nodes(&[1]);
+        assert!(g.is_removed(1) && !g.is_removed(2));
+        assert_eq!((g.edge_count(), g.active_count()), (2, 3));
+        let two = Pose2::new(2.0, 0.0, 0.0);
+        g.add_edge(Edge::with_sigma(0, 2, two, [0.1, 0.1, 0.01], false))
+            .unwrap();
+        let e = Edge::with_sigma(1, 2, step, [0.1; 3], false);
+        assert_eq!(g.add_edge(e), Err(GraphError::Removed(1, 2)));
+        g.set_fixed(1, false);
+        g.optimize(&OptimizerOptions::default()).unwrap();
+        // The removed node keeps its estimate; the others reach the truth (node 0 is
+        // at y = 0.1).
+        assert_eq!(g.pose(1), Some(Pose2::new(1.1, 0.1, 0.0)));
+        for (k, x) in [(2, 2.0), (3, 3.0)] {
+            let p = g.pose(k).unwrap();
+            assert!(
+                (p.x - x).abs() < 1e-6 && (p.y - 0.1).abs() < 1e-6,
+                "{k}: {p:?}"
+            );
+        }
     }
 }
