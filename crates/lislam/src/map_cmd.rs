@@ -20,6 +20,21 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
+/// Intervals between scans longer than this (s) are not counted as log time: a pause
+/// or a clock that jumps is not time the mapper had to keep up with.
+pub const MAX_LOG_GAP: f64 = 60.0;
+
+/// The log time from the scan stamped `last` (if any) to the next: their interval, or 0
+/// when it is not positive or over [`MAX_LOG_GAP`].
+fn log_time_between(last: Option<Stamp>, next: Stamp) -> f64 {
+    let dt = last.map_or(0.0, |l| next.seconds_since(l));
+    if dt > 0.0 && dt <= MAX_LOG_GAP {
+        dt
+    } else {
+        0.0
+    }
+}
+
 /// Log format names on the command line.
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum FormatArg {
@@ -160,7 +175,8 @@ pub struct RunSummary {
     pub scans: usize,
     /// Wall-clock seconds.
     pub wall: f64,
-    /// Seconds of log covered.
+    /// Seconds of log covered: consecutive scans' intervals, those over
+    /// [`MAX_LOG_GAP`] left out.
     pub log_seconds: f64,
     /// Pipeline totals.
     pub stats: lislam_core::SlamStats,
@@ -307,8 +323,12 @@ pub fn map_log(
     let mut trajectory = Vec::new();
     let mut quality_sum = 0.0f64;
     let mut matched = 0usize;
-    let mut first_stamp = None;
-    let mut last_stamp = None;
+    // Log time covered: the sum of the intervals between consecutive scans, leaving
+    // out any over `MAX_LOG_GAP`, so that a log whose clock jumps (the infinite
+    // corridor's stamps leap from -1.8 s to 2^32 ms) reports no real-time factor
+    // rather than one of millions.
+    let mut log_seconds = 0.0;
+    let mut last_stamp: Option<Stamp> = None;
     let mut failure = None;
     let mut map_failure = None;
     let mut pacing: Option<(Stamp, Instant)> = None;
@@ -403,7 +423,7 @@ pub fn map_log(
             let (map, changed, points) = slam.view_parts();
             view.scan(map, changed, points, &outcome, slam.stats().rejected);
         }
-        first_stamp.get_or_insert(outcome.stamp);
+        log_seconds += log_time_between(last_stamp, outcome.stamp);
         last_stamp = Some(outcome.stamp);
         trajectory.push((outcome.stamp, outcome.pose));
         if trajectory.len() % 16 == 0 {
@@ -454,10 +474,6 @@ pub fn map_log(
             out.display()
         )));
     }
-    let log_seconds = match (first_stamp, last_stamp) {
-        (Some(a), Some(b)) => b.seconds_since(a),
-        _ => 0.0,
-    };
     let loop_edges = match &slam {
         Mapper::Global(g) => {
             let stamps: Vec<Stamp> = g.node_stamps().collect();
@@ -575,8 +591,8 @@ pub fn run(args: &MapArgs) -> Result<()> {
     );
     if let Some(l) = &s.loops {
         outln!(
-            "loop closure: {} nodes, {} submaps ({} trimmed), {} searches, {} loop edges ({} candidates refused: {} by refinement, {} ambiguous, {} implausible), {} optimisations",
-            l.nodes, l.submaps, l.trimmed, l.searches, l.loops, l.rejected + l.ambiguous + l.implausible, l.rejected, l.ambiguous, l.implausible, l.optimizations
+            "loop closure: {} nodes ({} left the graph), {} submaps ({} trimmed), {} searches, {} loop edges ({} candidates refused: {} by refinement, {} ambiguous, {} implausible), {} optimisations",
+            l.nodes, l.removed, l.submaps, l.trimmed, l.searches, l.loops, l.rejected + l.ambiguous + l.implausible, l.rejected, l.ambiguous, l.implausible, l.optimizations
         );
     }
     outln!(
@@ -620,4 +636,27 @@ pub fn run(args: &MapArgs) -> Result<()> {
         })?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Log time counts the intervals a mapper had to keep up with: not a first scan,
+    /// not stamps that stand still or go back, not a jump of the clock.
+    #[test]
+    fn log_time_leaves_out_jumps_and_stalls() {
+        let s = Stamp::from_micros;
+        assert_eq!(log_time_between(None, s(5_000_000)), 0.0);
+        assert!((log_time_between(Some(s(0)), s(100_000)) - 0.1).abs() < 1e-12);
+        assert_eq!(log_time_between(Some(s(100_000)), s(100_000)), 0.0);
+        assert_eq!(log_time_between(Some(s(100_000)), s(0)), 0.0);
+        // The infinite corridor's stamps leap from -1.8 s to 2^32 ms.
+        assert_eq!(
+            log_time_between(Some(s(-1_820_000)), s(4_294_970_000_000)),
+            0.0
+        );
+        assert!((log_time_between(Some(s(0)), s(59_900_000)) - 59.9).abs() < 1e-9);
+        assert_eq!(log_time_between(Some(s(0)), s(60_100_000)), 0.0);
+    }
 }
