@@ -20,7 +20,7 @@ use support::urg_box_scan as urg_scan;
 /// (`lislam_core::Slam::process` is the same sequence).
 fn bench(c: &mut Criterion) {
     use lislam_core::grid::CellIndex;
-    use lislam_core::matcher::MatchPyramid;
+    use lislam_core::matcher::{MatchPyramid, Prediction};
     use lislam_core::update::MapUpdater;
     use lislam_core::{Preprocessor, ProbabilityGrid, ScanMatcher};
     let o = SlamOptions::default();
@@ -48,7 +48,9 @@ fn bench(c: &mut Criterion) {
         let mut pose = Pose2::IDENTITY;
         let mut step = |k: usize, pose: &mut Pose2| {
             let points = pre.process(&scans[k]);
-            let m = matcher.match_scan(&grid, &pyramid, points, *pose, Some(0.1), 0.0);
+            // No odometry here: the previous pose is only a starting point.
+            let prediction = Prediction::starting_at(*pose, Some(0.1));
+            let m = matcher.match_scan(&grid, &pyramid, points, &prediction);
             *pose = m.pose;
             hits.clear();
             hits.extend(points.iter().map(|p| pose.transform(*p)));

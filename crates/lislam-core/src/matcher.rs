@@ -204,6 +204,41 @@ pub struct MatchResult {
     pub accepted: bool,
 }
 
+/// Where a scan is expected, and how far that expectation is to be trusted.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prediction {
+    /// The predicted `world_from_robot`.
+    pub pose: Pose2,
+    /// Time since the previous scan (s), which bounds how far the search looks; `None`
+    /// searches the largest windows.
+    pub interval: Option<f64>,
+    /// A search candidate replaces the refinement from the prediction only if its
+    /// quality is higher by 0.02 plus this per metre (and per radian, as if at 1 m) it
+    /// lies from that refinement: how much a trusted prediction (odometry) outweighs a
+    /// half-built map, which often scores a wrong offset about as well as the right one.
+    pub margin_per_m: f32,
+    /// Weight, per point, of a pull of the refinement towards the prediction (matching
+    /// cost per m^2 and per rad^2). Along a direction the map does not pin down (a
+    /// featureless corridor) the matching cost is flat and the refinement drifts on
+    /// noise; the pull holds it at the prediction there, while wherever the map does
+    /// constrain the pose the points outweigh it. Search candidates are refined
+    /// without it: they are the alternatives to the prediction, and pulled back they
+    /// would merge into it. 0: none.
+    pub prior_weight: f64,
+}
+
+impl Prediction {
+    /// A prediction that is only a starting point: no margin, no pull.
+    pub fn starting_at(pose: Pose2, interval: Option<f64>) -> Self {
+        Self {
+            pose,
+            interval,
+            margin_per_m: 0.0,
+            prior_weight: 0.0,
+        }
+    }
+}
+
 /// The scan matcher, with reusable buffers.
 #[derive(Debug, Clone)]
 pub struct ScanMatcher {
@@ -235,41 +270,36 @@ impl ScanMatcher {
         &self.options
     }
 
-    /// Matches `points` (robot frame) against the map, starting from `guess`
-    /// (`world_from_robot`). `interval` is the time since the previous scan (s), which
-    /// bounds how far the search looks; `None` searches the largest windows.
-    ///
-    /// A search candidate replaces the refinement from the guess only if its quality is
-    /// higher by 0.02 plus `margin_per_m` per metre (and per radian, as if at 1 m) it
-    /// lies from that refinement: how much a trusted guess (odometry) outweighs a
-    /// half-built map, which often scores a wrong offset about as well as the right one.
+    /// Matches `points` (robot frame) against the map, starting from the prediction
+    /// (see [`Prediction`]).
     pub fn match_scan(
         &mut self,
         grid: &ProbabilityGrid,
         pyramid: &MatchPyramid,
         points: &[Point2],
-        guess: Pose2,
-        interval: Option<f64>,
-        margin_per_m: f32,
+        prediction: &Prediction,
     ) -> MatchResult {
         let o = self.options;
+        let guess = prediction.pose;
         let levels = pyramid.level_count().min(o.levels.max(1));
-        let refined = self.refine(grid, pyramid, points, guess, levels);
+        let prior = (prediction.prior_weight > 0.0)
+            .then_some((guess, prediction.prior_weight * points.len() as f64));
+        let refined = self.refine(grid, pyramid, points, guess, levels, prior);
         let (mut quality, mut known) = self.quality(grid, pyramid, points, refined);
         let mut pose = refined;
         let mut searched = false;
         if quality < o.search_below_quality {
             searched = true;
-            self.search(grid, pyramid, points, guess, interval);
+            self.search(grid, pyramid, points, guess, prediction.interval);
             let seeds = std::mem::take(&mut self.candidates);
             for (_, seed) in &seeds {
-                let candidate = self.refine(grid, pyramid, points, *seed, levels);
+                let candidate = self.refine(grid, pyramid, points, *seed, levels, None);
                 let (q2, k2) = self.quality(grid, pyramid, points, candidate);
                 // Prefer the refinement from the prediction unless a candidate is
                 // clearly better: symmetric places score alike.
                 let d = refined.between(candidate);
                 let jump = (d.translation().norm() + d.theta.abs()) as f32;
-                if q2 > quality + 0.02 + margin_per_m * jump {
+                if q2 > quality + 0.02 + prediction.margin_per_m * jump {
                     pose = candidate;
                     quality = q2;
                     known = k2;
@@ -309,7 +339,7 @@ impl ScanMatcher {
         start: Pose2,
     ) -> (Pose2, f32, usize) {
         let levels = pyramid.level_count().min(self.options.levels.max(1));
-        let pose = self.refine(grid, pyramid, points, start, levels);
+        let pose = self.refine(grid, pyramid, points, start, levels, None);
         let (q, k) = self.quality(grid, pyramid, points, pose);
         (pose, q, k)
     }
@@ -326,7 +356,8 @@ impl ScanMatcher {
         normal_equations(Level::Fine(*grid.limits(), grid), points, pose).1
     }
 
-    /// Multi-resolution Gauss-Newton/LM from `start`, coarsest level first.
+    /// Multi-resolution Gauss-Newton/LM from `start`, coarsest level first, pulled
+    /// towards `prior` if given (see [`Self::refine_level`]).
     fn refine(
         &mut self,
         grid: &ProbabilityGrid,
@@ -334,18 +365,43 @@ impl ScanMatcher {
         points: &[Point2],
         start: Pose2,
         levels: u32,
+        prior: Option<(Pose2, f64)>,
     ) -> Pose2 {
         let mut pose = start;
         for k in (0..levels).rev() {
             let level = pyramid.level(grid, k);
-            pose = self.refine_level(level, points, pose);
+            pose = self.refine_level(level, points, pose, prior);
         }
         pose
     }
 
-    fn refine_level(&self, level: Level<'_>, points: &[Point2], start: Pose2) -> Pose2 {
+    /// Levenberg-Marquardt on one level, with `prior` (`(pose, weight)`) added to the
+    /// cost as `weight * |pose - prior|^2`.
+    fn refine_level(
+        &self,
+        level: Level<'_>,
+        points: &[Point2],
+        start: Pose2,
+        prior: Option<(Pose2, f64)>,
+    ) -> Pose2 {
         let o = &self.options;
         let mut pose = start;
+        let normal_equations = |level: Level<'_>, points: &[Point2], pose: Pose2| {
+            let (mut c, mut h, mut g) = normal_equations(level, points, pose);
+            if let Some((a, w)) = prior {
+                let d = [
+                    a.x - pose.x,
+                    a.y - pose.y,
+                    normalize_angle(a.theta - pose.theta),
+                ];
+                for i in 0..3 {
+                    h[(i, i)] += w;
+                    g[i] += w * d[i];
+                    c += w * d[i] * d[i];
+                }
+            }
+            (c, h, g)
+        };
         let (mut cost, mut h, mut g) = normal_equations(level, points, pose);
         let mut lambda = 1e-3;
         for _ in 0..o.max_iterations {
@@ -553,12 +609,23 @@ mod tests {
             (Point2::new(1.5, 0.5), Point2::new(1.5, 1.0)),
             (Point2::new(-1.5, -1.0), Point2::new(-1.0, -0.6)),
         ];
+        points_of(&segs, pose)
+    }
+
+    /// A corridor 1.8 m wide, far longer than the 5.6 m range, off the cell borders.
+    const CORRIDOR: [(Point2, Point2); 2] = [
+        (Point2::new(-30.0, -0.91), Point2::new(30.0, -0.91)),
+        (Point2::new(-30.0, 0.89), Point2::new(30.0, 0.89)),
+    ];
+
+    /// Range data of the segments seen from `pose` by a URG-04LX (682 beams, 5.6 m).
+    fn points_of(segs: &[(Point2, Point2)], pose: Pose2) -> Vec<Point2> {
         let mut pts = Vec::new();
         for i in 0..682 {
             let a = -2.09 + f64::from(i) * 0.006136;
             let dir = Point2::new((pose.theta + a).cos(), (pose.theta + a).sin());
             let mut best = f64::INFINITY;
-            for (p, q) in segs {
+            for &(p, q) in segs {
                 // Ray-segment intersection.
                 let e = Point2::new(q.x - p.x, q.y - p.y);
                 let den = dir.x * e.y - dir.y * e.x;
@@ -580,15 +647,26 @@ mod tests {
     }
 
     fn build_map() -> (ProbabilityGrid, MatchPyramid) {
+        map_of(&room_points(Pose2::IDENTITY))
+    }
+
+    fn map_of(pts: &[Point2]) -> (ProbabilityGrid, MatchPyramid) {
+        map_from(&[(Pose2::IDENTITY, pts.to_vec())])
+    }
+
+    /// A lateral-inhibition map of scans (`world_from_robot`, points), each drawn 20 times.
+    fn map_from(scans: &[(Pose2, Vec<Point2>)]) -> (ProbabilityGrid, MatchPyramid) {
         let mut grid = ProbabilityGrid::new(&GridOptions::default()).unwrap();
         let mut pyr = MatchPyramid::new(grid.limits(), 4);
         let mut li = LateralInhibition::new(LateralInhibitionOptions::default());
-        let pts = room_points(Pose2::IDENTITY);
         let mut changed = Vec::new();
-        for _ in 0..20 {
-            li.insert(&mut grid, Point2::new(0.0, 0.0), &pts);
-            grid.take_changed(&mut changed);
-            pyr.refresh(&grid, &changed);
+        for (pose, pts) in scans {
+            let hits: Vec<Point2> = pts.iter().map(|p| pose.transform(*p)).collect();
+            for _ in 0..20 {
+                li.insert(&mut grid, pose.translation(), &hits);
+                grid.take_changed(&mut changed);
+                pyr.refresh(&grid, &changed);
+            }
         }
         (grid, pyr)
     }
@@ -604,7 +682,12 @@ mod tests {
             Pose2::new(0.0, 0.0, 0.2),
         ] {
             let pts = room_points(truth);
-            let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None, 0.0);
+            let r = m.match_scan(
+                &grid,
+                &pyr,
+                &pts,
+                &Prediction::starting_at(Pose2::IDENTITY, None),
+            );
             assert!(r.accepted, "{truth:?}: {r:?}");
             assert!(
                 (r.pose.x - truth.x).abs() < 0.02
@@ -633,16 +716,19 @@ mod tests {
             &grid,
             &pyr,
             &pts,
-            Pose2::IDENTITY,
-            None,
-            0.0,
+            &Prediction::starting_at(Pose2::IDENTITY, None),
         );
         assert!(
             (r.pose.theta - truth.theta).abs() > 0.05,
             "refinement alone: {r:?}"
         );
         let mut m = ScanMatcher::new(two_levels, 0.05);
-        let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None, 0.0);
+        let r = m.match_scan(
+            &grid,
+            &pyr,
+            &pts,
+            &Prediction::starting_at(Pose2::IDENTITY, None),
+        );
         assert!(r.searched && r.accepted, "{r:?}");
         assert!((r.pose.theta - truth.theta).abs() < 0.01, "{r:?}");
         assert!(
@@ -662,8 +748,60 @@ mod tests {
                 Point2::new(1.2 * a.cos(), 1.2 * a.sin())
             })
             .collect();
-        let r = m.match_scan(&grid, &pyr, &pts, Pose2::IDENTITY, None, 0.0);
+        let r = m.match_scan(
+            &grid,
+            &pyr,
+            &pts,
+            &Prediction::starting_at(Pose2::IDENTITY, None),
+        );
         assert!(!r.accepted, "{r:?}");
+    }
+
+    /// Along a corridor the points say little, and the pull holds the prediction;
+    /// across it and in heading they outweigh the pull and reach the truth.
+    #[test]
+    fn the_prior_holds_only_what_the_map_leaves_open() {
+        // Mapped from 25 places along it, so that its walls run far beyond any scan.
+        let scans: Vec<(Pose2, Vec<Point2>)> = (-12..=12)
+            .map(|k| {
+                let pose = Pose2::new(f64::from(k) * 0.5, 0.0, 0.0);
+                (pose, points_of(&CORRIDOR, pose))
+            })
+            .collect();
+        let (grid, pyr) = map_from(&scans);
+        let mut m = ScanMatcher::new(MatcherOptions::default(), 0.05);
+        let truth = Pose2::new(0.3, 0.06, 0.03);
+        let pts = points_of(&CORRIDOR, truth);
+        let predicted = Pose2::new(0.25, 0.0, 0.0);
+        let levels = MatcherOptions::default().levels;
+        let n = pts.len() as f64;
+        let mut refined = |weight: f64| {
+            let prior = (weight > 0.0).then_some((predicted, weight * n));
+            m.refine(&grid, &pyr, &pts, predicted, levels, prior)
+        };
+        let (free, pulled, held) = (refined(0.0), refined(1.0), refined(1e4));
+        let slide = |p: Pose2| (p.x - predicted.x).abs();
+        // Measured: the refinement slides 2.7 cm along with no pull, 1.4 cm with 1 per
+        // point, and not at all with a pull that outweighs the points, which then holds
+        // every direction.
+        assert!(
+            slide(pulled) < 0.7 * slide(free) && slide(held) < 1e-3,
+            "{free:?} {pulled:?} {held:?}"
+        );
+        assert!(held.y.abs() < 0.005 && held.theta.abs() < 0.001, "{held:?}");
+        // Across the corridor and in heading the points win, pull or not.
+        for weight in [0.0, 0.5, 1.0] {
+            let prediction = Prediction {
+                prior_weight: weight,
+                ..Prediction::starting_at(predicted, Some(0.1))
+            };
+            let r = m.match_scan(&grid, &pyr, &pts, &prediction);
+            assert!(r.accepted, "{weight}: {r:?}");
+            assert!(
+                (r.pose.y - truth.y).abs() < 0.015 && (r.pose.theta - truth.theta).abs() < 0.005,
+                "{weight}: {r:?}"
+            );
+        }
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! The per-scan pipeline: preprocess, predict, register, update.
 
 use crate::grid::{CellIndex, GridError, GridOptions, ProbabilityGrid};
-use crate::matcher::{MatchPyramid, MatcherOptions, ScanMatcher};
+use crate::matcher::{MatchPyramid, MatcherOptions, Prediction, ScanMatcher};
 use crate::pose::{Point2, Pose2};
 use crate::scan::{LaserScan, PreprocessOptions, Preprocessor};
 use crate::stamp::Stamp;
@@ -30,6 +30,16 @@ pub struct MotionOptions {
     /// relations 0.891 -> 0.096 m): in-place turns of the Intel log had been matched
     /// 0.4 m off where odometry was right.
     pub odometry_margin_per_m: f32,
+    /// Weight per point of the pull of the refinement from an odometry prediction
+    /// towards it (see [`crate::matcher::Prediction::prior_weight`]): along a
+    /// corridor, where the scan leaves the pose open, odometry holds it; a
+    /// constant-velocity guess gets no pull (on Intel without odometry, 0.5 towards it
+    /// took the relations from 0.351 to 0.687 m). Default 0.5: over the 11 logs with a
+    /// reference, frontend and loop closure, ATE summed 16.6 m with 0, 9.1 m with 0.5,
+    /// 11.5 m with 1, 12.4 m with 2 (`lislam bench datasets --config C` with
+    /// `[slam.motion] odometry_prior_weight`), and RPE fell on nearly every log (Intel
+    /// relations with loop closure 0.053 -> 0.050 m).
+    pub odometry_prior_weight: f64,
 }
 
 impl Default for MotionOptions {
@@ -38,6 +48,7 @@ impl Default for MotionOptions {
             use_odometry: true,
             max_gap: 1.0,
             odometry_margin_per_m: 0.1,
+            odometry_prior_weight: 0.5,
         }
     }
 }
@@ -372,10 +383,19 @@ impl Slam {
             let interval = self.last.map(|l| scan.stamp.seconds_since(l.stamp));
             let odometry_predicts =
                 odometry.is_some() && self.last.is_some_and(|l| l.odometry.is_some());
-            let margin = if odometry_predicts {
-                self.options.motion.odometry_margin_per_m
+            let mo = self.options.motion;
+            // Only odometry earns the margin and the pull: a constant-velocity guess
+            // is a starting point.
+            let (margin_per_m, prior_weight) = if odometry_predicts {
+                (mo.odometry_margin_per_m, mo.odometry_prior_weight)
             } else {
-                0.0
+                (0.0, 0.0)
+            };
+            let prediction = Prediction {
+                pose: guess,
+                interval,
+                margin_per_m,
+                prior_weight,
             };
             let always = self.options.submaps.match_whole_map;
             let t = if always {
@@ -385,7 +405,7 @@ impl Slam {
             };
             let mut m = self
                 .matcher
-                .match_scan(&t.grid, &t.pyramid, points, guess, interval, margin);
+                .match_scan(&t.grid, &t.pyramid, points, &prediction);
             // A submap match that failed or came out poor gets a second chance on the
             // whole map (same frame: both are drawn at the frontend's poses).
             let fallback = self.options.submaps.whole_map_fallback_below;
@@ -393,7 +413,7 @@ impl Slam {
                 if !m.accepted || m.quality < fallback {
                     let m2 = self
                         .matcher
-                        .match_scan(&w.grid, &w.pyramid, points, guess, interval, margin);
+                        .match_scan(&w.grid, &w.pyramid, points, &prediction);
                     if m2.accepted && (!m.accepted || m2.quality > m.quality) {
                         m = m2;
                         self.stats.fallbacks += 1;
@@ -450,6 +470,12 @@ impl Slam {
                 }
             }
             self.roll_submaps();
+        }
+        // A rejected scan's pose is only the prediction: extrapolating the last
+        // velocity from it again and again would, once lost, run off at that speed for
+        // ever (a lost hand-held walk ended 8 km away). Odometry still predicts.
+        if outcome.status == ScanStatus::Rejected {
+            self.velocity = None;
         }
         self.remember(outcome.pose, scan.stamp, odometry, outcome.status);
         outcome
