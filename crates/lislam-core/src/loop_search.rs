@@ -130,17 +130,6 @@ impl PrecomputedGrids {
     pub fn depth(&self) -> u32 {
         self.levels.len() as u32
     }
-
-    #[inline]
-    fn value(&self, level: usize, x: i32, y: i32) -> u32 {
-        if x < 0 || y < 0 || x >= self.width || y >= self.height {
-            return 0;
-        }
-        self.levels
-            .get(level)
-            .and_then(|l| l.get((y * self.width + x) as usize))
-            .map_or(0, |v| u32::from(*v))
-    }
 }
 
 /// A search window around a pose estimate.
@@ -159,9 +148,10 @@ pub struct LoopCandidate {
     pub pose: Pose2,
     /// Mean over the points of the (dilated) map value they land on, 0..1.
     pub score: f32,
-    /// The best score at least `exclusion` away from `pose` (any heading), when it
-    /// reaches `runner_up_floor` times `score`: a second place that fits nearly as well
-    /// (the next door along a corridor) makes the match ambiguous.
+    /// The score of a pose at least `exclusion` away from `pose` (any heading) that
+    /// reaches `floor` times `score`, if there is one (the first the search meets, not
+    /// necessarily the best): a second place that fits nearly as well (the next door
+    /// along a corridor) makes the match ambiguous.
     pub runner_up: Option<f32>,
 }
 
@@ -173,6 +163,17 @@ pub struct Ambiguity {
     pub exclusion: f64,
     /// Fraction of the best score a different place must reach to be reported.
     pub floor: f32,
+}
+
+/// What a branch-and-bound descent looks for.
+#[derive(Debug, Clone, Copy)]
+struct Goal {
+    /// Half-width of the window (cells): offsets beyond it are not poses to try.
+    nl: i32,
+    /// A square (centre dx, dy and half-width, in cells) whose leaves do not count.
+    exclude: Option<(i32, i32, i32)>,
+    /// Stop at the first leaf above the floor (enough to know that one exists).
+    first: bool,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -192,6 +193,8 @@ pub struct BranchAndBound {
     /// Discretised scans: `count` cells per rotation.
     cells: Vec<(i32, i32)>,
     angles: Vec<f64>,
+    /// The candidates of the coarsest level.
+    initial: Vec<Candidate>,
 }
 
 impl BranchAndBound {
@@ -250,7 +253,8 @@ impl BranchAndBound {
         let nl = (window.linear.max(0.0) / res).ceil() as i32;
         let top = grids.depth() as usize - 1;
         let width = 1i32 << top;
-        let mut initial = Vec::new();
+        let mut initial = std::mem::take(&mut self.initial);
+        initial.clear();
         for rotation in 0..self.angles.len() {
             let mut dy = -nl;
             while dy <= nl {
@@ -271,26 +275,37 @@ impl BranchAndBound {
         let threshold = (min_score.clamp(0.0, 1.0) * 255.0 * n as f32).ceil() as u32;
         let best = self.branch(
             grids,
-            initial.clone(),
+            &mut initial,
             top,
             threshold.saturating_sub(1),
-            nl,
-            None,
-        )?;
-        let theta = self.angles.get(best.rotation).copied()?;
-        let runner_up = ambiguity.and_then(|a| {
+            Goal {
+                nl,
+                exclude: None,
+                first: false,
+            },
+        );
+        // The second descent sorts the candidates again: a total order, so the first
+        // one's sorting changes nothing.
+        let runner_up = best.and_then(|best| {
+            let a = ambiguity?;
             let floor = (a.floor.clamp(0.0, 1.0) * best.score as f32) as u32;
             let radius = (a.exclusion / res).ceil() as i32;
             self.branch(
                 grids,
-                initial,
+                &mut initial,
                 top,
                 floor,
-                nl,
-                Some((best.dx, best.dy, radius)),
+                Goal {
+                    nl,
+                    exclude: Some((best.dx, best.dy, radius)),
+                    first: true,
+                },
             )
             .map(|c| c.score as f32 / (255.0 * n as f32))
         });
+        self.initial = initial;
+        let best = best?;
+        let theta = self.angles.get(best.rotation).copied()?;
         Some(LoopCandidate {
             pose: Pose2::new(
                 center.x + f64::from(best.dx) * res,
@@ -302,6 +317,8 @@ impl BranchAndBound {
         })
     }
 
+    /// Sum over the scan at `rotation`, shifted by (`dx`, `dy`) cells, of the
+    /// level-`level` max-grid (0 outside it).
     fn score(
         &self,
         grids: &PrecomputedGrids,
@@ -311,59 +328,87 @@ impl BranchAndBound {
         level: usize,
     ) -> u32 {
         let n = self.points.len();
-        self.cells[rotation * n..(rotation + 1) * n]
+        let (Some(cells), Some(values)) = (
+            self.cells.get(rotation * n..(rotation + 1) * n),
+            grids.levels.get(level),
+        ) else {
+            return 0;
+        };
+        // The hot loop of the search: one slice, one unsigned range test per point
+        // (a negative coordinate wraps to a large one).
+        let (w, h) = (grids.width as u32, grids.height as u32);
+        cells
             .iter()
-            .map(|&(x, y)| grids.value(level, x + dx, y + dy))
+            .map(|&(x, y)| {
+                let (x, y) = ((x + dx) as u32, (y + dy) as u32);
+                if x < w && y < h {
+                    values
+                        .get((y * w + x) as usize)
+                        .map_or(0, |v| u32::from(*v))
+                } else {
+                    0
+                }
+            })
             .sum()
     }
 
-    /// Depth-first branch and bound: the best leaf scoring above `floor`, outside the
-    /// square `exclude` (centre dx, dy and half-width, in cells) if given.
+    /// Depth-first branch and bound: the best leaf scoring above `floor` (see
+    /// [`Goal`]).
     fn branch(
         &self,
         grids: &PrecomputedGrids,
-        mut candidates: Vec<Candidate>,
+        candidates: &mut [Candidate],
         level: usize,
         mut floor: u32,
-        nl: i32,
-        exclude: Option<(i32, i32, i32)>,
+        goal: Goal,
     ) -> Option<Candidate> {
         // Highest first; ties to the candidate nearest the centre, so that the result
         // does not depend on the order of enumeration.
-        candidates.sort_by(|a, b| {
+        candidates.sort_unstable_by(|a, b| {
             b.score
                 .cmp(&a.score)
                 .then((a.dx.abs() + a.dy.abs()).cmp(&(b.dx.abs() + b.dy.abs())))
                 .then(a.rotation.cmp(&b.rotation))
+                .then((a.dy, a.dx).cmp(&(b.dy, b.dx)))
         });
         let mut best = None;
-        for c in candidates {
+        for c in candidates.iter() {
             if c.score <= floor {
                 break;
             }
             if level == 0 {
-                let excluded =
-                    exclude.is_some_and(|(x, y, r)| (c.dx - x).abs() <= r && (c.dy - y).abs() <= r);
+                let excluded = goal
+                    .exclude
+                    .is_some_and(|(x, y, r)| (c.dx - x).abs() <= r && (c.dy - y).abs() <= r);
                 if excluded {
                     continue;
                 }
-                return Some(c);
+                return Some(*c);
             }
+            // The four children on the stack: this runs millions of times a search.
             let half = 1i32 << (level - 1);
-            let mut children = Vec::with_capacity(4);
+            let mut children = [*c; 4];
+            let mut count = 0;
             for (ox, oy) in [(0, 0), (half, 0), (0, half), (half, half)] {
                 let (dx, dy) = (c.dx + ox, c.dy + oy);
-                if dx > nl || dy > nl {
+                if dx > goal.nl || dy > goal.nl {
                     continue;
                 }
-                children.push(Candidate {
-                    rotation: c.rotation,
-                    dx,
-                    dy,
-                    score: self.score(grids, c.rotation, dx, dy, level - 1),
-                });
+                if let Some(slot) = children.get_mut(count) {
+                    *slot = Candidate {
+                        rotation: c.rotation,
+                        dx,
+                        dy,
+                        score: self.score(grids, c.rotation, dx, dy, level - 1),
+                    };
+                    count += 1;
+                }
             }
-            if let Some(b) = self.branch(grids, children, level - 1, floor, nl, exclude) {
+            let children = children.get_mut(..count).unwrap_or_default();
+            if let Some(b) = self.branch(grids, children, level - 1, floor, goal) {
+                if goal.first {
+                    return Some(b);
+                }
                 floor = b.score;
                 best = Some(b);
             }
