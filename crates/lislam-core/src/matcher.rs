@@ -386,7 +386,8 @@ impl ScanMatcher {
     ) -> Pose2 {
         let o = &self.options;
         let mut pose = start;
-        let normal_equations = |level: Level<'_>, points: &[Point2], pose: Pose2| {
+        // The points' normal equations plus the prior's (identity Jacobian).
+        let linearise = |pose: Pose2| {
             let (mut c, mut h, mut g) = normal_equations(level, points, pose);
             if let Some((a, w)) = prior {
                 let d = [
@@ -402,7 +403,7 @@ impl ScanMatcher {
             }
             (c, h, g)
         };
-        let (mut cost, mut h, mut g) = normal_equations(level, points, pose);
+        let (mut cost, mut h, mut g) = linearise(pose);
         let mut lambda = 1e-3;
         for _ in 0..o.max_iterations {
             let mut damped = h;
@@ -416,7 +417,7 @@ impl ScanMatcher {
                 break;
             }
             let candidate = Pose2::new(pose.x + step[0], pose.y + step[1], pose.theta + step[2]);
-            let (c2, h2, g2) = normal_equations(level, points, candidate);
+            let (c2, h2, g2) = linearise(candidate);
             if c2 < cost {
                 pose = candidate;
                 cost = c2;
