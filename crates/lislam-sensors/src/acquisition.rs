@@ -241,10 +241,17 @@ mod tests {
         };
         assert_eq!(y.scan.values[0], x.scan.values[0] + 1);
         assert_eq!((x.missed, y.missed), (0, 0));
-        // Mapped with the measured offset: the unit's 100 ms exactly (to the 0.2 us an
-        // f64 resolves at today's epoch seconds).
+        // Mapped with the measured offset: the unit's 100 ms, but for the offset
+        // tightening when a scan arrives sooner after it was taken than the `TM`
+        // exchange implied. Arrivals are never early, so the offset can only fall from
+        // the seed towards the true one, by at most the exchange's round trip (a busy
+        // host: 0.14 ms seen in CI, where 1e-6 s was asserted before).
         let interval = y.host_s - x.host_s;
-        assert!((interval - 0.1).abs() < 1e-6, "{interval}");
+        assert!(
+            interval <= 0.1 + 1e-6 && interval >= 0.1 - sync.round_trip_s - 1e-6,
+            "{interval} with a round trip of {} s",
+            sync.round_trip_s
+        );
         // Stamped when taken: before it arrived, and not long before.
         let lag = host_now() - y.host_s;
         assert!((0.0..0.5).contains(&lag), "{lag}");
