@@ -84,7 +84,12 @@ pub struct LoopClosureOptions {
     /// Half-width of the search window in heading (rad). Default 0.3 (17 deg).
     pub angular_window: f64,
     /// Least branch-and-bound score (mean dilated map value under the points) for a
-    /// candidate. Default 0.55.
+    /// candidate. Default 0.55. Lower finds loops where the default finds none, but
+    /// lets wrong ones through: measured with `lislam bench datasets --config C`
+    /// (`[loop_closure] min_score`), loop-closure ATE summed over the 11 logs with a
+    /// reference 3.96 m at 0.55, 3.89 m at 0.5, 3.44 m at 0.45 (Acapulco 2 loops,
+    /// 0.842 -> 0.395 m), 3.37 m at 0.4; but at 0.45 the two-lap test of this module
+    /// takes a loop edge turned by pi (score 0.46, refined quality 0.91).
     pub min_score: f32,
     /// Least frontend match quality (inlier fraction) after refinement for a loop
     /// edge. Default 0.9: on the Intel log nine in ten right loop matches scored 0.97
