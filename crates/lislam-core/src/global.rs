@@ -89,7 +89,8 @@ pub struct LoopClosureOptions {
     /// (`[loop_closure] min_score`), loop-closure ATE summed over the 11 logs with a
     /// reference 3.96 m at 0.55, 3.89 m at 0.5, 3.44 m at 0.45 (Acapulco 2 loops,
     /// 0.842 -> 0.395 m), 3.37 m at 0.4; but at 0.45 the two-lap test of this module
-    /// takes a loop edge turned by pi (score 0.46, refined quality 0.91).
+    /// takes a loop edge 2 m off, to the parallel side of its block (score 0.46,
+    /// refined quality 0.91, confirmed by a second such match).
     pub min_score: f32,
     /// Least frontend match quality (inlier fraction) after refinement for a loop
     /// edge. Default 0.9: on the Intel log nine in ten right loop matches scored 0.97
