@@ -84,17 +84,20 @@ pub struct LoopClosureOptions {
     /// Half-width of the search window in heading (rad). Default 0.3 (17 deg).
     pub angular_window: f64,
     /// Least branch-and-bound score (mean dilated map value under the points) for a
-    /// candidate. Default 0.55. Lower finds loops where the default finds none, but
-    /// lets wrong ones through: measured with `lislam bench datasets --config C`
-    /// (`[loop_closure] min_score`), loop-closure ATE summed over the 11 logs with a
-    /// reference 3.96 m at 0.55, 3.89 m at 0.5, 3.44 m at 0.45 (Acapulco 2 loops,
-    /// 0.842 -> 0.395 m), 3.37 m at 0.4; but at 0.45 the two-lap test of this module
-    /// takes a loop edge 2 m off, to the parallel side of its block (score 0.46,
-    /// refined quality 0.91, confirmed by a second such match).
+    /// candidate. Default 0.45, with `min_quality` 0.93 behind it. Measured with
+    /// `lislam bench datasets --config C` (`[loop_closure] min_score`), loop-closure
+    /// ATE summed over the 11 logs with a reference: 3.96 m at 0.55 (Acapulco: no
+    /// loop found, 0.842 m), 3.89 m at 0.5, 3.44 m at 0.45 (Acapulco 2 loops, 0.395 m;
+    /// Intel relations 0.0499 -> 0.0493 m), 3.37 m at 0.4 (but Intel 0.051 m and
+    /// Acapulco below 100x real time). At 0.45 with `min_quality` 0.9 the two-lap test
+    /// of this module took a loop edge 2 m off, to the parallel side of its block
+    /// (score 0.46, refined quality 0.91).
     pub min_score: f32,
     /// Least frontend match quality (inlier fraction) after refinement for a loop
-    /// edge. Default 0.9: on the Intel log nine in ten right loop matches scored 0.97
-    /// or more, while wrong ones went down to 0.85.
+    /// edge. Default 0.93: on the Intel log nine in ten right loop matches scored 0.97
+    /// or more, while wrong ones went down to 0.85; 0.93 keeps out the 0.91 wrong
+    /// match that `min_score` 0.45 lets through in simulation and moves no ATE of the
+    /// bench by more than 0.01 m against 0.9.
     pub min_quality: f32,
     /// A candidate is ambiguous, and refused, when a pose at least
     /// `ambiguity_distance` away scores at least `max_ambiguity` times as well: along a
@@ -181,8 +184,8 @@ impl Default for LoopClosureOptions {
             max_distance: 15.0,
             linear_window: 4.0,
             angular_window: 0.3,
-            min_score: 0.55,
-            min_quality: 0.9,
+            min_score: 0.45,
+            min_quality: 0.93,
             max_ambiguity: 0.9,
             max_drift: 0.1,
             max_heading_drift: 0.05,
@@ -1096,10 +1099,9 @@ mod tests {
     /// trimmed and their nodes leave the pose graph: what is kept, searched and
     /// optimised grows with the area, not the time, and the trajectory stays on the
     /// truth. Measured: 2 laps keep 6 submaps (13 trimmed), 4 laps keep 6 (32 trimmed);
-    /// the graph has 132 nodes and 585 edges after 2 laps (186 nodes made), 143 and 665
-    /// after 4 and after 6 (378 and 570 made), 154 and 745 after 8 (762 made): at most
-    /// the nodes of `keep_nodes_of_passes` passes per kept submap stay. Without
-    /// trimming 4 laps keep 38 submaps.
+    /// the graph has 143 nodes and 719 edges after 2 laps (186 nodes made) and the
+    /// same after 4 (378 made): the nodes of `keep_nodes_of_passes` passes per kept
+    /// submap stay, later ones leave. Without trimming 4 laps keep 38 submaps.
     #[test]
     fn laps_in_one_area_keep_the_submaps_bounded() {
         let (two, truth_two) = laps(2, false);
@@ -1116,7 +1118,7 @@ mod tests {
             b.removed > a.removed && b.removed > b.nodes / 2,
             "{a:?} {b:?}"
         );
-        // Two more laps made 192 nodes; the graph took 11 of them and 80 edges.
+        // Two more laps made 192 nodes; the graph took none of them and no edges.
         let made = b.nodes - a.nodes;
         assert!(
             g4.active_count() <= g2.active_count() + made / 10

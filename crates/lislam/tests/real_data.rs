@@ -301,7 +301,7 @@ fn intel_with_odometry_beats_its_corrected_poses_on_the_relations() {
     // The corrected poses score 0.0557 m / 1.13 deg (the test above). Measured: the
     // single map 0.0458 m / 1.125 deg (about 0.85 m before search candidates had to
     // beat the odometry prediction by more the farther they jump), global SLAM
-    // 0.0499 m / 1.049 deg (0.0531 m before odometry pulled the refinement).
+    // 0.0493 m / 1.048 deg (0.0531 m before odometry pulled the refinement).
     assert!(t0 < 0.0557 && r0 < 1.13, "single map {t0} m {r0} deg");
     assert!(t1 < 0.051 && r1 < 1.05, "with loop closure {t1} m {r1} deg");
     // The redrawn map is exported like the frontend's.
