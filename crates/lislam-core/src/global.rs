@@ -134,9 +134,10 @@ pub struct LoopClosureOptions {
     /// passes leave it, hanging from the kept submap from then on. Default 2: the loop
     /// edges of the first passes over a place help hold the graph together, while an
     /// hour in one place makes dozens of passes. Measured (`--config` with
-    /// `[loop_closure] keep_nodes_of_passes`): 10 laps of the simulated walk, ATE
-    /// 0.640 m with 1, 0.571 m with 2, 0.677 m with 4; `lislam bench datasets`
-    /// Freiburg campus 0.318 m with 1, 0.287 m with 2, the other logs unchanged.
+    /// `[loop_closure] keep_nodes_of_passes`), `lislam bench datasets` with loop
+    /// closure, 2 against 1: fhw 0.197 against 0.207 m, infinite corridor 1.317
+    /// against 1.371 m, the other logs within 0.001 m; 10 laps of the simulated walk
+    /// go the other way (ATE 0.639 m with 1, 0.705 m with 2, 0.680 m with 4).
     pub keep_nodes_of_passes: usize,
     /// A new node is searched in at most this many finished submaps, the nearest
     /// (0: all within `max_distance`), so that the cost of a node does not grow with
@@ -946,17 +947,16 @@ impl GlobalSlam {
         let ties = std::mem::take(&mut record.ties);
         let (range, submap_vertex) = (record.first_node..=record.last_node, record.vertex);
         self.stats.trimmed += 1;
-        let host_id = ties.iter().max_by_key(|(_, n)| *n).map(|(k, _)| *k);
-        let host_record = host_id.and_then(|k| self.submaps.get_mut(k)?.as_mut());
-        let hosted = host_record.map_or(0, |r| {
-            r.hosted += 1;
-            r.hosted
-        });
-        let host = host_id
-            .and_then(|k| self.submaps.get(k)?.as_ref())
-            .map(|r| r.vertex)
-            .and_then(|v| Some((v, self.graph.pose(v)?)))
-            .filter(|_| hosted > self.options.keep_nodes_of_passes);
+        // The host: the kept submap most loop edges tie `sid` to, counting this pass.
+        let host_vertex = ties
+            .iter()
+            .max_by_key(|(_, n)| *n)
+            .and_then(|(k, _)| self.submaps.get_mut(*k)?.as_mut())
+            .and_then(|r| {
+                r.hosted += 1;
+                (r.hosted > self.options.keep_nodes_of_passes).then_some(r.vertex)
+            });
+        let host = host_vertex.and_then(|v| Some((v, self.graph.pose(v)?)));
         let mut removed = if host.is_some() {
             vec![submap_vertex]
         } else {

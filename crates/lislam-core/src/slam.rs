@@ -22,7 +22,7 @@ pub struct MotionOptions {
     pub max_gap: f64,
     /// When odometry predicts the pose, a search candidate must beat the refinement
     /// from that prediction by this much more quality per metre it jumps (see
-    /// [`crate::matcher::ScanMatcher::match_scan`]); a constant-velocity guess gets no
+    /// [`crate::matcher::Prediction::margin_per_m`]); a constant-velocity guess gets no
     /// such trust. Default 0.1, chosen over every log of `lislam bench datasets` at
     /// once (ATE summed over the 11 logs with a reference, frontend and loop closure,
     /// `lislam bench datasets --config C` with `[slam.motion] odometry_margin_per_m`:
@@ -37,8 +37,9 @@ pub struct MotionOptions {
     /// took the relations from 0.351 to 0.687 m). Default 0.5: over the 11 logs with a
     /// reference, frontend and loop closure, ATE summed 16.6 m with 0, 9.1 m with 0.5,
     /// 11.5 m with 1, 12.4 m with 2 (`lislam bench datasets --config C` with
-    /// `[slam.motion] odometry_prior_weight`), and RPE fell on nearly every log (Intel
-    /// relations with loop closure 0.053 -> 0.050 m).
+    /// `[slam.motion] odometry_prior_weight`; loop search then at `min_score` 0.55,
+    /// `min_quality` 0.9), and RPE fell on nearly every log (Intel relations with loop
+    /// closure 0.053 -> 0.050 m).
     pub odometry_prior_weight: f64,
 }
 

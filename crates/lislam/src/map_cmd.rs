@@ -323,9 +323,7 @@ pub fn map_log(
     let mut trajectory = Vec::new();
     let mut quality_sum = 0.0f64;
     let mut matched = 0usize;
-    // Log time covered: the sum of the intervals between consecutive scans, leaving
-    // out any over `MAX_LOG_GAP`, so that a log whose clock jumps (the infinite
-    // corridor's stamps leap from -1.8 s to 2^32 ms) reports no real-time factor
+    // See `log_time_between`: a log whose clock jumps reports no real-time factor
     // rather than one of millions.
     let mut log_seconds = 0.0;
     let mut last_stamp: Option<Stamp> = None;
@@ -578,7 +576,8 @@ pub fn run(args: &MapArgs) -> Result<()> {
                 s.log_seconds
             )
         } else {
-            "real-time factor n/a (the log's stamps do not advance)".to_string()
+            "real-time factor n/a (no step between the log's stamps is between 0 and 60 s)"
+                .to_string()
         }
     );
     outln!(
