@@ -77,7 +77,11 @@ pub struct LoopClosureOptions {
     /// `lislam bench datasets`, 60 gave the best Intel relations metric.
     pub submap_nodes: usize,
     /// A node is searched in a submap whose centre is within this distance of it (m).
-    /// Default 15, as Cartographer's `max_constraint_distance`.
+    /// Default 15, as Cartographer's `max_constraint_distance`. Measured from the
+    /// nearest of the submap's nodes as well (a submap of sparse scans along a
+    /// corridor is tens of metres long): 2.3 times the searches (Acapulco 107x -> 86x
+    /// real time) for 2 more Edmonton loops, ATE summed over the bench 3.381 -> 3.371
+    /// m, and the 10-lap simulated walk 0.587 -> 0.654 m; not taken.
     pub max_distance: f64,
     /// Half-width of the search window in x and y around the estimate (m). Default 4.
     pub linear_window: f64,
@@ -147,9 +151,17 @@ pub struct LoopClosureOptions {
     /// nearest (0: all within `max_distance`): in a place visited for an hour, every
     /// pass need not be searched again. Default 300.
     pub max_searches_per_submap: usize,
-    /// Nodes closer than this in sequence to a submap's own nodes are not searched in
-    /// it: the frontend already ties them. Default 60.
-    pub min_node_gap: usize,
+    /// Nodes less than this far along the path (m) from a submap's own nodes are not
+    /// searched in it: the frontend already ties them. In metres travelled, not in
+    /// nodes, so that it means the same at 10 Hz and in benchmark logs that keep a
+    /// scan per metre. Default 5: Edmonton returns along its own path about 20 m on
+    /// (61 nodes), which the 60 nodes the gap used to be never searched (0 loop
+    /// edges; now 5, ATE 0.731 -> 0.667 m); `lislam bench datasets`, loop-closure
+    /// ATE summed over the 11 logs with a reference, 3.444 -> 3.381 m; the 10-lap
+    /// simulated walk of the README, ATE 0.705 -> 0.587 m, 23 MB both. (With
+    /// `max_distance` also from the submap's nodes, 5 / 10 / 20 m gave 3.371 / 3.362
+    /// / 3.371 m on the bench and 0.654 / 0.804 / 0.878 m on the walk.)
+    pub min_travel_gap: f64,
     /// Of the (node, submap) pairs near enough, one in this many is searched (by node
     /// and submap index, so deterministic and spread over both). Default 2: on the
     /// Intel log 1 gave 0.110 m on the relations metric at 97x real time, 2 gave
@@ -198,7 +210,7 @@ impl Default for LoopClosureOptions {
             max_searches_per_node: 6,
             max_searches_per_submap: 300,
             ambiguity_distance: 0.5,
-            min_node_gap: 60,
+            min_travel_gap: 5.0,
             optimize_every: 20,
             background: false,
             sample_every: 2,
@@ -665,8 +677,13 @@ impl GlobalSlam {
         if !(node + sid).is_multiple_of(o.sample_every.max(1)) {
             return None;
         }
-        let gap = o.min_node_gap;
-        if node + gap >= record.first_node && node <= record.last_node + gap {
+        let path = |k: usize| self.nodes.get(k).map(|n| n.path);
+        let (p, first, last) = (
+            path(node)?,
+            path(record.first_node)?,
+            path(record.last_node)?,
+        );
+        if p + o.min_travel_gap >= first && p <= last + o.min_travel_gap {
             return None;
         }
         let g_origin = self.graph.pose(record.vertex)?;
@@ -1068,7 +1085,8 @@ mod tests {
             .collect();
         let options = LoopClosureOptions {
             submap_nodes: 20,
-            min_node_gap: 20,
+            // 20 nodes 0.4 m apart.
+            min_travel_gap: 8.0,
             sample_every: 1,
             optimize_every: 5,
             background,
@@ -1282,7 +1300,8 @@ mod tests {
         );
         let options = LoopClosureOptions {
             submap_nodes: 20,
-            min_node_gap: 20,
+            // 20 nodes 0.25 m apart.
+            min_travel_gap: 5.0,
             sample_every: 1,
             linear_window: 10.0,
             ..LoopClosureOptions::default()
@@ -1315,7 +1334,8 @@ mod tests {
         let truth = path(&[(1.0, 1.0), (39.0, 1.0), (1.0, 1.0)], 0.3);
         let options = LoopClosureOptions {
             submap_nodes: 20,
-            min_node_gap: 20,
+            // 20 nodes 0.3 m apart.
+            min_travel_gap: 6.0,
             sample_every: 1,
             ..LoopClosureOptions::default()
         };

@@ -24,6 +24,8 @@ pub use grid::{CellIndex, GridOptions, MapLimits, ProbabilityGrid, UNKNOWN};
 pub use matcher::{MatchResult, MatcherOptions, ScanMatcher};
 pub use pose::{normalize_angle, Point2, Pose2};
 pub use scan::{LaserScan, PreprocessOptions, Preprocessor, ScanGeometry};
-pub use slam::{MotionOptions, ScanOutcome, ScanStatus, Slam, SlamOptions, SlamStats};
+pub use slam::{
+    MotionOptions, RelocalizationOptions, ScanOutcome, ScanStatus, Slam, SlamOptions, SlamStats,
+};
 pub use stamp::Stamp;
 pub use update::{UpdaterKind, UpdaterOptions};

@@ -58,8 +58,46 @@ impl PrecomputedGrids {
     /// Precomputes `depth` levels over the observed part of `grid`; `None` for an empty
     /// map.
     pub fn new(grid: &ProbabilityGrid, depth: u32) -> Option<Self> {
+        Self::coarsened(grid, 0, depth, None)
+    }
+
+    /// As [`Self::new`], over the map max-pooled to cells `2^level` times larger (a
+    /// wide search then costs about `8^level` times less: a quarter of the
+    /// translations, half the headings at each level; the refinement that follows on
+    /// the full map recovers the detail), and only over `region` (lower-left and
+    /// upper-right corners, world frame) if given, so that the cost follows the
+    /// window searched, not the size of the map. `None` when nothing observed lies in
+    /// it.
+    pub fn coarsened(
+        grid: &ProbabilityGrid,
+        level: u32,
+        depth: u32,
+        region: Option<(Point2, Point2)>,
+    ) -> Option<Self> {
+        let level = level.min(8);
         let depth = depth.clamp(1, 12);
-        let (lo, hi) = grid.known_bounds()?;
+        let (mut fine_lo, mut fine_hi) = grid.known_bounds()?;
+        if let Some((a, b)) = region {
+            let (a, b) = (grid.limits().cell_of(a), grid.limits().cell_of(b));
+            fine_lo = CellIndex::new(fine_lo.x.max(a.x), fine_lo.y.max(a.y));
+            fine_hi = CellIndex::new(fine_hi.x.min(b.x), fine_hi.y.min(b.y));
+            if fine_lo.x > fine_hi.x || fine_lo.y > fine_hi.y {
+                return None;
+            }
+        }
+        let coarse = |c: CellIndex| CellIndex::new(c.x >> level, c.y >> level);
+        let (lo, hi) = (coarse(fine_lo), coarse(fine_hi));
+        let side = 1i32 << level;
+        let value = |c: CellIndex| {
+            let mut m = 0.0f32;
+            for y in 0..side {
+                for x in 0..side {
+                    let v = grid.get_or_zero(CellIndex::new(c.x * side + x, c.y * side + y));
+                    m = m.max(v);
+                }
+            }
+            m
+        };
         // Pad below by the widest window, so that windows starting left of the data
         // still see it, and by the dilation on both sides.
         let pad = (1i32 << (depth - 1)) + 1;
@@ -70,8 +108,7 @@ impl PrecomputedGrids {
         let mut base = vec![0u8; w * h];
         for y in 0..height {
             for x in 0..width {
-                let c = CellIndex::new(origin.x + x, origin.y + y);
-                let v = grid.get_or_zero(c);
+                let v = value(CellIndex::new(origin.x + x, origin.y + y));
                 if v > 0.0 {
                     base[y as usize * w + x as usize] = (v * 255.0).round() as u8;
                 }
@@ -113,7 +150,7 @@ impl PrecomputedGrids {
             levels.push(next);
         }
         Some(Self {
-            limits: *grid.limits(),
+            limits: grid.limits().coarser(level),
             origin,
             width,
             height,
@@ -512,6 +549,34 @@ mod tests {
             "{found:?}"
         );
         assert!(found.score > 0.9, "{found:?}");
+    }
+
+    /// On the map max-pooled to 8 cm cells the search still lands within a coarse
+    /// cell or two of the truth, for the refinement to finish.
+    #[test]
+    fn finds_a_known_offset_on_a_coarsened_map() {
+        let w = walls();
+        let grids = PrecomputedGrids::coarsened(&map_of(&w), 1, 6, None).unwrap();
+        assert!((grids.limits.resolution() - 0.08).abs() < 1e-12);
+        let truth = Pose2::new(5.2, 1.4, 0.4);
+        let points = scan(&w, truth);
+        let guess = Pose2::new(truth.x - 1.7, truth.y + 1.1, truth.theta - 0.3);
+        let mut bnb = BranchAndBound::new(LoopSearchOptions::default());
+        let window = SearchWindow {
+            linear: 2.5,
+            angular: 0.5,
+        };
+        let found = bnb
+            .search(&grids, &points, guess, window, 0.6, None)
+            .unwrap();
+        assert!(
+            found.pose.translation().distance(truth.translation()) < 0.16,
+            "{found:?}"
+        );
+        assert!(
+            normalize_angle(found.pose.theta - truth.theta).abs() < 0.03,
+            "{found:?}"
+        );
     }
 
     #[test]

@@ -1,6 +1,9 @@
 //! The per-scan pipeline: preprocess, predict, register, update.
 
 use crate::grid::{CellIndex, GridError, GridOptions, ProbabilityGrid};
+use crate::loop_search::{
+    Ambiguity, BranchAndBound, LoopSearchOptions, PrecomputedGrids, SearchWindow,
+};
 use crate::matcher::{MatchPyramid, MatcherOptions, Prediction, ScanMatcher};
 use crate::pose::{Point2, Pose2};
 use crate::scan::{LaserScan, PreprocessOptions, Preprocessor};
@@ -92,6 +95,68 @@ impl Default for SubmapOptions {
     }
 }
 
+/// Options of relocalisation: finding the sensor again in the map when the matcher
+/// has lost it (scans rejected one after another, or without odometry matched
+/// poorly: the sensor was carried on while blocked or unplugged, or a jolt moved it
+/// beyond the search window).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RelocalizationOptions {
+    /// After this many rejected scans in a row, search the map wide; 0 never does.
+    /// Default 3: one or two rejections are a passing occlusion the ordinary search
+    /// rides out.
+    pub after_rejected: usize,
+    /// While still lost, search again every this many rejected scans (a wide search
+    /// costs up to a second on a building's map). Default 5.
+    pub every: usize,
+    /// Without odometry, a scan the matcher accepted with a quality below this,
+    /// after its search, is searched wide too, and placed where that finds it if it
+    /// fits better there: a sensor carried a few metres while blocked is otherwise
+    /// matched, poorly, to the nearest look-alike and then maps on from there. 0:
+    /// only rejected scans. Default 0.7.
+    pub check_below: f32,
+    /// Half-width of the window in x and y around the last pose (m); the heading is
+    /// searched all round. Default 10.
+    pub linear_window: f64,
+    /// Least branch-and-bound score (mean dilated map value under the points).
+    /// Default 0.5.
+    pub min_score: f32,
+    /// Least match quality after refinement. Default 0.9: above the matcher's own
+    /// floor, since a wide window holds more look-alike places.
+    pub min_quality: f32,
+    /// Refused when a place at least 1 m away scores this share of the best: the
+    /// scan cannot tell them apart. Default 0.9.
+    pub max_ambiguity: f32,
+    /// The search runs on the map max-pooled to cells `2^level` times larger
+    /// (cheaper on a large map). Default 0: one search on the Intel map (20 m
+    /// window) cost 13 G instructions at level 0 with 200 points, 5.0 G at level 1,
+    /// 2.4 G at level 0 with 100 points (`valgrind --tool=callgrind lislam map
+    /// intel.gfs.log`, less the same run without it), and at level 1 the scan that
+    /// puts the Intel run without odometry back on track was not found.
+    pub level: u32,
+    /// The search itself. Default as loop closure's but 100 points (see `level`).
+    pub search: LoopSearchOptions,
+}
+
+impl Default for RelocalizationOptions {
+    fn default() -> Self {
+        Self {
+            after_rejected: 3,
+            every: 5,
+            check_below: 0.7,
+            linear_window: 10.0,
+            min_score: 0.5,
+            min_quality: 0.9,
+            max_ambiguity: 0.9,
+            level: 0,
+            search: LoopSearchOptions {
+                max_points: 100,
+                ..LoopSearchOptions::default()
+            },
+        }
+    }
+}
+
 /// All options of the pipeline, one struct per component.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
@@ -108,6 +173,8 @@ pub struct SlamOptions {
     pub updater: UpdaterOptions,
     /// Local submaps (for global SLAM) or one map.
     pub submaps: SubmapOptions,
+    /// Finding the sensor again when it is lost.
+    pub relocalization: RelocalizationOptions,
 }
 
 /// Errors building the pipeline.
@@ -154,6 +221,10 @@ pub struct ScanOutcome {
     /// Whether the scan passed the motion filter (see [`SubmapOptions`]): a node of the
     /// pose graph. The first inserted scan is always one.
     pub node: bool,
+    /// Whether the scan was placed by relocalisation's wide search (see
+    /// [`RelocalizationOptions`]): the matcher had lost the sensor or matched it
+    /// poorly.
+    pub relocalized: bool,
 }
 
 /// Running totals of a mapping run.
@@ -171,6 +242,10 @@ pub struct SlamStats {
     pub searched: usize,
     /// Scans whose submap match was replaced by a better one on the whole map.
     pub fallbacks: usize,
+    /// Wide searches run (see [`RelocalizationOptions`]).
+    pub relocalization_searches: usize,
+    /// Of those, the ones that found the sensor again.
+    pub relocalized: usize,
 }
 
 /// A local map the frontend matches against and inserts into.
@@ -238,6 +313,10 @@ pub struct Slam {
     hits: Vec<Point2>,
     changed: Vec<CellIndex>,
     stats: SlamStats,
+    /// Scans rejected in a row since the last one merged.
+    lost: usize,
+    /// The relocalisation search, built the first time the sensor is lost.
+    relocalizer: Option<BranchAndBound>,
 }
 
 /// Fewer points than this and a scan is not used.
@@ -271,6 +350,8 @@ impl Slam {
             hits: Vec::new(),
             changed: Vec::new(),
             stats: SlamStats::default(),
+            lost: 0,
+            relocalizer: None,
         })
     }
 
@@ -363,6 +444,7 @@ impl Slam {
         self.stats.scans += 1;
         let odometry = scan.odometry.filter(|_| self.options.motion.use_odometry);
         let guess = self.predict(scan.stamp, odometry);
+        let due_to_relocalize = self.due_to_relocalize();
         let points = self.preprocessor.process(scan);
         let n = points.len();
         let mut outcome = ScanOutcome {
@@ -374,6 +456,7 @@ impl Slam {
             points: n,
             known_points: 0,
             node: false,
+            relocalized: false,
         };
         if n < MIN_POINTS {
             self.stats.empty += 1;
@@ -427,12 +510,41 @@ impl Slam {
             if m.searched {
                 self.stats.searched += 1;
             }
+            // With odometry a poor match is clutter more often than a sensor carried
+            // off, and odometry says where the robot went: only rejections count.
+            let poor = m.accepted
+                && m.searched
+                && !odometry_predicts
+                && m.quality < self.options.relocalization.check_below;
+            if (!m.accepted && due_to_relocalize) || poor {
+                let target = self.whole.as_ref().unwrap_or(&self.active[0]);
+                let found = relocalize(
+                    &self.options,
+                    target,
+                    &mut self.matcher,
+                    &mut self.relocalizer,
+                    &mut self.stats,
+                    points,
+                    guess,
+                );
+                let better = found.filter(|f| !m.accepted || f.1 > m.quality);
+                if let Some((pose, quality, known)) = better {
+                    m.pose = pose;
+                    m.quality = quality;
+                    m.accepted = true;
+                    outcome.known_points = known;
+                    outcome.quality = quality;
+                    outcome.relocalized = true;
+                }
+            }
             if m.accepted {
                 outcome.pose = m.pose;
                 outcome.status = ScanStatus::Inserted;
+                self.lost = 0;
             } else {
                 outcome.status = ScanStatus::Rejected;
                 self.stats.rejected += 1;
+                self.lost += 1;
             }
         }
         if matches!(outcome.status, ScanStatus::First | ScanStatus::Inserted) {
@@ -479,7 +591,21 @@ impl Slam {
             self.velocity = None;
         }
         self.remember(outcome.pose, scan.stamp, odometry, outcome.status);
+        // The jump to the place found is no motion to extrapolate.
+        if outcome.relocalized {
+            self.velocity = None;
+        }
         outcome
+    }
+
+    /// Whether the scan being matched, if rejected too, makes the sensor lost enough
+    /// for a wide search (see [`RelocalizationOptions`]).
+    fn due_to_relocalize(&self) -> bool {
+        let r = &self.options.relocalization;
+        let rejected = self.lost + 1;
+        r.after_rejected > 0
+            && rejected >= r.after_rejected
+            && (rejected - r.after_rejected).is_multiple_of(r.every.max(1))
     }
 
     /// With submaps: finishes the oldest when full and starts a new one when the newest
@@ -539,6 +665,58 @@ impl Slam {
             odometry,
         });
     }
+}
+
+/// Searches `points` (robot frame) in `target` around `around` with every heading
+/// (see [`RelocalizationOptions`]): the pose, its quality and known points if one place
+/// fits clearly.
+fn relocalize(
+    options: &SlamOptions,
+    target: &Submap,
+    matcher: &mut ScanMatcher,
+    relocalizer: &mut Option<BranchAndBound>,
+    stats: &mut SlamStats,
+    points: &[Point2],
+    around: Pose2,
+) -> Option<(Pose2, f32, usize)> {
+    let r = options.relocalization;
+    stats.relocalization_searches += 1;
+    // The grids are built afresh from the map as it is (this is the rare path), over
+    // the window and the scan's reach around it only (nine in ten of its points; the
+    // farthest score nothing beyond it): the cost follows the window, not the map (a
+    // campus map is hundreds of metres across).
+    let mut ranges: Vec<f64> = points.iter().map(|p| p.norm()).collect();
+    if ranges.is_empty() {
+        return None;
+    }
+    let k = (ranges.len() * 9 / 10).min(ranges.len() - 1);
+    let far = ranges.select_nth_unstable_by(k, f64::total_cmp).1.max(1.0);
+    let reach = r.linear_window + far;
+    let region = (
+        Point2::new(around.x - reach, around.y - reach),
+        Point2::new(around.x + reach, around.y + reach),
+    );
+    let grids = PrecomputedGrids::coarsened(&target.grid, r.level, r.search.depth, Some(region))?;
+    let bnb = relocalizer.get_or_insert_with(|| BranchAndBound::new(r.search));
+    let window = SearchWindow {
+        linear: r.linear_window,
+        angular: std::f64::consts::PI,
+    };
+    let ambiguity = Ambiguity {
+        exclusion: 1.0,
+        floor: r.max_ambiguity,
+    };
+    let found = bnb.search(&grids, points, around, window, r.min_score, Some(ambiguity))?;
+    if found.runner_up.is_some() {
+        return None;
+    }
+    let (pose, quality, known) =
+        matcher.refine_only(&target.grid, &target.pyramid, points, found.pose);
+    let min_known = options.matcher.min_known_points;
+    (quality >= r.min_quality && known >= min_known && pose.is_finite()).then(|| {
+        stats.relocalized += 1;
+        (pose, quality, known)
+    })
 }
 
 #[cfg(test)]
@@ -605,6 +783,91 @@ mod tests {
         }
         assert!(worst < 0.03, "worst error {worst}");
         assert_eq!(slam.stats().inserted, 60);
+    }
+
+    /// Walls of a 10 x 7 m floor with an inner wall and a few corners, so that no
+    /// two places look alike.
+    fn floor() -> Vec<crate::test_world::Wall> {
+        let p = Point2::new;
+        vec![
+            (p(0.0, 0.0), p(10.0, 0.0)),
+            (p(10.0, 0.0), p(10.0, 7.0)),
+            (p(10.0, 7.0), p(0.0, 7.0)),
+            (p(0.0, 7.0), p(0.0, 0.0)),
+            (p(2.0, 3.0), p(7.5, 3.0)),
+            (p(7.5, 3.0), p(7.5, 4.2)),
+            (p(3.0, 5.5), p(3.6, 5.5)),
+            (p(3.6, 5.5), p(3.6, 6.1)),
+            (p(8.5, 1.0), p(9.0, 1.6)),
+        ]
+    }
+
+    /// Maps along the floor's lower half, then the sensor is carried 4 m away and
+    /// turned 1.3 rad with no scans (blocked, or unplugged): the scans after the gap
+    /// (pose errors, oldest first, and the number merged).
+    fn carried_away(options: SlamOptions) -> (Vec<f64>, usize) {
+        let walls = floor();
+        let mut slam = Slam::new(options).unwrap();
+        let mut k = 0i64;
+        // The map's frame is the first scan's.
+        let map_from_world = Pose2::new(1.0, 1.5, 0.0).inverse();
+        let mut scan_at = |slam: &mut Slam, truth: Pose2| {
+            k += 1;
+            let scan =
+                crate::test_world::scan_360(&walls, 12.0, truth, Stamp::from_micros(k * 100_000));
+            let out = slam.process(&scan);
+            let expected = (map_from_world * truth).translation();
+            (out, out.pose.translation().distance(expected))
+        };
+        for i in 0..80 {
+            let truth = Pose2::new(1.0 + 0.1 * f64::from(i), 1.5, 0.02 * f64::from(i));
+            let (out, e) = scan_at(&mut slam, truth);
+            assert!(
+                out.status != ScanStatus::Rejected && e < 0.03,
+                "scan {i}: {out:?}, error {e}"
+            );
+        }
+        let before = slam.stats().inserted;
+        let errors = (0..20)
+            .map(|i| {
+                let truth = Pose2::new(5.0 + 0.05 * f64::from(i), 5.0, 2.9);
+                scan_at(&mut slam, truth).1
+            })
+            .collect();
+        (errors, slam.stats().inserted - before)
+    }
+
+    /// The first scan after the gap matches poorly near the old place (quality 0.57
+    /// measured); the wide search puts it where it is.
+    #[test]
+    fn a_sensor_carried_away_is_found_again() {
+        let (errors, merged) = carried_away(SlamOptions::default());
+        assert!(errors.iter().all(|e| *e < 0.03), "{errors:?}");
+        assert_eq!(merged, errors.len());
+    }
+
+    /// With a matcher strict enough to reject the scans after the gap, the sensor is
+    /// lost until the wide search runs at the third rejection.
+    #[test]
+    fn a_lost_sensor_is_found_again_after_rejections() {
+        let mut options = SlamOptions::default();
+        options.matcher.min_quality = 0.7;
+        options.relocalization.check_below = 0.0;
+        let (errors, merged) = carried_away(options);
+        let after = options.relocalization.after_rejected;
+        assert!(errors[after - 1..].iter().all(|e| *e < 0.03), "{errors:?}");
+        assert_eq!(merged, errors.len() - (after - 1), "{errors:?}");
+    }
+
+    /// Without the wide search the poor first match is merged and mapping goes on
+    /// from the wrong place.
+    #[test]
+    fn without_relocalisation_a_carried_sensor_maps_on_from_a_wrong_place() {
+        let mut options = SlamOptions::default();
+        options.relocalization.after_rejected = 0;
+        options.relocalization.check_below = 0.0;
+        let (errors, _) = carried_away(options);
+        assert!(errors.iter().all(|e| *e > 1.0), "{errors:?}");
     }
 
     #[test]

@@ -102,8 +102,11 @@ pub struct LiveArgs {
     pub quiet: bool,
     /// Global SLAM: submaps, loop closure and a pose graph optimised in the
     /// background; the map and path shift when an optimisation lands.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "no_loop_closure")]
     pub loop_closure: bool,
+    /// The frontend only, even where `--config` turns loop closure on.
+    #[arg(long)]
+    pub no_loop_closure: bool,
     /// Where the sensor sits on the robot: "x,y,theta" (m, m, deg; x forward, theta
     /// counter-clockwise). The trajectory is the robot's; default the sensor's own.
     #[arg(long, value_parser = parse_mount, default_value = "0,0,0", allow_hyphen_values = true)]
@@ -281,6 +284,9 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
     if a.loop_closure {
         config.loop_closure.enabled = true;
     }
+    if a.no_loop_closure {
+        config.loop_closure.enabled = false;
+    }
     // Live, the pose graph is optimised beside the mapping loop, not in it.
     config.loop_closure.background = true;
     let mut slam = Mapper::new(&config)?;
@@ -420,6 +426,17 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
                     o.pose.y,
                     o.pose.theta.to_degrees()
                 ));
+            }
+            if o.relocalized && slam.stats().relocalized <= 3 {
+                bar.suspend(|| {
+                    eprintln!(
+                        "note: scan {n} found again by the wide search (quality {:.2}), at x {:.2} m, y {:.2} m, heading {:.1} deg",
+                        o.quality,
+                        o.pose.x,
+                        o.pose.y,
+                        o.pose.theta.to_degrees()
+                    )
+                });
             }
             if o.status == ScanStatus::Rejected && slam.stats().rejected <= 3 {
                 bar.suspend(|| {

@@ -100,8 +100,12 @@ pub struct MapArgs {
     /// Global SLAM: submaps, branch-and-bound loop closure and a pose graph; the map is
     /// redrawn from the optimised poses. Without it, the paper's system maps with one
     /// lateral-inhibition map (see the README for when each does better).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "no_loop_closure")]
     pub loop_closure: bool,
+    /// The frontend only (the paper's system), even where `--config` turns loop closure
+    /// on.
+    #[arg(long)]
+    pub no_loop_closure: bool,
     /// Watch the map grow in the browser (default address 127.0.0.1:8080; another
     /// address, e.g. 0.0.0.0:8080, is reachable from other machines). The page keeps
     /// showing the final map until Ctrl-C.
@@ -163,6 +167,9 @@ impl MapArgs {
         }
         if self.loop_closure {
             c.loop_closure.enabled = true;
+        }
+        if self.no_loop_closure {
+            c.loop_closure.enabled = false;
         }
         Ok(c)
     }
@@ -386,6 +393,19 @@ pub fn map_log(
                 break;
             }
         };
+        if outcome.relocalized && slam.stats().relocalized <= 3 {
+            bar.suspend(|| {
+                eprintln!(
+                    "note: {}: line {}: scan found again by the wide search (quality {:.2}), at x {:.2} m, y {:.2} m, heading {:.1} deg",
+                    log.display(),
+                    record.line,
+                    outcome.quality,
+                    outcome.pose.x,
+                    outcome.pose.y,
+                    outcome.pose.theta.to_degrees()
+                )
+            });
+        }
         if outcome.status == ScanStatus::Rejected {
             // The first few in full on the terminal; all are counted in the summary.
             if slam.stats().rejected <= 3 {
@@ -588,6 +608,13 @@ pub fn run(args: &MapArgs) -> Result<()> {
         st.searched,
         s.mean_quality
     );
+    if st.relocalization_searches > 0 {
+        outln!(
+            "wide searches (lost, or matched poorly): {}, scans found again by them: {}",
+            st.relocalization_searches,
+            st.relocalized
+        );
+    }
     if let Some(l) = &s.loops {
         outln!(
             "loop closure: {} nodes ({} left the graph), {} submaps ({} trimmed), {} searches, {} loop edges ({} candidates refused: {} by refinement, {} ambiguous, {} implausible), {} optimisations",
@@ -640,6 +667,33 @@ pub fn run(args: &MapArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        map: MapArgs,
+    }
+
+    /// `--no-loop-closure` wins over a configuration that turns loop closure on, and
+    /// cannot be given with `--loop-closure`.
+    #[test]
+    fn no_loop_closure_overrides_the_configuration() {
+        let dir = std::env::temp_dir().join(format!("lislam-nlc-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("config.toml");
+        std::fs::write(&path, "[loop_closure]\nenabled = true\n").unwrap();
+        let p = path.to_str().unwrap();
+        let config = |extra: &[&str]| {
+            let mut argv = vec!["lislam", "log", "--config", p];
+            argv.extend_from_slice(extra);
+            Cli::try_parse_from(argv).map(|c| c.map.config().unwrap())
+        };
+        assert!(config(&[]).unwrap().loop_closure.enabled);
+        assert!(!config(&["--no-loop-closure"]).unwrap().loop_closure.enabled);
+        assert!(config(&["--loop-closure", "--no-loop-closure"]).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     /// Log time counts the intervals a mapper had to keep up with: not a first scan,
     /// not stamps that stand still or go back, not a jump of the clock.
