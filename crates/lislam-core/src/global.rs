@@ -79,9 +79,10 @@ pub struct LoopClosureOptions {
     /// A node is searched in a submap whose centre is within this distance of it (m).
     /// Default 15, as Cartographer's `max_constraint_distance`. Measured from the
     /// nearest of the submap's nodes as well (a submap of sparse scans along a
-    /// corridor is tens of metres long): 2.3 times the searches (Acapulco 107x -> 86x
-    /// real time) for 2 more Edmonton loops, ATE summed over the bench 3.381 -> 3.371
-    /// m, and the 10-lap simulated walk 0.587 -> 0.654 m; not taken.
+    /// corridor is tens of metres long): 2.3 times the searches (Acapulco with loop
+    /// closure 14.3 -> 16.9 s, run back to back) for 2 more Edmonton loops, ATE
+    /// summed over the bench 3.381 -> 3.371 m, and the 10-lap simulated walk 0.587 ->
+    /// 0.654 m; not taken.
     pub max_distance: f64,
     /// Half-width of the search window in x and y around the estimate (m). Default 4.
     pub linear_window: f64,

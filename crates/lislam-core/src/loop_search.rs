@@ -475,22 +475,7 @@ mod tests {
     use super::*;
     use crate::grid::GridOptions;
 
-    /// Walls of a 10 x 7 m floor with an inner corridor wall and two pillars.
-    fn walls() -> Vec<(Point2, Point2)> {
-        let p = Point2::new;
-        vec![
-            (p(0.0, 0.0), p(10.0, 0.0)),
-            (p(10.0, 0.0), p(10.0, 7.0)),
-            (p(10.0, 7.0), p(0.0, 7.0)),
-            (p(0.0, 7.0), p(0.0, 0.0)),
-            (p(2.0, 3.0), p(7.5, 3.0)),
-            (p(7.5, 3.0), p(7.5, 4.2)),
-            (p(3.0, 5.5), p(3.6, 5.5)),
-            (p(3.6, 5.5), p(3.6, 6.1)),
-            (p(8.5, 1.0), p(9.0, 1.6)),
-        ]
-    }
-
+    use crate::test_world::floor as walls;
     use crate::test_world::ray;
 
     /// Robot-frame points seen from `pose`, 360 beams.
@@ -525,10 +510,9 @@ mod tests {
         g
     }
 
-    #[test]
-    fn finds_a_known_offset() {
+    /// The search from 2 m and 0.3 rad off the truth: the truth and what it found.
+    fn search_known_offset(grids: &PrecomputedGrids) -> (Pose2, LoopCandidate) {
         let w = walls();
-        let grids = PrecomputedGrids::new(&map_of(&w), 7).unwrap();
         let truth = Pose2::new(5.2, 1.4, 0.4);
         let points = scan(&w, truth);
         let guess = Pose2::new(truth.x - 1.7, truth.y + 1.1, truth.theta - 0.3);
@@ -538,8 +522,15 @@ mod tests {
             angular: 0.5,
         };
         let found = bnb
-            .search(&grids, &points, guess, window, 0.6, None)
+            .search(grids, &points, guess, window, 0.6, None)
             .unwrap();
+        (truth, found)
+    }
+
+    #[test]
+    fn finds_a_known_offset() {
+        let grids = PrecomputedGrids::new(&map_of(&walls()), 7).unwrap();
+        let (truth, found) = search_known_offset(&grids);
         assert!(
             found.pose.translation().distance(truth.translation()) < 0.1,
             "{found:?}"
@@ -555,20 +546,9 @@ mod tests {
     /// cell or two of the truth, for the refinement to finish.
     #[test]
     fn finds_a_known_offset_on_a_coarsened_map() {
-        let w = walls();
-        let grids = PrecomputedGrids::coarsened(&map_of(&w), 1, 6, None).unwrap();
+        let grids = PrecomputedGrids::coarsened(&map_of(&walls()), 1, 6, None).unwrap();
         assert!((grids.limits.resolution() - 0.08).abs() < 1e-12);
-        let truth = Pose2::new(5.2, 1.4, 0.4);
-        let points = scan(&w, truth);
-        let guess = Pose2::new(truth.x - 1.7, truth.y + 1.1, truth.theta - 0.3);
-        let mut bnb = BranchAndBound::new(LoopSearchOptions::default());
-        let window = SearchWindow {
-            linear: 2.5,
-            angular: 0.5,
-        };
-        let found = bnb
-            .search(&grids, &points, guess, window, 0.6, None)
-            .unwrap();
+        let (truth, found) = search_known_offset(&grids);
         assert!(
             found.pose.translation().distance(truth.translation()) < 0.16,
             "{found:?}"

@@ -785,28 +785,11 @@ mod tests {
         assert_eq!(slam.stats().inserted, 60);
     }
 
-    /// Walls of a 10 x 7 m floor with an inner wall and a few corners, so that no
-    /// two places look alike.
-    fn floor() -> Vec<crate::test_world::Wall> {
-        let p = Point2::new;
-        vec![
-            (p(0.0, 0.0), p(10.0, 0.0)),
-            (p(10.0, 0.0), p(10.0, 7.0)),
-            (p(10.0, 7.0), p(0.0, 7.0)),
-            (p(0.0, 7.0), p(0.0, 0.0)),
-            (p(2.0, 3.0), p(7.5, 3.0)),
-            (p(7.5, 3.0), p(7.5, 4.2)),
-            (p(3.0, 5.5), p(3.6, 5.5)),
-            (p(3.6, 5.5), p(3.6, 6.1)),
-            (p(8.5, 1.0), p(9.0, 1.6)),
-        ]
-    }
-
     /// Maps along the floor's lower half, then the sensor is carried 4 m away and
     /// turned 1.3 rad with no scans (blocked, or unplugged): the scans after the gap
     /// (pose errors, oldest first, and the number merged).
     fn carried_away(options: SlamOptions) -> (Vec<f64>, usize) {
-        let walls = floor();
+        let walls = crate::test_world::floor();
         let mut slam = Slam::new(options).unwrap();
         let mut k = 0i64;
         // The map's frame is the first scan's.

@@ -7,6 +7,23 @@ use crate::stamp::Stamp;
 /// A wall from one point to another.
 pub type Wall = (Point2, Point2);
 
+/// Walls of a 10 x 7 m floor with an inner corridor wall, two pillars and a slanted
+/// post, so that no two places look alike.
+pub fn floor() -> Vec<Wall> {
+    let p = Point2::new;
+    vec![
+        (p(0.0, 0.0), p(10.0, 0.0)),
+        (p(10.0, 0.0), p(10.0, 7.0)),
+        (p(10.0, 7.0), p(0.0, 7.0)),
+        (p(0.0, 7.0), p(0.0, 0.0)),
+        (p(2.0, 3.0), p(7.5, 3.0)),
+        (p(7.5, 3.0), p(7.5, 4.2)),
+        (p(3.0, 5.5), p(3.6, 5.5)),
+        (p(3.6, 5.5), p(3.6, 6.1)),
+        (p(8.5, 1.0), p(9.0, 1.6)),
+    ]
+}
+
 /// Distance from `origin` along heading `angle` to the nearest wall, if any.
 pub fn ray(walls: &[Wall], origin: Point2, angle: f64) -> Option<f64> {
     let (dx, dy) = (angle.cos(), angle.sin());
