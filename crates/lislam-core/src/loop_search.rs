@@ -13,7 +13,7 @@
 //! and the refinement that follows (the frontend's Gauss-Newton) recovers the sub-cell
 //! pose.
 
-use crate::grid::{CellIndex, MapLimits, ProbabilityGrid};
+use crate::grid::{CellIndex, MapLimits, ProbabilityGrid, TiledGrid, TILE_SIZE};
 use crate::pose::{normalize_angle, Point2, Pose2};
 use serde::{Deserialize, Serialize};
 
@@ -87,17 +87,6 @@ impl PrecomputedGrids {
         }
         let coarse = |c: CellIndex| CellIndex::new(c.x >> level, c.y >> level);
         let (lo, hi) = (coarse(fine_lo), coarse(fine_hi));
-        let side = 1i32 << level;
-        let value = |c: CellIndex| {
-            let mut m = 0.0f32;
-            for y in 0..side {
-                for x in 0..side {
-                    let v = grid.get_or_zero(CellIndex::new(c.x * side + x, c.y * side + y));
-                    m = m.max(v);
-                }
-            }
-            m
-        };
         // Pad below by the widest window, so that windows starting left of the data
         // still see it, and by the dilation on both sides.
         let pad = (1i32 << (depth - 1)) + 1;
@@ -105,46 +94,71 @@ impl PrecomputedGrids {
         let width = hi.x - lo.x + 1 + pad + 1;
         let height = hi.y - lo.y + 1 + pad + 1;
         let (w, h) = (width as usize, height as usize);
+        // The map's tiles, cell by cell, each positive cell into the coarse cell over
+        // it (max, quantised: rounding is monotonic, so the max of the quantised is
+        // the quantised max); reading the tiles is several times faster than a
+        // lookup per cell, and this runs once per finished submap.
         let mut base = vec![0u8; w * h];
-        for y in 0..height {
-            for x in 0..width {
-                let v = value(CellIndex::new(origin.x + x, origin.y + y));
-                if v > 0.0 {
-                    base[y as usize * w + x as usize] = (v * 255.0).round() as u8;
+        for (t, cells) in grid.cells().tiles() {
+            let first = TiledGrid::<f32>::tile_origin(t);
+            for (k, v) in cells.iter().enumerate() {
+                if *v <= 0.0 {
+                    continue;
                 }
-            }
-        }
-        // Dilate by one cell (3 x 3 max).
-        let mut level0 = vec![0u8; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let mut m = 0u8;
-                for yy in y.saturating_sub(1)..(y + 2).min(h) {
-                    for xx in x.saturating_sub(1)..(x + 2).min(w) {
-                        m = m.max(base[yy * w + xx]);
+                let (dx, dy) = (k as i32 % TILE_SIZE, k as i32 / TILE_SIZE);
+                let x = ((first.x + dx) >> level) - origin.x;
+                let y = ((first.y + dy) >> level) - origin.y;
+                if (0..width).contains(&x) && (0..height).contains(&y) {
+                    let q = (v * 255.0).round() as u8;
+                    if let Some(b) = base.get_mut(y as usize * w + x as usize) {
+                        *b = (*b).max(q);
                     }
                 }
-                level0[y * w + x] = m;
             }
         }
+        // Dilate by one cell (3 x 3 max), as a row pass then a column pass.
+        let mut rows = vec![0u8; w * h];
+        for (src, dst) in base.chunks_exact(w).zip(rows.chunks_exact_mut(w)) {
+            for (x, d) in dst.iter_mut().enumerate() {
+                let (a, b) = (x.saturating_sub(1), (x + 2).min(w));
+                *d = src
+                    .get(a..b)
+                    .and_then(|r| r.iter().copied().max())
+                    .unwrap_or(0);
+            }
+        }
+        let mut level0 = vec![0u8; w * h];
+        for y in 0..h {
+            let (a, b) = (y.saturating_sub(1), (y + 2).min(h));
+            for yy in a..b {
+                let (src, dst) = (&rows[yy * w..(yy + 1) * w], &mut level0[y * w..(y + 1) * w]);
+                for (d, s) in dst.iter_mut().zip(src) {
+                    *d = (*d).max(*s);
+                }
+            }
+        }
+        // Level k: the max of four level-(k-1) windows offset by half its width (0
+        // beyond the grid).
         let mut levels = vec![level0];
         for k in 1..depth {
-            let prev = &levels[(k - 1) as usize];
+            let Some(prev) = levels.last() else { break };
             let off = 1usize << (k - 1);
-            let mut next = vec![0u8; w * h];
+            let mut next = prev.clone();
             for y in 0..h {
-                for x in 0..w {
-                    let at = |xx: usize, yy: usize| {
-                        if xx < w && yy < h {
-                            prev[yy * w + xx]
-                        } else {
-                            0
-                        }
-                    };
-                    next[y * w + x] = at(x, y)
-                        .max(at(x + off, y))
-                        .max(at(x, y + off))
-                        .max(at(x + off, y + off));
+                let row = y * w..(y + 1) * w;
+                let below = (y + off < h).then(|| (y + off) * w..(y + off + 1) * w);
+                let dst = &mut next[row.clone()];
+                for (d, s) in dst.iter_mut().zip(prev[row].iter().skip(off)) {
+                    *d = (*d).max(*s);
+                }
+                if let Some(below) = below {
+                    let src = &prev[below];
+                    for (d, s) in dst.iter_mut().zip(src) {
+                        *d = (*d).max(*s);
+                    }
+                    for (d, s) in dst.iter_mut().zip(src.iter().skip(off)) {
+                        *d = (*d).max(*s);
+                    }
                 }
             }
             levels.push(next);
@@ -609,6 +623,57 @@ mod tests {
         assert!(count > 10_000);
         let n = bnb.points.len() as f32;
         assert_eq!((found.score * 255.0 * n).round() as u32, best);
+    }
+
+    /// Every level equals its definition computed cell by cell from the map: the max
+    /// of the (coarsened, quantised) map over the 3 x 3 cells around, then over the
+    /// `2^k` square from each cell.
+    #[test]
+    fn the_grids_equal_their_definition() {
+        let map = map_of(&walls());
+        for level in [0, 1] {
+            let g = PrecomputedGrids::coarsened(&map, level, 4, None).unwrap();
+            let (w, h) = (g.width, g.height);
+            let side = 1i32 << level;
+            let base = |x: i32, y: i32| -> u8 {
+                let c = CellIndex::new(g.origin.x + x, g.origin.y + y);
+                let mut m = 0.0f32;
+                for yy in 0..side {
+                    for xx in 0..side {
+                        let fine = CellIndex::new(c.x * side + xx, c.y * side + yy);
+                        m = m.max(map.get_or_zero(fine));
+                    }
+                }
+                (m * 255.0).round() as u8
+            };
+            let dilated = |x: i32, y: i32| -> u8 {
+                let mut m = 0;
+                for yy in (y - 1).max(0)..(y + 2).min(h) {
+                    for xx in (x - 1).max(0)..(x + 2).min(w) {
+                        m = m.max(base(xx, yy));
+                    }
+                }
+                m
+            };
+            for (k, values) in g.levels.iter().enumerate() {
+                let span = 1i32 << k;
+                for y in (0..h).step_by(3) {
+                    for x in (0..w).step_by(3) {
+                        let mut m = 0;
+                        for yy in y..(y + span).min(h) {
+                            for xx in x..(x + span).min(w) {
+                                m = m.max(dilated(xx, yy));
+                            }
+                        }
+                        assert_eq!(
+                            values[(y * w + x) as usize],
+                            m,
+                            "level {level}, k {k}, ({x}, {y})"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]
