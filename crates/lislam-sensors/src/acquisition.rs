@@ -244,11 +244,14 @@ mod tests {
         // Mapped with the measured offset: the unit's 100 ms, but for the offset
         // tightening when a scan arrives sooner after it was taken than the `TM`
         // exchange implied. Arrivals are never early, so the offset can only fall from
-        // the seed towards the true one, by at most the exchange's round trip (a busy
-        // host: 0.14 ms seen in CI, where 1e-6 s was asserted before).
+        // the seed towards the true one, by at most what the seed can be off: the
+        // exchange's round trip plus one tick of the unit's millisecond clock (`TM`
+        // answers whole milliseconds). CI saw 0.14 ms with a round trip that large, and
+        // 34 us with a round trip of 5 us (the tick).
         let interval = y.host_s - x.host_s;
+        let tick = 0.001;
         assert!(
-            interval <= 0.1 + 1e-6 && interval >= 0.1 - sync.round_trip_s - 1e-6,
+            interval <= 0.1 + 1e-6 && interval >= 0.1 - sync.round_trip_s - tick - 1e-6,
             "{interval} with a round trip of {} s",
             sync.round_trip_s
         );
