@@ -15,6 +15,7 @@
 
 use crate::grid::{CellIndex, MapLimits, ProbabilityGrid, TiledGrid, TILE_SIZE};
 use crate::pose::{normalize_angle, Point2, Pose2};
+use crate::scan::far_range;
 use serde::{Deserialize, Serialize};
 
 /// Options of the loop-closure search.
@@ -276,14 +277,7 @@ impl BranchAndBound {
             return None;
         }
         let res = grids.limits.resolution();
-        self.ranges.clear();
-        self.ranges.extend(self.points.iter().map(|p| p.norm()));
-        let k = (n * 9 / 10).min(n - 1);
-        let far = self
-            .ranges
-            .select_nth_unstable_by(k, f64::total_cmp)
-            .1
-            .max(res);
+        let far = far_range(&self.points, &mut self.ranges)?.max(res);
         let step = (1.0 - res * res / (2.0 * far * far))
             .clamp(-1.0, 1.0)
             .acos()

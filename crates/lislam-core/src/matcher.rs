@@ -10,6 +10,7 @@
 
 use crate::grid::{CellIndex, MapLimits, ProbabilityGrid, TiledGrid};
 use crate::pose::{normalize_angle, Point2, Pose2};
+use crate::scan::far_range;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -486,16 +487,9 @@ impl ScanMatcher {
         self.search_points
             .extend(points.iter().step_by(stride).copied());
         // Angular step: a cell at the typical far range.
-        self.ranges.clear();
-        self.ranges
-            .extend(self.search_points.iter().map(|p| p.norm()));
-        let far = if self.ranges.is_empty() {
-            1.0
-        } else {
-            let k = (self.ranges.len() * 9 / 10).min(self.ranges.len() - 1);
-            *self.ranges.select_nth_unstable_by(k, f64::total_cmp).1
-        }
-        .max(0.5);
+        let far = far_range(&self.search_points, &mut self.ranges)
+            .unwrap_or(1.0)
+            .max(0.5);
         let dtheta = (res / far).clamp(0.005, 0.05);
         let (linear, angular) = match interval.filter(|dt| *dt > 0.0 && dt.is_finite()) {
             Some(dt) => (

@@ -24,6 +24,16 @@ pub struct ScanGeometry {
     pub robot_from_sensor: Pose2,
 }
 
+/// The range that nine in ten of `points` (robot frame) lie within: a scan's typical
+/// far range, which sets the angular step of a search (a cell there), robust to a few
+/// stray long readings. `scratch` holds the ranges; `None` for no points.
+pub(crate) fn far_range(points: &[Point2], scratch: &mut Vec<f64>) -> Option<f64> {
+    scratch.clear();
+    scratch.extend(points.iter().map(|p| p.norm()));
+    let k = (scratch.len() * 9 / 10).min(scratch.len().checked_sub(1)?);
+    Some(*scratch.select_nth_unstable_by(k, f64::total_cmp).1)
+}
+
 impl ScanGeometry {
     /// Direction of beam `i` in the sensor frame (rad).
     pub fn angle(&self, i: usize) -> f64 {

@@ -6,7 +6,7 @@ use crate::loop_search::{
 };
 use crate::matcher::{MatchPyramid, MatcherOptions, Prediction, ScanMatcher};
 use crate::pose::{Point2, Pose2};
-use crate::scan::{LaserScan, PreprocessOptions, Preprocessor};
+use crate::scan::{far_range, LaserScan, PreprocessOptions, Preprocessor};
 use crate::stamp::Stamp;
 use crate::update::{MapUpdater, UpdaterOptions};
 use serde::{Deserialize, Serialize};
@@ -685,12 +685,7 @@ fn relocalize(
     // the window and the scan's reach around it only (nine in ten of its points; the
     // farthest score nothing beyond it): the cost follows the window, not the map (a
     // campus map is hundreds of metres across).
-    let mut ranges: Vec<f64> = points.iter().map(|p| p.norm()).collect();
-    if ranges.is_empty() {
-        return None;
-    }
-    let k = (ranges.len() * 9 / 10).min(ranges.len() - 1);
-    let far = ranges.select_nth_unstable_by(k, f64::total_cmp).1.max(1.0);
+    let far = far_range(points, &mut Vec::new())?.max(1.0);
     let reach = r.linear_window + far;
     let region = (
         Point2::new(around.x - reach, around.y - reach),

@@ -428,15 +428,7 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
                 ));
             }
             if o.relocalized && slam.stats().relocalized <= 3 {
-                bar.suspend(|| {
-                    eprintln!(
-                        "note: scan {n} found again by the wide search (quality {:.2}), at x {:.2} m, y {:.2} m, heading {:.1} deg",
-                        o.quality,
-                        o.pose.x,
-                        o.pose.y,
-                        o.pose.theta.to_degrees()
-                    )
-                });
+                bar.suspend(|| eprintln!("note: scan {n} {}", crate::map_cmd::found_again(&o)));
             }
             if o.status == ScanStatus::Rejected && slam.stats().rejected <= 3 {
                 bar.suspend(|| {

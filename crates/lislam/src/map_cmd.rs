@@ -175,6 +175,18 @@ impl MapArgs {
     }
 }
 
+/// What the terminal says of a scan the wide search placed (see
+/// [`lislam_core::RelocalizationOptions`]).
+pub(crate) fn found_again(o: &ScanOutcome) -> String {
+    format!(
+        "found again by the wide search (quality {:.2}), at x {:.2} m, y {:.2} m, heading {:.1} deg",
+        o.quality,
+        o.pose.x,
+        o.pose.y,
+        o.pose.theta.to_degrees()
+    )
+}
+
 /// What a mapping run produced.
 #[derive(Debug, Clone)]
 pub struct RunSummary {
@@ -396,13 +408,10 @@ pub fn map_log(
         if outcome.relocalized && slam.stats().relocalized <= 3 {
             bar.suspend(|| {
                 eprintln!(
-                    "note: {}: line {}: scan found again by the wide search (quality {:.2}), at x {:.2} m, y {:.2} m, heading {:.1} deg",
+                    "note: {}: line {}: scan {}",
                     log.display(),
                     record.line,
-                    outcome.quality,
-                    outcome.pose.x,
-                    outcome.pose.y,
-                    outcome.pose.theta.to_degrees()
+                    found_again(&outcome)
                 )
             });
         }
