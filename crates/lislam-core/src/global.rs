@@ -16,9 +16,12 @@ use crate::grid::{CellIndex, ProbabilityGrid, TiledGrid, TILE_SIZE};
 use crate::loop_search::{
     Ambiguity, BranchAndBound, LoopSearchOptions, PrecomputedGrids, SearchWindow,
 };
+use crate::matcher::ScanMatcher;
 use crate::pose::{Point2, Pose2};
 use crate::scan::LaserScan;
-use crate::slam::{ScanOutcome, ScanStatus, Slam, SlamError, SlamOptions, Submap};
+use crate::slam::{
+    Placement, RelocalizationOptions, ScanOutcome, ScanStatus, Slam, SlamError, SlamOptions, Submap,
+};
 use crate::stamp::Stamp;
 use crate::update::MapUpdater;
 use nalgebra::{Matrix2, Matrix3};
@@ -184,6 +187,19 @@ pub struct LoopClosureOptions {
     /// (0.02, 0.02, 0.005): tighter than the frontend's, measured better on Intel
     /// (0.131 against 0.156 m), ACES and Seattle than (0.05, 0.05, 0.01).
     pub loop_sigma: [f64; 3],
+    /// When the frontend has lost the sensor and searches its own map wide (see
+    /// [`crate::slam::RelocalizationOptions`]), this many kept finished submaps, the
+    /// nearest the estimate within the relocalisation window plus `max_distance`,
+    /// are searched too, with the same window, checks and every heading: the
+    /// frontend's active submap holds the last few metres only, so a sensor carried
+    /// back into a place mapped earlier is found in the submap that holds it (Hess et
+    /// al. 2016 search a wide window for the same reason). 0: the frontend's map only.
+    /// Default 6, as `max_searches_per_node`. Only without odometry: with it the
+    /// robot was not carried, odometry says where it went, and on the Freiburg campus
+    /// (`lislam bench datasets`) a wide search after three rejected scans put one
+    /// 2 m off the corrected pose (quality 0.97, a look-alike facade; odometry had it
+    /// 0.6 m off), loop-closure ATE 0.244 -> 0.773 m.
+    pub relocalization_submaps: usize,
     /// The branch-and-bound search.
     pub search: LoopSearchOptions,
     /// The optimiser.
@@ -218,6 +234,7 @@ impl Default for LoopClosureOptions {
             frontend_sigma: [0.05, 0.05, 0.01],
             submap_sigma: [0.05, 0.05, 0.01],
             loop_sigma: [0.02, 0.02, 0.005],
+            relocalization_submaps: 6,
             search: LoopSearchOptions::default(),
             optimizer: OptimizerOptions::default(),
         }
@@ -262,6 +279,9 @@ pub struct LoopStats {
     /// Nodes taken out of the pose graph (only trimmed submaps held them): each now
     /// hangs from the kept submap that covers its place.
     pub removed: usize,
+    /// Kept submaps searched wide for a lost sensor (see
+    /// [`LoopClosureOptions::relocalization_submaps`]).
+    pub relocalization_searches: usize,
 }
 
 /// A loop edge as found, for evaluation against ground truth.
@@ -344,6 +364,8 @@ pub struct GlobalSlam {
     nodes: Vec<Node>,
     submaps: Vec<Option<SubmapRecord>>,
     bnb: BranchAndBound,
+    /// The wide search for a lost sensor, with the frontend's relocalisation options.
+    relocalizer: BranchAndBound,
     /// Every scan: its stamp, the node it hangs from and `node_from_robot`, or its
     /// frontend pose before the first node.
     scans: Vec<(Stamp, Option<usize>, Pose2)>,
@@ -367,6 +389,7 @@ impl GlobalSlam {
         options: LoopClosureOptions,
     ) -> Result<Self, GlobalError> {
         frontend.submaps.nodes = options.submap_nodes.max(2);
+        let relocalizer = BranchAndBound::new(frontend.relocalization.search);
         Ok(Self {
             frontend: Slam::new(frontend)?,
             options,
@@ -374,6 +397,7 @@ impl GlobalSlam {
             nodes: Vec::new(),
             submaps: Vec::new(),
             bnb: BranchAndBound::new(options.search),
+            relocalizer,
             scans: Vec::new(),
             loop_edges: Vec::new(),
             pending: Vec::new(),
@@ -412,7 +436,36 @@ impl GlobalSlam {
 
     /// Processes one scan; the outcome's pose is the global estimate.
     pub fn process(&mut self, scan: &LaserScan) -> Result<ScanOutcome, GlobalError> {
-        let mut out = self.frontend.process(scan);
+        // The frontend's frame in the graph's, as the newest node has it.
+        let world_from_frontend = self
+            .nodes
+            .last()
+            .and_then(|n| Some(self.node_pose(n)? * n.local.inverse()))
+            .unwrap_or(Pose2::IDENTITY);
+        // With odometry the robot was not carried off: odometry says where it went,
+        // and a wide search of a campus of look-alike facades finds a look-alike.
+        let frontend = self.frontend.options();
+        let odometry = scan.odometry.is_some() && frontend.motion.use_odometry;
+        let kept = KeptSubmaps {
+            submaps: &self.submaps,
+            graph: &self.graph,
+            world_from_frontend,
+            reach: self.options.max_distance,
+            cap: if odometry {
+                0
+            } else {
+                self.options.relocalization_submaps
+            },
+            options: frontend.relocalization,
+            min_known: frontend.matcher.min_known_points,
+        };
+        let (bnb, searches) = (
+            &mut self.relocalizer,
+            &mut self.stats.relocalization_searches,
+        );
+        let mut out = self.frontend.process_with(scan, |matcher, points, guess| {
+            kept.search(bnb, matcher, points, guess, searches)
+        });
         let inserted = matches!(out.status, ScanStatus::First | ScanStatus::Inserted);
         if inserted && out.node {
             self.add_node(scan, out.pose)?;
@@ -1044,6 +1097,88 @@ impl GlobalSlam {
     }
 }
 
+/// The kept finished submaps as relocalisation sees them (see
+/// [`LoopClosureOptions::relocalization_submaps`]).
+struct KeptSubmaps<'a> {
+    submaps: &'a [Option<SubmapRecord>],
+    graph: &'a PoseGraph,
+    world_from_frontend: Pose2,
+    /// Submaps whose centre is farther than the window plus this from the guess are
+    /// not searched (m).
+    reach: f64,
+    cap: usize,
+    options: RelocalizationOptions,
+    min_known: usize,
+}
+
+impl KeptSubmaps<'_> {
+    /// The best place of `points` (robot frame) in the kept submaps near `guess`
+    /// (`frontend_from_robot`), in the frontend's frame, if one fits clearly.
+    fn search(
+        &self,
+        bnb: &mut BranchAndBound,
+        matcher: &mut ScanMatcher,
+        points: &[Point2],
+        guess: Pose2,
+        searches: &mut usize,
+    ) -> Option<Placement> {
+        let r = self.options;
+        let world_guess = self.world_from_frontend * guess;
+        let mut near: Vec<(f64, &Frozen, Pose2)> = self
+            .submaps
+            .iter()
+            .flatten()
+            .filter(|record| !record.trimmed)
+            .filter_map(|record| {
+                let frozen = record.frozen.as_ref()?;
+                let world_from_grid =
+                    self.graph.pose(record.vertex)? * record.origin_local.inverse();
+                let d = world_from_grid
+                    .inverse()
+                    .transform(world_guess.translation())
+                    .distance(frozen.centre);
+                (d <= r.linear_window + self.reach).then_some((d, frozen, world_from_grid))
+            })
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let window = SearchWindow {
+            linear: r.linear_window,
+            angular: std::f64::consts::PI,
+        };
+        let ambiguity = Ambiguity {
+            exclusion: 1.0,
+            floor: r.max_ambiguity,
+        };
+        let frontend_from_world = self.world_from_frontend.inverse();
+        let mut best: Option<Placement> = None;
+        for (_, frozen, world_from_grid) in near.into_iter().take(self.cap) {
+            *searches += 1;
+            let around = world_from_grid.inverse() * world_guess;
+            let Some(found) = bnb.search(
+                &frozen.grids,
+                points,
+                around,
+                window,
+                r.min_score,
+                Some(ambiguity),
+            ) else {
+                continue;
+            };
+            if found.runner_up.is_some() {
+                continue;
+            }
+            let submap = &frozen.submap;
+            let (pose, quality, known) =
+                matcher.refine_only(&submap.grid, &submap.pyramid, points, found.pose);
+            let fits = quality >= r.min_quality && known >= self.min_known && pose.is_finite();
+            if fits && best.is_none_or(|b| quality > b.1) {
+                best = Some((frontend_from_world * world_from_grid * pose, quality, known));
+            }
+        }
+        best
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1368,6 +1503,79 @@ mod tests {
         // not make the path worse than the frontend's.
         eprintln!("worst error with loop closure {with:.2} m, frontend {without:.2} m");
         assert!(slam.stats().ambiguous > 0, "{:?}", slam.stats());
+    }
+
+    /// Round most of a floor with a 6 m sensor, then carried (ten seconds with no
+    /// scans) back to the start and turned round, a place only a finished submap
+    /// holds: the errors of the scans from there on (m, against the truth) and the
+    /// run.
+    fn carried_to_the_start(options: LoopClosureOptions) -> (GlobalSlam, Vec<f64>) {
+        let before = path(
+            &[(1.0, 1.5), (9.5, 1.5), (9.5, 5.0), (8.5, 6.0), (5.0, 6.0)],
+            0.4,
+        );
+        let after = path(&[(1.5, 1.5), (6.0, 1.5)], 0.4);
+        let mut slam = GlobalSlam::new(SlamOptions::default(), options).unwrap();
+        let walls = crate::test_world::floor();
+        let map_from_world = before[0].inverse();
+        let mut t = 0;
+        let mut errors = Vec::new();
+        for (leg, poses) in [before, after].iter().enumerate() {
+            if leg == 1 {
+                t += 10_000_000;
+            }
+            for p in poses {
+                for _ in 0..3 {
+                    t += 100_000;
+                    let scan = scan_in(&walls, 6.0, *p, Stamp::from_micros(t));
+                    let out = slam.process(&scan).unwrap();
+                    if leg == 1 {
+                        let truth = (map_from_world * *p).translation();
+                        errors.push(truth.distance(out.pose.translation()));
+                    }
+                }
+            }
+        }
+        slam.finish().unwrap();
+        (slam, errors)
+    }
+
+    fn relocalization_options() -> LoopClosureOptions {
+        LoopClosureOptions {
+            submap_nodes: 20,
+            // 20 nodes 0.4 m apart.
+            min_travel_gap: 8.0,
+            sample_every: 1,
+            ..LoopClosureOptions::default()
+        }
+    }
+
+    /// The first scan after the jump matches poorly where the sensor was (measured:
+    /// quality 0.53, 6 m off) and the frontend's own wide search finds nothing in
+    /// the active submap; the search of the kept submaps places it where it is, and
+    /// the loop edges of the scans after it agree.
+    #[test]
+    fn a_lost_sensor_is_found_again_in_a_finished_submap() {
+        let (slam, errors) = carried_to_the_start(relocalization_options());
+        assert!(errors.iter().all(|e| *e < 0.05), "{errors:.2?}");
+        let (front, back) = (slam.frontend().stats(), slam.stats());
+        assert_eq!(front.relocalized, 1, "{front:?}");
+        assert!(
+            back.relocalization_searches > 0 && back.loops > 0,
+            "{back:?}"
+        );
+    }
+
+    /// Without it the poor match is merged and the rest of the run is metres off.
+    #[test]
+    fn without_the_kept_submaps_a_carried_sensor_maps_on_from_a_wrong_place() {
+        let options = LoopClosureOptions {
+            relocalization_submaps: 0,
+            ..relocalization_options()
+        };
+        let (slam, errors) = carried_to_the_start(options);
+        assert!(errors.iter().all(|e| *e > 1.0), "{errors:.2?}");
+        assert_eq!(slam.frontend().stats().relocalized, 0);
     }
 
     /// With the optimiser on its own thread, results land while mapping goes on and

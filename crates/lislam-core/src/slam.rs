@@ -227,6 +227,10 @@ pub struct ScanOutcome {
     pub relocalized: bool,
 }
 
+/// Where a wide search placed a scan: `world_from_robot` in the frontend's frame, the
+/// match quality and the points on observed cells.
+pub type Placement = (Pose2, f32, usize);
+
 /// Running totals of a mapping run.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct SlamStats {
@@ -244,7 +248,7 @@ pub struct SlamStats {
     pub fallbacks: usize,
     /// Wide searches run (see [`RelocalizationOptions`]).
     pub relocalization_searches: usize,
-    /// Of those, the ones that found the sensor again.
+    /// Scans placed by a wide search (the sensor found again).
     pub relocalized: usize,
 }
 
@@ -441,6 +445,20 @@ impl Slam {
 
     /// Processes one scan: preprocess, predict, register, update.
     pub fn process(&mut self, scan: &LaserScan) -> ScanOutcome {
+        self.process_with(scan, |_, _, _| None)
+    }
+
+    /// As [`Self::process`], with a search beyond the frontend's own map for when it
+    /// has lost the sensor: when the wide search of [`RelocalizationOptions`] runs,
+    /// `elsewhere(matcher, points, guess)` is asked too (points in the robot frame,
+    /// `guess` the prediction, both in the frontend's frame) and may answer a pose in
+    /// the frontend's frame with its quality and known points. The best of the two
+    /// places the scan, if better than the match. Global SLAM searches its finished
+    /// submaps this way: the active submap holds only the last few metres.
+    pub fn process_with<F>(&mut self, scan: &LaserScan, mut elsewhere: F) -> ScanOutcome
+    where
+        F: FnMut(&mut ScanMatcher, &[Point2], Pose2) -> Option<Placement>,
+    {
         self.stats.scans += 1;
         let odometry = scan.odometry.filter(|_| self.options.motion.use_odometry);
         let guess = self.predict(scan.stamp, odometry);
@@ -527,7 +545,12 @@ impl Slam {
                     points,
                     guess,
                 );
-                let better = found.filter(|f| !m.accepted || f.1 > m.quality);
+                let other = elsewhere(&mut self.matcher, points, guess);
+                let best = match (found, other) {
+                    (Some(a), Some(b)) => Some(if b.1 > a.1 { b } else { a }),
+                    (a, b) => a.or(b),
+                };
+                let better = best.filter(|f| !m.accepted || f.1 > m.quality);
                 if let Some((pose, quality, known)) = better {
                     m.pose = pose;
                     m.quality = quality;
@@ -535,6 +558,7 @@ impl Slam {
                     outcome.known_points = known;
                     outcome.quality = quality;
                     outcome.relocalized = true;
+                    self.stats.relocalized += 1;
                 }
             }
             if m.accepted {
@@ -678,7 +702,7 @@ fn relocalize(
     stats: &mut SlamStats,
     points: &[Point2],
     around: Pose2,
-) -> Option<(Pose2, f32, usize)> {
+) -> Option<Placement> {
     let r = options.relocalization;
     stats.relocalization_searches += 1;
     // The grids are built afresh from the map as it is (this is the rare path), over
@@ -708,10 +732,8 @@ fn relocalize(
     let (pose, quality, known) =
         matcher.refine_only(&target.grid, &target.pyramid, points, found.pose);
     let min_known = options.matcher.min_known_points;
-    (quality >= r.min_quality && known >= min_known && pose.is_finite()).then(|| {
-        stats.relocalized += 1;
-        (pose, quality, known)
-    })
+    (quality >= r.min_quality && known >= min_known && pose.is_finite())
+        .then_some((pose, quality, known))
 }
 
 #[cfg(test)]

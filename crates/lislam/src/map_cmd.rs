@@ -618,8 +618,13 @@ pub fn run(args: &MapArgs) -> Result<()> {
         s.mean_quality
     );
     if st.relocalization_searches > 0 {
+        let submaps = s
+            .loops
+            .as_ref()
+            .map(|l| format!(" (and {} of kept submaps)", l.relocalization_searches))
+            .unwrap_or_default();
         outln!(
-            "wide searches (lost, or matched poorly): {}, scans found again by them: {}",
+            "wide searches (lost, or matched poorly): {}{submaps}, scans found again by them: {}",
             st.relocalization_searches,
             st.relocalized
         );
