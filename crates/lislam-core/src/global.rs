@@ -20,7 +20,8 @@ use crate::matcher::ScanMatcher;
 use crate::pose::{Point2, Pose2};
 use crate::scan::LaserScan;
 use crate::slam::{
-    Placement, RelocalizationOptions, ScanOutcome, ScanStatus, Slam, SlamError, SlamOptions, Submap,
+    wide_search, Placement, RelocalizationOptions, ScanOutcome, ScanStatus, Slam, SlamError,
+    SlamOptions, Submap,
 };
 use crate::stamp::Stamp;
 use crate::update::MapUpdater;
@@ -1141,38 +1142,26 @@ impl KeptSubmaps<'_> {
             })
             .collect();
         near.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let window = SearchWindow {
-            linear: r.linear_window,
-            angular: std::f64::consts::PI,
-        };
-        let ambiguity = Ambiguity {
-            exclusion: 1.0,
-            floor: r.max_ambiguity,
-        };
         let frontend_from_world = self.world_from_frontend.inverse();
         let mut best: Option<Placement> = None;
         for (_, frozen, world_from_grid) in near.into_iter().take(self.cap) {
             *searches += 1;
             let around = world_from_grid.inverse() * world_guess;
-            let Some(found) = bnb.search(
-                &frozen.grids,
+            let (grids, submap) = (&frozen.grids, &frozen.submap);
+            let found = wide_search(
+                &r,
+                self.min_known,
+                bnb,
+                grids,
+                submap,
+                matcher,
                 points,
                 around,
-                window,
-                r.min_score,
-                Some(ambiguity),
-            ) else {
-                continue;
-            };
-            if found.runner_up.is_some() {
-                continue;
-            }
-            let submap = &frozen.submap;
-            let (pose, quality, known) =
-                matcher.refine_only(&submap.grid, &submap.pyramid, points, found.pose);
-            let fits = quality >= r.min_quality && known >= self.min_known && pose.is_finite();
-            if fits && best.is_none_or(|b| quality > b.1) {
-                best = Some((frontend_from_world * world_from_grid * pose, quality, known));
+            );
+            if let Some((pose, quality, known)) = found {
+                if best.is_none_or(|b| quality > b.1) {
+                    best = Some((frontend_from_world * world_from_grid * pose, quality, known));
+                }
             }
         }
         best

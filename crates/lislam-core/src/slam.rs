@@ -113,7 +113,12 @@ pub struct RelocalizationOptions {
     /// after its search, is searched wide too, and placed where that finds it if it
     /// fits better there: a sensor carried a few metres while blocked is otherwise
     /// matched, poorly, to the nearest look-alike and then maps on from there. 0:
-    /// only rejected scans. Default 0.7.
+    /// only rejected scans. Default 0.8: against 0.7, on the 11 logs with corrected
+    /// poses without odometry (`lislam map LOG --no-odometry`, `lislam eval
+    /// reference`), Belgioioso's ATE 16.6 -> 0.18 m (RPE 0.050 -> 0.029 m), Orebro's
+    /// RPE 0.51 -> 0.40 m (ATE 9.3 -> 10.4 m), the Intel relations 0.0534 m / 1.22
+    /// deg -> 0.0512 m / 1.11 deg (RPE 0.69 -> 0.90 deg), the rest unchanged; at 0.85
+    /// no log better, the infinite corridor and Intel worse.
     pub check_below: f32,
     /// Half-width of the window in x and y around the last pose (m); the heading is
     /// searched all round. Default 10.
@@ -143,7 +148,7 @@ impl Default for RelocalizationOptions {
         Self {
             after_rejected: 3,
             every: 5,
-            check_below: 0.7,
+            check_below: 0.8,
             linear_window: 10.0,
             min_score: 0.5,
             min_quality: 0.9,
@@ -717,6 +722,26 @@ fn relocalize(
     );
     let grids = PrecomputedGrids::coarsened(&target.grid, r.level, r.search.depth, Some(region))?;
     let bnb = relocalizer.get_or_insert_with(|| BranchAndBound::new(r.search));
+    let min_known = options.matcher.min_known_points;
+    wide_search(&r, min_known, bnb, &grids, target, matcher, points, around)
+}
+
+/// The wide search itself: `points` (robot frame) by branch and bound over `grids`
+/// (of `submap`) within the relocalisation window of `around` and every heading, then
+/// refined on `submap`; the pose (`submap_from_robot`), quality and known points when
+/// one place fits clearly (see [`RelocalizationOptions`]). Global SLAM runs it on its
+/// kept submaps too.
+#[allow(clippy::too_many_arguments)]
+pub fn wide_search(
+    r: &RelocalizationOptions,
+    min_known: usize,
+    bnb: &mut BranchAndBound,
+    grids: &PrecomputedGrids,
+    submap: &Submap,
+    matcher: &mut ScanMatcher,
+    points: &[Point2],
+    around: Pose2,
+) -> Option<Placement> {
     let window = SearchWindow {
         linear: r.linear_window,
         angular: std::f64::consts::PI,
@@ -725,13 +750,12 @@ fn relocalize(
         exclusion: 1.0,
         floor: r.max_ambiguity,
     };
-    let found = bnb.search(&grids, points, around, window, r.min_score, Some(ambiguity))?;
+    let found = bnb.search(grids, points, around, window, r.min_score, Some(ambiguity))?;
     if found.runner_up.is_some() {
         return None;
     }
     let (pose, quality, known) =
-        matcher.refine_only(&target.grid, &target.pyramid, points, found.pose);
-    let min_known = options.matcher.min_known_points;
+        matcher.refine_only(&submap.grid, &submap.pyramid, points, found.pose);
     (quality >= r.min_quality && known >= min_known && pose.is_finite())
         .then_some((pose, quality, known))
 }

@@ -322,18 +322,20 @@ fn intel_with_odometry_beats_its_corrected_poses_on_the_relations() {
 }
 
 #[test]
-fn intel_without_odometry_scores_below_the_corrected_poses_in_translation() {
+fn intel_without_odometry_scores_below_the_corrected_poses() {
     let Some(d) = data_dir() else { return };
     let log = d.join("intel/intel.gfs.log");
     let out = temp_dir("intel-no-odometry");
     let summary = map(&log, &out, &["--no-odometry"]);
-    // Measured 0.0534 m / 1.22 deg (the corrected poses 0.0557 m / 1.13 deg: not in
-    // rotation; the figure for them 0.10 m / 1.9 deg); 0.351 m / 2.31 deg
-    // before scans matched poorly were searched wide: scan 829, after a corridor
-    // (822-828) that the search had slid up to 2 m along, is found where it is
-    // (quality 0.91) and the rest of the run joins the map made before.
+    // Measured 0.0512 m / 1.106 deg; the corrected poses score 0.0557 m / 1.132 deg
+    // (the figure for them, 0.10 m / 1.9 deg, counts 28 relations whose stamps
+    // fall on one scan). 0.351 m / 2.31 deg before scans matched poorly were searched
+    // wide: scan 829, after a corridor (822-828) that the search had slid up to 2 m
+    // along, is found where it is (quality 0.91) and the rest of the run joins the
+    // map made before; and 1.22 deg when only matches below 0.7 were searched (scan
+    // 786, 7 deg off at 0.78, is now turned right).
     let (t, r) = intel_relations(&out.join("trajectory.tum"), &d);
-    assert!(t < 0.0557 && r < 1.25, "{t} m {r} deg: {summary}");
+    assert!(t < 0.0557 && r < 1.132, "{t} m {r} deg: {summary}");
     assert!(summary.contains("scans found again by them: "), "{summary}");
 }
 
