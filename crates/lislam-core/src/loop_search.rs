@@ -18,6 +18,9 @@ use crate::pose::{normalize_angle, Point2, Pose2};
 use crate::scan::far_range;
 use serde::{Deserialize, Serialize};
 
+/// Points scored between checks of whether a candidate can still beat the floor.
+const CHUNK: usize = 16;
+
 /// Options of the loop-closure search.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -397,6 +400,51 @@ impl BranchAndBound {
             .sum()
     }
 
+    /// As [`Self::score`] when that exceeds `floor`; otherwise some value at most
+    /// `floor`, found as soon as the points left, each worth at most 255, cannot lift
+    /// the sum above it. A child at or below the floor is never expanded, so its exact
+    /// score does not matter, and most children of a search are below it.
+    fn score_above(
+        &self,
+        grids: &PrecomputedGrids,
+        rotation: usize,
+        dx: i32,
+        dy: i32,
+        level: usize,
+        floor: u32,
+    ) -> u32 {
+        let n = self.points.len();
+        let (Some(cells), Some(values)) = (
+            self.cells.get(rotation * n..(rotation + 1) * n),
+            grids.levels.get(level),
+        ) else {
+            return 0;
+        };
+        let (w, h) = (grids.width as u32, grids.height as u32);
+        let mut sum = 0u32;
+        let mut left = n as u32;
+        for chunk in cells.chunks(CHUNK) {
+            left -= chunk.len() as u32;
+            sum += chunk
+                .iter()
+                .map(|&(x, y)| {
+                    let (x, y) = ((x + dx) as u32, (y + dy) as u32);
+                    if x < w && y < h {
+                        values
+                            .get((y * w + x) as usize)
+                            .map_or(0, |v| u32::from(*v))
+                    } else {
+                        0
+                    }
+                })
+                .sum::<u32>();
+            if sum + 255 * left <= floor {
+                return sum.min(floor);
+            }
+        }
+        sum
+    }
+
     /// Depth-first branch and bound: the best leaf scoring above `floor` (see
     /// [`Goal`]).
     fn branch(
@@ -444,7 +492,7 @@ impl BranchAndBound {
                         rotation: c.rotation,
                         dx,
                         dy,
-                        score: self.score(grids, c.rotation, dx, dy, level - 1),
+                        score: self.score_above(grids, c.rotation, dx, dy, level - 1, floor),
                     };
                     count += 1;
                 }
