@@ -301,6 +301,11 @@ impl BranchAndBound {
         let nl = (window.linear.max(0.0) / res).ceil() as i32;
         let top = grids.depth() as usize - 1;
         let width = 1i32 << top;
+        let threshold = (min_score.clamp(0.0, 1.0) * 255.0 * n as f32).ceil() as u32;
+        // No descent expands a candidate at or below this: the first's floor is the
+        // threshold, the ambiguity descent's a share of a best above it.
+        let share = ambiguity.map_or(1.0, |a| a.floor.clamp(0.0, 1.0));
+        let never = ((share * threshold as f32) as u32).min(threshold.saturating_sub(1));
         let mut initial = std::mem::take(&mut self.initial);
         initial.clear();
         for rotation in 0..self.angles.len() {
@@ -308,7 +313,7 @@ impl BranchAndBound {
             while dy <= nl {
                 let mut dx = -nl;
                 while dx <= nl {
-                    let score = self.score(grids, rotation, dx, dy, top);
+                    let score = self.score_above(grids, rotation, dx, dy, top, never);
                     initial.push(Candidate {
                         rotation,
                         dx,
@@ -320,7 +325,6 @@ impl BranchAndBound {
                 dy += width;
             }
         }
-        let threshold = (min_score.clamp(0.0, 1.0) * 255.0 * n as f32).ceil() as u32;
         let best = self.branch(
             grids,
             &mut initial,
