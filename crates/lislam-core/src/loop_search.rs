@@ -313,7 +313,7 @@ impl BranchAndBound {
             while dy <= nl {
                 let mut dx = -nl;
                 while dx <= nl {
-                    let score = self.score_above(grids, rotation, dx, dy, top, never);
+                    let score = self.score(grids, rotation, dx, dy, top, never);
                     initial.push(Candidate {
                         rotation,
                         dx,
@@ -369,46 +369,12 @@ impl BranchAndBound {
         })
     }
 
-    /// Sum over the scan at `rotation`, shifted by (`dx`, `dy`) cells, of the
-    /// level-`level` max-grid (0 outside it).
-    fn score(
-        &self,
-        grids: &PrecomputedGrids,
-        rotation: usize,
-        dx: i32,
-        dy: i32,
-        level: usize,
-    ) -> u32 {
-        let n = self.points.len();
-        let (Some(cells), Some(values)) = (
-            self.cells.get(rotation * n..(rotation + 1) * n),
-            grids.levels.get(level),
-        ) else {
-            return 0;
-        };
-        // The hot loop of the search: one slice, one unsigned range test per point
-        // (a negative coordinate wraps to a large one).
-        let (w, h) = (grids.width as u32, grids.height as u32);
-        cells
-            .iter()
-            .map(|&(x, y)| {
-                let (x, y) = ((x + dx) as u32, (y + dy) as u32);
-                if x < w && y < h {
-                    values
-                        .get((y * w + x) as usize)
-                        .map_or(0, |v| u32::from(*v))
-                } else {
-                    0
-                }
-            })
-            .sum()
-    }
-
-    /// As [`Self::score`] when that exceeds `floor`; otherwise some value at most
-    /// `floor`, found as soon as the points left, each worth at most 255, cannot lift
-    /// the sum above it. A child at or below the floor is never expanded, so its exact
+    /// The sum over the scan at `rotation`, shifted by (`dx`, `dy`) cells, of the
+    /// level-`level` max-grid (0 outside it) when that exceeds `floor`; otherwise some
+    /// value at most `floor`, found as soon as the points left, each worth at most 255,
+    /// cannot lift the sum above it (0: the exact sum). A child at or below the floor is never expanded, so its exact
     /// score does not matter, and most children of a search are below it.
-    fn score_above(
+    fn score(
         &self,
         grids: &PrecomputedGrids,
         rotation: usize,
@@ -424,6 +390,8 @@ impl BranchAndBound {
         ) else {
             return 0;
         };
+        // The hot loop of the search: one slice, one unsigned range test per point
+        // (a negative coordinate wraps to a large one).
         let (w, h) = (grids.width as u32, grids.height as u32);
         let mut sum = 0u32;
         let mut left = n as u32;
@@ -496,7 +464,7 @@ impl BranchAndBound {
                         rotation: c.rotation,
                         dx,
                         dy,
-                        score: self.score_above(grids, c.rotation, dx, dy, level - 1, floor),
+                        score: self.score(grids, c.rotation, dx, dy, level - 1, floor),
                     };
                     count += 1;
                 }
@@ -522,7 +490,7 @@ impl BranchAndBound {
             for dy in -nl..=nl {
                 for dx in -nl..=nl {
                     count += 1;
-                    best = best.max((self.score(grids, r, dx, dy, 0), 0));
+                    best = best.max((self.score(grids, r, dx, dy, 0, 0), 0));
                 }
             }
         }
