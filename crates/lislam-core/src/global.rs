@@ -356,6 +356,13 @@ struct SubmapRecord {
     hosted: usize,
 }
 
+impl SubmapRecord {
+    /// `world_from_grid`: the submap grid's frame in the graph's.
+    fn world_from_grid(&self, graph: &PoseGraph) -> Option<Pose2> {
+        Some(graph.pose(self.vertex)? * self.origin_local.inverse())
+    }
+}
+
 /// Global SLAM over a [`Slam`] frontend with submaps.
 #[derive(Debug)]
 pub struct GlobalSlam {
@@ -941,11 +948,6 @@ impl GlobalSlam {
         Ok(())
     }
 
-    /// `world_from_grid` of a submap: its grid's frame in the graph's.
-    fn graph_from_grid(&self, record: &SubmapRecord) -> Option<Pose2> {
-        Some(self.graph.pose(record.vertex)? * record.origin_local.inverse())
-    }
-
     /// Whether a submap just finished maps nothing that a kept submap it is tied to by
     /// loop edges does not map already.
     fn redundant(&self, sid: usize, grid: &ProbabilityGrid) -> bool {
@@ -956,7 +958,7 @@ impl GlobalSlam {
         if o.trim_coverage > 1.0 {
             return false;
         }
-        let Some(world_from_new) = self.graph_from_grid(record) else {
+        let Some(world_from_new) = record.world_from_grid(&self.graph) else {
             return false;
         };
         let occupied: Vec<Point2> = grid
@@ -984,7 +986,7 @@ impl GlobalSlam {
             .filter_map(|(k, _)| {
                 let kept = self.submaps.get(*k)?.as_ref()?;
                 let f = kept.frozen.as_ref()?;
-                let world_from_kept = self.graph_from_grid(kept)?;
+                let world_from_kept = kept.world_from_grid(&self.graph)?;
                 Some((&f.submap.grid, world_from_kept.inverse() * world_from_new))
             })
             .collect();
@@ -1132,8 +1134,7 @@ impl KeptSubmaps<'_> {
             .filter(|record| !record.trimmed)
             .filter_map(|record| {
                 let frozen = record.frozen.as_ref()?;
-                let world_from_grid =
-                    self.graph.pose(record.vertex)? * record.origin_local.inverse();
+                let world_from_grid = record.world_from_grid(self.graph)?;
                 let d = world_from_grid
                     .inverse()
                     .transform(world_guess.translation())

@@ -372,8 +372,9 @@ impl BranchAndBound {
     /// The sum over the scan at `rotation`, shifted by (`dx`, `dy`) cells, of the
     /// level-`level` max-grid (0 outside it) when that exceeds `floor`; otherwise some
     /// value at most `floor`, found as soon as the points left, each worth at most 255,
-    /// cannot lift the sum above it (0: the exact sum). A child at or below the floor is never expanded, so its exact
-    /// score does not matter, and most children of a search are below it.
+    /// cannot lift the sum above it (0: the exact sum). A candidate at or below the
+    /// floor is never expanded, so its exact score does not matter, and most
+    /// candidates of a search are below it.
     fn score(
         &self,
         grids: &PrecomputedGrids,
