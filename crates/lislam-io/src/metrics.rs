@@ -259,6 +259,18 @@ impl RelativeErrors {
     }
 }
 
+/// What the relations metric does with a relation whose two stamps resolve to the same
+/// pose (see [`RelativeErrors::same_pose`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SamePose {
+    /// Count it, do not score it (the default).
+    LeaveOut,
+    /// Score it as a relation between a pose and itself: its error is the whole
+    /// relation, the same for every trajectory. This is how the figure for the
+    /// Intel subset's corrected poses (0.10 m / 1.9 deg) was counted.
+    Score,
+}
+
 /// The relations metric: for each relation with poses at both stamps (after adding
 /// `time_offset` seconds to the trajectory's stamps), the error
 /// `expected^-1 * (pose(t1)^-1 * pose(t2))`. A relation whose stamps both resolve to
@@ -269,6 +281,23 @@ pub fn relations_metric(
     time_offset: f64,
     tolerance: f64,
 ) -> RelativeErrors {
+    relations_metric_with(
+        trajectory,
+        relations,
+        time_offset,
+        tolerance,
+        SamePose::LeaveOut,
+    )
+}
+
+/// [`relations_metric`], with the relations on one pose left out or scored.
+pub fn relations_metric_with(
+    trajectory: &Trajectory,
+    relations: &[Relation],
+    time_offset: f64,
+    tolerance: f64,
+    on_one_pose: SamePose,
+) -> RelativeErrors {
     let offset = Stamp((time_offset * 1e9).round() as i64);
     let mut errors = Vec::new();
     let mut unmatched = 0;
@@ -277,7 +306,12 @@ pub fn relations_metric(
         let a = trajectory.lookup(Stamp(r.t1.0 - offset.0), tolerance);
         let b = trajectory.lookup(Stamp(r.t2.0 - offset.0), tolerance);
         match (a, b) {
-            (Some((i, _)), Some((j, _))) if i == j => same_pose += 1,
+            (Some((i, _)), Some((j, _))) if i == j => {
+                same_pose += 1;
+                if on_one_pose == SamePose::Score {
+                    errors.push(r.delta.inverse());
+                }
+            }
             (Some((_, p1)), Some((_, p2))) => errors.push(r.delta.inverse() * p1.between(p2)),
             _ => unmatched += 1,
         }
@@ -550,6 +584,10 @@ mod tests {
             "{}",
             m.report()
         );
+        // Scored, the relation on one pose adds its whole 0.3 m: mean (0 + 0.3) / 2.
+        let scored = relations_metric_with(&t, &relations, 0.0, 0.01, SamePose::Score);
+        assert_eq!((scored.used, scored.same_pose), (2, 1));
+        assert!((scored.translation.mean - 0.15).abs() < 1e-12, "{scored:?}");
     }
 
     #[test]

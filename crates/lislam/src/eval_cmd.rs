@@ -2,7 +2,9 @@
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
-use lislam_io::metrics::{parse_relations, reference_metric, relations_metric, Trajectory};
+use lislam_io::metrics::{
+    parse_relations, reference_metric, relations_metric_with, SamePose, Trajectory,
+};
 use lislam_io::{LogReader, ReaderOptions};
 use std::path::{Path, PathBuf};
 
@@ -24,6 +26,11 @@ pub enum EvalCommand {
         /// Largest stamp difference (s) for a pose to stand for a relation's stamp.
         #[arg(long, default_value_t = 0.01)]
         tolerance: f64,
+        /// Score the relations whose two stamps fall on one pose of the trajectory (as
+        /// a pose's relation to itself: the whole relation is the error) instead of
+        /// leaving them out.
+        #[arg(long)]
+        score_same_pose: bool,
     },
     /// Pose error against a simulator's ground truth, in the paper's form (mean +- std
     /// of dx, dy, dtheta), the estimate carried into the world by the first true pose.
@@ -140,12 +147,18 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
             relations,
             time_offset,
             tolerance,
+            score_same_pose,
         } => {
             let t = read_tum(trajectory)?;
             let text = std::fs::read_to_string(relations)
                 .with_context(|| format!("cannot read relations {}", relations.display()))?;
             let rel = parse_relations(&text, relations)?;
-            let m = relations_metric(&t, &rel, *time_offset, *tolerance);
+            let on_one_pose = if *score_same_pose {
+                SamePose::Score
+            } else {
+                SamePose::LeaveOut
+            };
+            let m = relations_metric_with(&t, &rel, *time_offset, *tolerance, on_one_pose);
             anyhow::ensure!(
                 m.used > 0,
                 "no relation has poses at both stamps within {tolerance} s; if the \

@@ -167,6 +167,11 @@ fn intel_relations_metric_of_the_corrected_poses() {
         (t - 0.0557).abs() < 0.001 && (r - 1.132).abs() < 0.01,
         "{t} {r}"
     );
+    let (t, r) = intel_relations_counted(&p, &d, true);
+    assert!(
+        (t - 0.1033).abs() < 0.001 && (r - 1.906).abs() < 0.01,
+        "{t} {r}"
+    );
     // Without the offset no relation matches, and the error says what to do.
     let (ok, _, err) = lislam(&[
         "eval",
@@ -267,18 +272,30 @@ fn interrupted_run_still_writes_the_map() {
 }
 
 fn intel_relations(trajectory: &Path, d: &Path) -> (f64, f64) {
-    let (ok, rep, err) = lislam(&[
+    intel_relations_counted(trajectory, d, false)
+}
+
+/// The Intel relations metric of a trajectory (translation m, rotation deg): the 118
+/// relations on two poses, or with `score_same_pose` the 146 with the 28 on one pose.
+fn intel_relations_counted(trajectory: &Path, d: &Path, score_same_pose: bool) -> (f64, f64) {
+    let relations = d.join("intel/intel.relations");
+    let mut args = vec![
         "eval",
         "relations",
         "--trajectory",
         trajectory.to_str().unwrap(),
         "--relations",
-        d.join("intel/intel.relations").to_str().unwrap(),
+        relations.to_str().unwrap(),
         "--time-offset",
         "976052857.337",
-    ]);
+    ];
+    if score_same_pose {
+        args.push("--score-same-pose");
+    }
+    let (ok, rep, err) = lislam(&args);
     assert!(ok, "{err}");
-    assert_eq!(number_after(&rep, "Relations used:"), 118.0, "{rep}");
+    let used = if score_same_pose { 146.0 } else { 118.0 };
+    assert_eq!(number_after(&rep, "Relations used:"), used, "{rep}");
     assert_eq!(number_after(&rep, "on one pose:"), 28.0, "{rep}");
     (
         number_after(&rep, "Abs translational error"),
@@ -336,6 +353,10 @@ fn intel_without_odometry_scores_below_the_corrected_poses() {
     // 786, 7 deg off at 0.78, is now turned right).
     let (t, r) = intel_relations(&out.join("trajectory.tum"), &d);
     assert!(t < 0.0557 && r < 1.132, "{t} m {r} deg: {summary}");
+    // Counted as the issue counted the corrected poses (0.1033 m / 1.906 deg, the 28
+    // relations on one scan scored too): measured 0.0997 m / 1.886 deg.
+    let (t, r) = intel_relations_counted(&out.join("trajectory.tum"), &d, true);
+    assert!(t < 0.1033 && r < 1.906, "{t} m {r} deg");
     assert!(summary.contains("scans found again by them: "), "{summary}");
 }
 
