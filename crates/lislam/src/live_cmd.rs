@@ -470,6 +470,9 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
         st.rejected,
         max_lag.as_secs_f64() * 1000.0
     );
+    if let Some(line) = crate::map_cmd::wide_searches(&st, slam.loop_stats().as_ref()) {
+        outln!("{line}");
+    }
     if let Some(l) = slam.loop_stats() {
         outln!(
             "loop closure: {} nodes, {} submaps, {} loop edges, {} optimisations",

@@ -187,6 +187,20 @@ pub(crate) fn found_again(o: &ScanOutcome) -> String {
     )
 }
 
+/// The summary line of the wide searches (relocalisation), if any ran: for `lislam map`
+/// and `lislam live` alike.
+pub(crate) fn wide_searches(st: &SlamStats, loops: Option<&LoopStats>) -> Option<String> {
+    (st.relocalization_searches > 0).then(|| {
+        let submaps = loops
+            .map(|l| format!(" (and {} of kept submaps)", l.relocalization_searches))
+            .unwrap_or_default();
+        format!(
+            "wide searches (lost, or matched poorly): {}{submaps}, scans found again by them: {}",
+            st.relocalization_searches, st.relocalized
+        )
+    })
+}
+
 /// What a mapping run produced.
 #[derive(Debug, Clone)]
 pub struct RunSummary {
@@ -617,17 +631,8 @@ pub fn run(args: &MapArgs) -> Result<()> {
         st.searched,
         s.mean_quality
     );
-    if st.relocalization_searches > 0 {
-        let submaps = s
-            .loops
-            .as_ref()
-            .map(|l| format!(" (and {} of kept submaps)", l.relocalization_searches))
-            .unwrap_or_default();
-        outln!(
-            "wide searches (lost, or matched poorly): {}{submaps}, scans found again by them: {}",
-            st.relocalization_searches,
-            st.relocalized
-        );
+    if let Some(line) = wide_searches(st, s.loops.as_ref()) {
+        outln!("{line}");
     }
     if let Some(l) = &s.loops {
         outln!(
@@ -687,6 +692,30 @@ mod tests {
     struct Cli {
         #[command(flatten)]
         map: MapArgs,
+    }
+
+    /// The wide-search line: none when no search ran; the kept submaps' share only
+    /// with loop closure.
+    #[test]
+    fn the_wide_search_line_says_what_ran_and_what_it_found() {
+        let mut st = SlamStats::default();
+        assert_eq!(wide_searches(&st, None), None);
+        st.relocalization_searches = 4;
+        st.relocalized = 1;
+        let single = wide_searches(&st, None).unwrap_or_default();
+        assert_eq!(
+            single,
+            "wide searches (lost, or matched poorly): 4, scans found again by them: 1"
+        );
+        let loops = LoopStats {
+            relocalization_searches: 24,
+            ..LoopStats::default()
+        };
+        let global = wide_searches(&st, Some(&loops)).unwrap_or_default();
+        assert!(
+            global.contains(": 4 (and 24 of kept submaps), scans found"),
+            "{global}"
+        );
     }
 
     /// `--no-loop-closure` wins over a configuration that turns loop closure on, and
