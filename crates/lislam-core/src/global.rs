@@ -450,20 +450,13 @@ impl GlobalSlam {
             .last()
             .and_then(|n| Some(self.node_pose(n)? * n.local.inverse()))
             .unwrap_or(Pose2::IDENTITY);
-        // With odometry the robot was not carried off: odometry says where it went,
-        // and a wide search of a campus of look-alike facades finds a look-alike.
         let frontend = self.frontend.options();
-        let odometry = scan.odometry.is_some() && frontend.motion.use_odometry;
         let kept = KeptSubmaps {
             submaps: &self.submaps,
             graph: &self.graph,
             world_from_frontend,
             reach: self.options.max_distance,
-            cap: if odometry {
-                0
-            } else {
-                self.options.relocalization_submaps
-            },
+            cap: self.options.relocalization_submaps,
             options: frontend.relocalization,
             min_known: frontend.matcher.min_known_points,
         };

@@ -454,8 +454,9 @@ impl Slam {
     }
 
     /// As [`Self::process`], with a search beyond the frontend's own map for when it
-    /// has lost the sensor: when the wide search of [`RelocalizationOptions`] runs,
-    /// `elsewhere(matcher, points, guess)` is asked too (points in the robot frame,
+    /// has lost the sensor: when the wide search of [`RelocalizationOptions`] runs
+    /// and odometry did not predict the scan, `elsewhere(matcher, points, guess)` is
+    /// asked too (points in the robot frame,
     /// `guess` the prediction, both in the frontend's frame) and may answer a pose in
     /// the frontend's frame with its quality and known points. The best of the two
     /// places the scan, if better than the match. Global SLAM searches its finished
@@ -550,7 +551,14 @@ impl Slam {
                     points,
                     guess,
                 );
-                let other = elsewhere(&mut self.matcher, points, guess);
+                // Beyond its own map only without odometry: with it the robot was not
+                // carried off, odometry says where it went, and a wide search of a
+                // campus of look-alike facades finds a look-alike.
+                let other = if odometry_predicts {
+                    None
+                } else {
+                    elsewhere(&mut self.matcher, points, guess)
+                };
                 let best = match (found, other) {
                     (Some(a), Some(b)) => Some(if b.1 > a.1 { b } else { a }),
                     (a, b) => a.or(b),
