@@ -77,8 +77,16 @@ pub struct LoopClosureOptions {
     /// Default false: measured on the benchmark logs (`lislam bench datasets`), global
     /// SLAM does not yet beat the single map on every log (see the README).
     pub enabled: bool,
-    /// Nodes per submap. Default 60: of 10, 20, 40, 60 and 90 measured with
-    /// `lislam bench datasets`, 60 gave the best Intel relations metric.
+    /// Nodes per submap. Default 60. Smaller submaps track and close loops better
+    /// on the benchmark logs but defeat trimming on an hour in one place. Measured
+    /// with `lislam bench datasets` (the corrected logs with synthetic odometry, see
+    /// the README), loop-closure ATE summed over the 11 logs with a reference, with
+    /// the other defaults: 2.63 m with 30, 4.00 m with 60 (with `min_score` 0.45 and
+    /// no whole-map fallback: 10.4 / 3.97 / 6.33 / 3.08 / 10.2 / 17.2 m with 20 / 30 /
+    /// 40 / 50 / 60 / 120, a few logs swinging from setting to setting, the Freiburg
+    /// campus 0.29 m at 30 and 5.97 m at 60). On the simulated hand-held walk of the
+    /// README, 10 and 40 laps kept 57 and 218 submaps (59 and 231 MB) with 30 nodes,
+    /// 22 and 124 (34 and 157 MB) with 40, and 9 and 21 with 60.
     pub submap_nodes: usize,
     /// A node is searched in a submap whose centre is within this distance of it (m).
     /// Default 15, as Cartographer's `max_constraint_distance`. Measured from the
@@ -93,20 +101,23 @@ pub struct LoopClosureOptions {
     /// Half-width of the search window in heading (rad). Default 0.3 (17 deg).
     pub angular_window: f64,
     /// Least branch-and-bound score (mean dilated map value under the points) for a
-    /// candidate. Default 0.45, with `min_quality` 0.93 behind it. Measured with
-    /// `lislam bench datasets --config C` (`[loop_closure] min_score`), loop-closure
-    /// ATE summed over the 11 logs with a reference: 3.96 m at 0.55 (Acapulco: no
-    /// loop found, 0.842 m), 3.89 m at 0.5, 3.44 m at 0.45 (Acapulco 2 loops, 0.395 m;
-    /// Intel relations 0.0499 -> 0.0493 m), 3.37 m at 0.4 (but Intel 0.051 m and
-    /// Acapulco below 100x real time). At 0.45 with `min_quality` 0.9 the two-lap test
-    /// of this module took a loop edge 2 m off, to the parallel side of its block
-    /// (score 0.46, refined quality 0.91).
+    /// candidate. Default 0.4, with `min_quality` 0.95 behind it. Measured with
+    /// `lislam bench datasets --config C` (`[loop_closure] min_score`, synthetic
+    /// odometry), loop-closure ATE summed over the 11 logs with a reference, 0.45 ->
+    /// 0.4: 10.16 -> 9.87 m with 60-node submaps and no whole-map fallback (Acapulco
+    /// 4 -> 15 loops, 0.45 -> 0.25 m, but 110x -> 61x real time before the search
+    /// caps came down); 3.97 -> 2.85 m with 30-node submaps, where Acapulco finds no
+    /// loop at 0.45. At 0.45 with `min_quality` 0.9 the two-lap test of this module
+    /// took a loop edge 2 m off, to the parallel side of its block (score 0.46,
+    /// refined quality 0.91).
     pub min_score: f32,
     /// Least frontend match quality (inlier fraction) after refinement for a loop
-    /// edge. Default 0.93: on the Intel log nine in ten right loop matches scored 0.97
-    /// or more, while wrong ones went down to 0.85; 0.93 keeps out the 0.91 wrong
-    /// match that `min_score` 0.45 lets through in simulation and moves no ATE of the
-    /// bench by more than 0.01 m against 0.9.
+    /// edge. Default 0.95: on the Intel log nine in ten right loop matches scored 0.97
+    /// or more, while wrong ones went down to 0.85; with `min_score` 0.4 the two-lap
+    /// test of this module took an edge 2 m off, to the parallel side of its block, at
+    /// 0.936, and 0.95 keeps it out. Loop-closure ATE summed over the bench's 11 logs
+    /// with a reference (30-node submaps): 2.59 m at 0.93, 2.63 m at 0.95 (Acapulco
+    /// 0.29 -> 0.32 m).
     pub min_quality: f32,
     /// A candidate is ambiguous, and refused, when a pose at least
     /// `ambiguity_distance` away scores at least `max_ambiguity` times as well: along a
@@ -150,11 +161,13 @@ pub struct LoopClosureOptions {
     pub keep_nodes_of_passes: usize,
     /// A new node is searched in at most this many finished submaps, the nearest
     /// (0: all within `max_distance`), so that the cost of a node does not grow with
-    /// the submaps kept. Default 6.
+    /// the submaps kept. Default 4 (with `max_searches_per_submap` 150; against 6 and
+    /// 300, measured with 30-node submaps: loop-closure ATE summed over the bench's
+    /// 11 logs 2.628 -> 2.625 m, Acapulco 91x -> 97x real time).
     pub max_searches_per_node: usize,
     /// A newly finished submap is searched for at most this many older nodes, the
     /// nearest (0: all within `max_distance`): in a place visited for an hour, every
-    /// pass need not be searched again. Default 300.
+    /// pass need not be searched again. Default 150.
     pub max_searches_per_submap: usize,
     /// Nodes less than this far along the path (m) from a submap's own nodes are not
     /// searched in it: the frontend already ties them. In metres travelled, not in
@@ -215,8 +228,8 @@ impl Default for LoopClosureOptions {
             max_distance: 15.0,
             linear_window: 4.0,
             angular_window: 0.3,
-            min_score: 0.45,
-            min_quality: 0.93,
+            min_score: 0.4,
+            min_quality: 0.95,
             max_ambiguity: 0.9,
             max_drift: 0.1,
             max_heading_drift: 0.05,
@@ -225,8 +238,8 @@ impl Default for LoopClosureOptions {
             trim_coverage: 0.9,
             trim_min_loops: 2,
             keep_nodes_of_passes: 2,
-            max_searches_per_node: 6,
-            max_searches_per_submap: 300,
+            max_searches_per_node: 4,
+            max_searches_per_submap: 150,
             ambiguity_distance: 0.5,
             min_travel_gap: 5.0,
             optimize_every: 20,
@@ -1492,13 +1505,16 @@ mod tests {
     /// scans) back to the start and turned round, a place only a finished submap
     /// holds: the errors of the scans from there on (m, against the truth) and the
     /// run.
-    fn carried_to_the_start(options: LoopClosureOptions) -> (GlobalSlam, Vec<f64>) {
+    fn carried_to_the_start(
+        frontend: SlamOptions,
+        options: LoopClosureOptions,
+    ) -> (GlobalSlam, Vec<f64>) {
         let before = path(
             &[(1.0, 1.5), (9.5, 1.5), (9.5, 5.0), (8.5, 6.0), (5.0, 6.0)],
             0.4,
         );
         let after = path(&[(1.5, 1.5), (6.0, 1.5)], 0.4);
-        let mut slam = GlobalSlam::new(SlamOptions::default(), options).unwrap();
+        let mut slam = GlobalSlam::new(frontend, options).unwrap();
         let walls = crate::test_world::floor();
         let map_from_world = before[0].inverse();
         let mut t = 0;
@@ -1523,6 +1539,14 @@ mod tests {
         (slam, errors)
     }
 
+    /// The frontend without its whole-map fallback, which holds the start too: its
+    /// own map is then the active submaps, the last few metres.
+    fn submaps_only() -> SlamOptions {
+        let mut o = SlamOptions::default();
+        o.submaps.whole_map_fallback_below = 0.0;
+        o
+    }
+
     fn relocalization_options() -> LoopClosureOptions {
         LoopClosureOptions {
             submap_nodes: 20,
@@ -1539,7 +1563,7 @@ mod tests {
     /// the loop edges of the scans after it agree.
     #[test]
     fn a_lost_sensor_is_found_again_in_a_finished_submap() {
-        let (slam, errors) = carried_to_the_start(relocalization_options());
+        let (slam, errors) = carried_to_the_start(submaps_only(), relocalization_options());
         assert!(errors.iter().all(|e| *e < 0.05), "{errors:.2?}");
         let (front, back) = (slam.frontend().stats(), slam.stats());
         assert_eq!(front.relocalized, 1, "{front:?}");
@@ -1556,9 +1580,22 @@ mod tests {
             relocalization_submaps: 0,
             ..relocalization_options()
         };
-        let (slam, errors) = carried_to_the_start(options);
+        let (slam, errors) = carried_to_the_start(submaps_only(), options);
         assert!(errors.iter().all(|e| *e > 1.0), "{errors:.2?}");
         assert_eq!(slam.frontend().stats().relocalized, 0);
+    }
+
+    /// With its whole-map fallback (the default) the frontend's own wide search finds
+    /// it too, in the map of the whole run.
+    #[test]
+    fn the_whole_map_finds_a_carried_sensor_too() {
+        let options = LoopClosureOptions {
+            relocalization_submaps: 0,
+            ..relocalization_options()
+        };
+        let (slam, errors) = carried_to_the_start(SlamOptions::default(), options);
+        assert!(errors.iter().all(|e| *e < 0.05), "{errors:.2?}");
+        assert_eq!(slam.frontend().stats().relocalized, 1);
     }
 
     /// With the optimiser on its own thread, results land while mapping goes on and

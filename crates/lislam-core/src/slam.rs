@@ -31,7 +31,9 @@ pub struct MotionOptions {
     /// `lislam bench datasets --config C` with `[slam.motion] odometry_margin_per_m`:
     /// 71.1 m with 0, 37.0 m with 0.05, 16.5 m with 0.1, 37.5 m with 0.2; Intel
     /// relations 0.891 -> 0.096 m): in-place turns of the Intel log had been matched
-    /// 0.4 m off where odometry was right.
+    /// 0.4 m off where odometry was right. Measured again with synthetic odometry
+    /// instead of the logs' own (their reference): 7.68 / 2.63 m (frontend / loop
+    /// closure) with 0.1, 8.05 / 3.85 m with 0.05.
     pub odometry_margin_per_m: f32,
     /// Weight per point of the pull of the refinement from an odometry prediction
     /// towards it (see [`crate::matcher::Prediction::prior_weight`]): along a
@@ -42,8 +44,23 @@ pub struct MotionOptions {
     /// 11.5 m with 1, 12.4 m with 2 (`lislam bench datasets --config C` with
     /// `[slam.motion] odometry_prior_weight`; loop search then at `min_score` 0.55,
     /// `min_quality` 0.9), and RPE fell on nearly every log (Intel relations with loop
-    /// closure 0.053 -> 0.050 m).
+    /// closure 0.053 -> 0.050 m). Those runs fed the corrected logs' own odometry,
+    /// which is their reference; measured again with synthetic odometry (the bench's
+    /// default since), frontend / loop-closure ATE summed: 7.68 / 2.63 m with 0.5,
+    /// 14.1 / 7.11 m with 0.
     pub odometry_prior_weight: f64,
+    /// When odometry predicts the pose and a scan is rejected because too few of its
+    /// points fall on observed cells (see
+    /// [`crate::matcher::MatcherOptions::min_known_points`]), merge it at the
+    /// prediction: the robot has driven onto ground the map has not seen, and a map
+    /// that never takes such a scan can never match the next one either (on the
+    /// Freiburg campus with synthetic odometry and loop closure, scans 921 to 1116
+    /// were rejected one after another with 0 to 3 of 200 points on observed cells).
+    /// A scan rejected for a poor fit among observed cells is still left out.
+    pub map_new_ground_by_odometry: bool,
+    /// ... and so is a scan whose match puts fewer than this share of its points on
+    /// observed cells, however well those few fit. Default 0.25.
+    pub new_ground_below: f64,
 }
 
 impl Default for MotionOptions {
@@ -53,6 +70,8 @@ impl Default for MotionOptions {
             max_gap: 1.0,
             odometry_margin_per_m: 0.1,
             odometry_prior_weight: 0.5,
+            map_new_ground_by_odometry: true,
+            new_ground_below: 0.25,
         }
     }
 }
@@ -79,7 +98,15 @@ pub struct SubmapOptions {
     pub match_whole_map: bool,
     /// With submaps (and not `match_whole_map`), a scan whose submap match is rejected
     /// or below this quality is matched against the whole map as well, and the better
-    /// result kept; 0 turns it off. Default 0.
+    /// result kept; 0 turns it off. Default 0.9: the whole map holds what the sensor
+    /// saw more than a submap ago, so the frontend keeps closing the small loops the
+    /// paper's single map closes by itself (on Orebro, where the submap alone turned
+    /// 8 deg off near the end, after the last loop edge). Measured with `lislam bench
+    /// datasets` (synthetic odometry), loop-closure ATE summed over the 11 logs with a
+    /// reference: with 60-node submaps, 9.87 m without it (`min_score` 0.4), 4.00 m
+    /// with it (and the other defaults), 3.89 m with 1.01 (every scan, `min_score`
+    /// 0.45) but at 45x real time on Acapulco; with 30-node submaps 2.85 -> 2.59 m
+    /// (Orebro 0.50 -> 0.10 m).
     pub whole_map_fallback_below: f32,
 }
 
@@ -90,7 +117,7 @@ impl Default for SubmapOptions {
             min_distance: 0.1,
             min_angle: 0.035,
             match_whole_map: false,
-            whole_map_fallback_below: 0.0,
+            whole_map_fallback_below: 0.9,
         }
     }
 }
@@ -230,6 +257,10 @@ pub struct ScanOutcome {
     /// [`RelocalizationOptions`]): the matcher had lost the sensor or matched it
     /// poorly.
     pub relocalized: bool,
+    /// Whether the scan was merged at the odometry prediction, unmatched: too few of
+    /// its points fell on observed cells (see
+    /// [`MotionOptions::map_new_ground_by_odometry`]).
+    pub by_odometry: bool,
 }
 
 /// Where a wide search placed a scan: `world_from_robot` in the frontend's frame, the
@@ -255,6 +286,10 @@ pub struct SlamStats {
     pub relocalization_searches: usize,
     /// Scans placed by a wide search (the sensor found again).
     pub relocalized: usize,
+    /// Scans merged at the odometry prediction, unmatched, onto ground the map had not
+    /// observed (see [`MotionOptions::map_new_ground_by_odometry`]); counted in
+    /// `inserted` too.
+    pub by_odometry: usize,
 }
 
 /// A local map the frontend matches against and inserts into.
@@ -481,6 +516,7 @@ impl Slam {
             known_points: 0,
             node: false,
             relocalized: false,
+            by_odometry: false,
         };
         if n < MIN_POINTS {
             self.stats.empty += 1;
@@ -540,7 +576,16 @@ impl Slam {
                 && m.searched
                 && !odometry_predicts
                 && m.quality < self.options.relocalization.check_below;
-            if (!m.accepted && due_to_relocalize) || poor {
+            // With odometry, a scan whose match leaves most of its points off the
+            // observed map sees ground the map has not: the fit rests on a few
+            // points, and odometry says better where it is.
+            let few_known = m.known_points < self.options.matcher.min_known_points
+                || (m.known_points as f64) < mo.new_ground_below * n as f64;
+            let new_ground = odometry_predicts && mo.map_new_ground_by_odometry && few_known;
+            if new_ground {
+                m.accepted = false;
+            }
+            if (!m.accepted && due_to_relocalize && !new_ground) || poor {
                 let target = self.whole.as_ref().unwrap_or(&self.active[0]);
                 let found = relocalize(
                     &self.options,
@@ -577,6 +622,11 @@ impl Slam {
             if m.accepted {
                 outcome.pose = m.pose;
                 outcome.status = ScanStatus::Inserted;
+                self.lost = 0;
+            } else if new_ground {
+                outcome.status = ScanStatus::Inserted;
+                outcome.by_odometry = true;
+                self.stats.by_odometry += 1;
                 self.lost = 0;
             } else {
                 outcome.status = ScanStatus::Rejected;
@@ -867,6 +917,62 @@ mod tests {
             })
             .collect();
         (errors, slam.stats().inserted - before)
+    }
+
+    /// With odometry, the sensor maps 1 m of the floor's lower corridor with a 2.5 m
+    /// range, then its scans stop while it drives 5 m on: the first scan after the
+    /// gap sees only walls the map has never seen (pose errors after the gap, the
+    /// scans merged, and those merged at the odometry pose).
+    fn onto_new_ground(options: SlamOptions) -> (Vec<f64>, usize, usize) {
+        let walls = crate::test_world::floor();
+        let mut slam = Slam::new(options).unwrap();
+        let map_from_world = Pose2::new(1.0, 1.5, 0.0).inverse();
+        let mut k = 0i64;
+        let mut scan_at = |slam: &mut Slam, truth: Pose2| {
+            k += 1;
+            let mut scan =
+                crate::test_world::scan_360(&walls, 2.5, truth, Stamp::from_micros(k * 100_000));
+            scan.odometry = Some(truth);
+            let out = slam.process(&scan);
+            (
+                out,
+                out.pose
+                    .translation()
+                    .distance((map_from_world * truth).translation()),
+            )
+        };
+        for i in 0..10 {
+            let (out, e) = scan_at(&mut slam, Pose2::new(1.0 + 0.1 * f64::from(i), 1.5, 0.0));
+            assert!(
+                out.status != ScanStatus::Rejected && e < 0.03,
+                "scan {i}: {out:?}"
+            );
+        }
+        let before = slam.stats().inserted;
+        let errors: Vec<f64> = (0..10)
+            .map(|i| scan_at(&mut slam, Pose2::new(7.0 + 0.1 * f64::from(i), 1.5, 0.0)).1)
+            .collect();
+        let s = slam.stats();
+        (errors, s.inserted - before, s.by_odometry)
+    }
+
+    /// The first scan on new ground is merged at the odometry pose, and the ones after
+    /// it match the map it started.
+    #[test]
+    fn odometry_carries_the_map_onto_new_ground() {
+        let (errors, merged, by_odometry) = onto_new_ground(SlamOptions::default());
+        // Measured: 0.020 m at the gap (the error carried over it), at most 0.046 m
+        // after it, against a map of one 2.5 m scan along a corridor.
+        assert!(errors.iter().all(|e| *e < 0.05), "{errors:?}");
+        assert_eq!((merged, by_odometry), (10, 1));
+        // Left out instead, it leaves the map nothing to match the next scans to: two
+        // are rejected, and the wide search at the third puts it on the mapped
+        // stretch of the corridor, 4.3 m off (measured), where mapping goes on.
+        let mut options = SlamOptions::default();
+        options.motion.map_new_ground_by_odometry = false;
+        let (errors, merged, by_odometry) = onto_new_ground(options);
+        assert_eq!((merged, by_odometry), (8, 0), "{errors:?}");
+        assert!(errors[2..].iter().all(|e| *e > 4.0), "{errors:?}");
     }
 
     /// The first scan after the gap matches poorly near the old place (quality 0.57

@@ -3,9 +3,9 @@
 
 use crate::config::RunConfig;
 use crate::eval_cmd::{read_reference, read_tum};
-use crate::map_cmd::{map_log, Replay};
+use crate::map_cmd::{log_odometry_is_reference, map_log, Replay};
 use anyhow::{Context, Result};
-use clap::{Args, Subcommand};
+use clap::{Args, Subcommand, ValueEnum};
 use lislam_io::metrics::{
     parse_relations, reference_metric, relations_metric, Relation, Trajectory,
 };
@@ -36,6 +36,36 @@ pub struct DatasetsArgs {
     /// A TOML configuration applied to every run.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// The odometry each log is mapped with (`[synthetic_odometry]` in `--config` sets
+    /// the noise and seed of synthetic odometry).
+    #[arg(long, value_enum, default_value_t = OdometryArg::Auto)]
+    pub odometry: OdometryArg,
+}
+
+/// Which odometry `lislam bench datasets` maps a log with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OdometryArg {
+    /// The log's own, except where every scan's odometry is its reference pose (the
+    /// corrected logs: Intel, ACES, Radish): there, synthetic odometry (as
+    /// `lislam map --synthetic-odometry`), since a run fed the reference follows it.
+    Auto,
+    /// The log's own, even where it is the reference.
+    Log,
+    /// Synthetic odometry from the reference poses, for every log that has them.
+    Synthetic,
+    /// None: constant-velocity prediction.
+    None,
+}
+
+/// What the bench's odometry column says of a run.
+fn odometry_label(config: &RunConfig) -> &'static str {
+    if !config.slam.motion.use_odometry {
+        "none"
+    } else if config.synthetic_odometry.is_some() {
+        "synthetic"
+    } else {
+        "log"
+    }
 }
 
 /// Published relations-metric figures (translational error, m, mean +- std), for the
@@ -141,6 +171,7 @@ pub fn guess_time_offset(trajectory: &Trajectory, relations: &[Relation]) -> f64
 struct Row {
     dataset: String,
     mode: &'static str,
+    odometry: &'static str,
     scans: usize,
     wall: f64,
     realtime: f64,
@@ -191,8 +222,25 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             }
             None => None,
         };
+        // `[synthetic_odometry]` of `--config` sets the noise and seed; whether a log
+        // gets synthetic odometry is `--odometry`'s to say.
+        let mut log_config = base.clone();
+        log_config.synthetic_odometry = None;
+        match args.odometry {
+            OdometryArg::Log => {}
+            OdometryArg::None => log_config.slam.motion.use_odometry = false,
+            OdometryArg::Synthetic | OdometryArg::Auto => {
+                let synthesise = reference.is_some()
+                    && (args.odometry == OdometryArg::Synthetic
+                        || log_odometry_is_reference(log, &base.reader)?);
+                if synthesise {
+                    log_config.synthetic_odometry =
+                        Some(base.synthetic_odometry.unwrap_or_default());
+                }
+            }
+        }
         for (mode, enabled) in [("frontend", false), ("loop closure", true)] {
-            let mut config = base.clone();
+            let mut config = log_config.clone();
             config.loop_closure.enabled = enabled;
             let out =
                 args.output
@@ -228,6 +276,7 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             rows.push(Row {
                 dataset: dataset.clone(),
                 mode,
+                odometry: odometry_label(&config),
                 scans: s.scans,
                 wall: s.wall,
                 realtime: if s.log_seconds > 0.0 {
@@ -293,16 +342,20 @@ fn table(rows: &[Row]) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
-        "| dataset | mode | scans | wall s | scans/s | x real time | loop edges | loop precision | relations (trans, rot, used) | RPE vs reference m | ATE vs reference m |"
+        "| dataset | mode | odometry | scans | wall s | scans/s | x real time | loop edges | loop precision | relations (trans, rot, used) | RPE vs reference m | ATE vs reference m |"
     );
-    let _ = writeln!(t, "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|");
+    let _ = writeln!(
+        t,
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|"
+    );
     let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
     for r in rows {
         let _ = writeln!(
             t,
-            "| {} | {} | {} | {:.2} | {:.0} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {:.2} | {:.0} | {} | {} | {} | {} | {} | {} |",
             r.dataset,
             r.mode,
+            r.odometry,
             r.scans,
             r.wall,
             r.scans as f64 / r.wall.max(1e-9),
@@ -319,6 +372,12 @@ fn table(rows: &[Row]) -> String {
             r.relations.as_deref().unwrap_or("-"),
             opt(r.rpe, 3),
             opt(r.ate, 3),
+        );
+    }
+    if rows.iter().any(|r| r.odometry == "synthetic") {
+        let _ = writeln!(
+            t,
+            "\nOdometry \"synthetic\": integrated from the reference poses with seeded noise (2 % per step, 0.57 deg/m of heading drift), because the log's odometry is its reference."
         );
     }
     let _ = writeln!(

@@ -6,6 +6,7 @@ use lislam_core::global::LoopClosureOptions;
 use lislam_core::SlamOptions;
 use lislam_io::export::ExportOptions;
 use lislam_io::ReaderOptions;
+use lislam_sim::motion::OdometryNoise;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -21,6 +22,36 @@ pub struct RunConfig {
     pub loop_closure: LoopClosureOptions,
     /// Map export.
     pub export: ExportOptions,
+    /// When set, the frontend is given odometry integrated from the log's reference
+    /// poses with seeded noise instead of the log's own odometry. For the corrected
+    /// benchmark logs (Intel, ACES, Radish), whose odometry fields are their corrected
+    /// poses: fed those, a run follows the reference it is then scored against. Default
+    /// unset (the log's odometry).
+    pub synthetic_odometry: Option<SyntheticOdometry>,
+}
+
+/// Odometry synthesised from reference poses: each step between two consecutive
+/// reference poses is scaled by `1 + linear * N(0,1)` in translation and by
+/// `1 + angular * N(0,1)` in rotation, and turned by `drift` per metre (a
+/// wheel-radius mismatch), then integrated from the origin.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SyntheticOdometry {
+    /// The noise. Defaults as the simulator's odometer: 2 % per step in translation
+    /// and rotation, 0.01 rad of heading drift per metre (0.57 deg/m, so 57 deg over a
+    /// 100 m loop: no SLAM run can lean on it).
+    pub noise: OdometryNoise,
+    /// Seed of the noise. Default 1.
+    pub seed: u64,
+}
+
+impl Default for SyntheticOdometry {
+    fn default() -> Self {
+        Self {
+            noise: OdometryNoise::default(),
+            seed: 1,
+        }
+    }
 }
 
 impl RunConfig {
@@ -55,5 +86,18 @@ mod tests {
         assert_eq!(c.slam.grid.resolution, 0.05);
         assert_eq!(c.slam.matcher, Default::default());
         assert!(toml::from_str::<RunConfig>("[slam.grid]\nresolutoin = 0.05\n").is_err());
+    }
+
+    #[test]
+    fn synthetic_odometry_round_trips_and_defaults_its_fields() {
+        let c = RunConfig {
+            synthetic_odometry: Some(SyntheticOdometry::default()),
+            ..RunConfig::default()
+        };
+        let back: RunConfig = toml::from_str(&c.to_toml().unwrap()).unwrap();
+        assert_eq!(back, c);
+        let c: RunConfig = toml::from_str("[synthetic_odometry]\nseed = 7\n").unwrap();
+        let s = c.synthetic_odometry.unwrap();
+        assert_eq!((s.seed, s.noise), (7, OdometryNoise::default()));
     }
 }

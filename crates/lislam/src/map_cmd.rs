@@ -1,6 +1,6 @@
 //! `lislam map`: offline mapping of a laser log.
 
-use crate::config::RunConfig;
+use crate::config::{RunConfig, SyntheticOdometry};
 use crate::view_cmd::LiveView;
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
@@ -13,7 +13,8 @@ use lislam_core::{
 use lislam_io::export::{
     html_report, png_rgb_bytes, write_atomic, write_map, write_tum, MapRaster,
 };
-use lislam_io::{LogFormat, LogReader};
+use lislam_io::{LogFormat, LogReader, ReaderOptions};
+use lislam_sim::motion::Odometer;
 use lislam_viewer::Command;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -83,8 +84,13 @@ pub struct MapArgs {
     #[arg(long)]
     pub topic: Option<String>,
     /// Ignore the log's odometry; predict with constant velocity.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "synthetic_odometry")]
     pub no_odometry: bool,
+    /// Replace the log's odometry with odometry integrated from its reference poses
+    /// with seeded noise (2 % per step, 0.57 deg/m of heading drift; `[synthetic_odometry]`
+    /// in `--config` sets them). For corrected logs, whose odometry is their reference.
+    #[arg(long)]
+    pub synthetic_odometry: bool,
     /// Map updater.
     #[arg(long, value_enum)]
     pub updater: Option<UpdaterArg>,
@@ -146,6 +152,10 @@ impl MapArgs {
         }
         if self.no_odometry {
             c.slam.motion.use_odometry = false;
+            c.synthetic_odometry = None;
+        }
+        if self.synthetic_odometry && c.synthetic_odometry.is_none() {
+            c.synthetic_odometry = Some(SyntheticOdometry::default());
         }
         if let Some(u) = self.updater {
             c.slam.updater.kind = match u {
@@ -224,6 +234,33 @@ pub struct RunSummary {
     pub loop_edges: Vec<(Stamp, Stamp, Pose2)>,
     /// The final map and trajectory, when any scan was processed.
     pub result: Option<(ProbabilityGrid, Vec<(Stamp, Pose2)>)>,
+}
+
+/// Whether a scan's odometry is its reference pose, the robot's or the laser's: the
+/// corrected logs (Intel, ACES, Radish) carry their corrected poses in both fields.
+pub fn odometry_is_reference(scan: &LaserScan, reference: Option<Pose2>) -> bool {
+    let close = |a: Pose2, b: Pose2| {
+        let d = a.between(b);
+        d.x.abs() < 1e-6 && d.y.abs() < 1e-6 && d.theta.abs() < 1e-6
+    };
+    match (scan.odometry, reference) {
+        (Some(o), Some(r)) => close(o, r) || close(o, r * scan.geometry.robot_from_sensor),
+        _ => false,
+    }
+}
+
+/// Whether every scan of a log has odometry and it is the scan's reference pose (see
+/// [`odometry_is_reference`]); false for a log without scans.
+pub fn log_odometry_is_reference(log: &Path, options: &ReaderOptions) -> Result<bool> {
+    let mut any = false;
+    for item in LogReader::open(log, options)? {
+        let r = item.with_context(|| format!("cannot read {}", log.display()))?;
+        if !odometry_is_reference(&r.scan, r.reference) {
+            return Ok(false);
+        }
+        any = true;
+    }
+    Ok(any)
 }
 
 /// The frontend alone or global SLAM over it.
@@ -366,18 +403,34 @@ pub fn map_log(
     let mut seen_optimizations = 0;
     let mut interrupted = false;
     let bytes = reader.progress_counter();
+    let mut odometer = config
+        .synthetic_odometry
+        .map(|s| Odometer::new(s.noise, s.seed));
+    let mut odometry_is_ref = true;
     for item in reader.by_ref() {
         if stop.load(Ordering::Relaxed) {
             interrupted = true;
             break;
         }
-        let record = match item {
+        let mut record = match item {
             Ok(r) => r,
             Err(e) => {
                 failure = Some(e);
                 break;
             }
         };
+        odometry_is_ref &= odometry_is_reference(&record.scan, record.reference);
+        if let Some(o) = odometer.as_mut() {
+            let Some(reference) = record.reference else {
+                map_failure = Some(anyhow::anyhow!(
+                    "{}: line {}: synthetic odometry is integrated from the log's reference poses, and this scan has none",
+                    log.display(),
+                    record.line
+                ));
+                break;
+            };
+            record.scan.odometry = Some(o.update(reference));
+        }
         if let Some(speed) = replay.realtime {
             pace(&mut pacing, record.scan.stamp, speed);
         }
@@ -446,11 +499,13 @@ pub fn map_log(
                 tracing::info!(
                     line = record.line,
                     quality = outcome.quality,
+                    known = outcome.known_points,
+                    points = outcome.points,
                     "scan not matched"
                 );
             }
         }
-        if outcome.status == ScanStatus::Inserted {
+        if outcome.status == ScanStatus::Inserted && !outcome.by_odometry {
             quality_sum += f64::from(outcome.quality);
             matched += 1;
         }
@@ -495,6 +550,13 @@ pub fn map_log(
         }
     }
     let scans = trajectory.len();
+    let odometry_is_ref = odometry_is_ref && scans > 0;
+    if odometry_is_ref && config.slam.motion.use_odometry && config.synthetic_odometry.is_none() {
+        eprintln!(
+            "note: {}: every scan's odometry is its pose fields (a corrected log): mapped with it, the run follows those poses, so scoring it against them measures little; --synthetic-odometry or --no-odometry give an honest run",
+            log.display()
+        );
+    }
     let mut finished = None;
     if slam.stats().scans > 0 {
         let (map, trajectory) = slam.finish(trajectory)?;
@@ -623,8 +685,16 @@ pub fn run(args: &MapArgs) -> Result<()> {
                 .to_string()
         }
     );
+    let by_odometry = if st.by_odometry > 0 {
+        format!(
+            " ({} unmatched at the odometry pose, onto ground the map had not seen)",
+            st.by_odometry
+        )
+    } else {
+        String::new()
+    };
     outln!(
-        "merged {}, rejected {}, empty {}, coarse searches {}, mean match quality {:.3}",
+        "merged {}{by_odometry}, rejected {}, empty {}, coarse searches {}, mean match quality {:.3}",
         st.inserted,
         st.rejected,
         st.empty,
@@ -692,6 +762,52 @@ mod tests {
     struct Cli {
         #[command(flatten)]
         map: MapArgs,
+    }
+
+    /// A corrected log's odometry is its robot or laser pose; raw odometry, or none, is
+    /// not.
+    #[test]
+    fn odometry_that_is_the_reference_is_recognised() {
+        use lislam_core::ScanGeometry;
+        let geometry = ScanGeometry {
+            angle_min: -1.0,
+            angle_increment: 0.01,
+            beams: 3,
+            range_min: 0.1,
+            range_max: 10.0,
+            robot_from_sensor: Pose2::new(0.2, 0.0, 0.1),
+        };
+        let robot = Pose2::new(3.0, -1.0, 2.5);
+        let mut scan = LaserScan {
+            stamp: Stamp(0),
+            geometry,
+            ranges: vec![1.0f32; 3],
+            odometry: Some(robot),
+        };
+        assert!(odometry_is_reference(&scan, Some(robot)));
+        scan.odometry = Some(robot * geometry.robot_from_sensor);
+        assert!(odometry_is_reference(&scan, Some(robot)));
+        scan.odometry = Some(robot * Pose2::new(0.0, 1e-3, 0.0));
+        assert!(!odometry_is_reference(&scan, Some(robot)));
+        assert!(!odometry_is_reference(&scan, None));
+        scan.odometry = None;
+        assert!(!odometry_is_reference(&scan, Some(robot)));
+    }
+
+    /// `--synthetic-odometry` sets the default synthesis; `--no-odometry` clears one a
+    /// configuration asked for.
+    #[test]
+    fn synthetic_odometry_flags() {
+        let c = Cli::try_parse_from(["x", "log", "--synthetic-odometry"])
+            .unwrap()
+            .map
+            .config()
+            .unwrap();
+        assert_eq!(c.synthetic_odometry, Some(SyntheticOdometry::default()));
+        assert!(c.slam.motion.use_odometry);
+        assert!(
+            Cli::try_parse_from(["x", "log", "--synthetic-odometry", "--no-odometry"]).is_err()
+        );
     }
 
     /// The wide-search line: none when no search ran; the kept submaps' share only

@@ -304,23 +304,39 @@ fn intel_relations_counted(trajectory: &Path, d: &Path, score_same_pose: bool) -
 }
 
 #[test]
-fn intel_with_odometry_beats_its_corrected_poses_on_the_relations() {
+fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
     let Some(d) = data_dir() else { return };
     let log = d.join("intel/intel.gfs.log");
     let dir = temp_dir("intel-lc");
+    // The log's odometry fields are its corrected poses: a run fed them follows the
+    // reference it is scored against, and says so.
+    let given = dir.join("given");
+    let (ok, _, stderr) = lislam(&[
+        "map",
+        log.to_str().unwrap(),
+        "-o",
+        given.to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(
+        ok && stderr.contains("every scan's odometry is its pose fields"),
+        "{stderr}"
+    );
     let front = dir.join("frontend");
     let global = dir.join("global");
-    map(&log, &front, &[]);
-    let summary = map(&log, &global, &["--loop-closure"]);
+    map(&log, &front, &["--synthetic-odometry"]);
+    let summary = map(&log, &global, &["--synthetic-odometry", "--loop-closure"]);
     assert!(summary.contains("loop closure:"), "{summary}");
     let (t0, r0) = intel_relations(&front.join("trajectory.tum"), &d);
     let (t1, r1) = intel_relations(&global.join("trajectory.tum"), &d);
-    // The corrected poses score 0.0557 m / 1.13 deg (the test above). Measured: the
-    // single map 0.0458 m / 1.125 deg (about 0.85 m before search candidates had to
-    // beat the odometry prediction by more the farther they jump), global SLAM
-    // 0.0493 m / 1.048 deg (0.0531 m before odometry pulled the refinement).
-    assert!(t0 < 0.0557 && r0 < 1.13, "single map {t0} m {r0} deg");
-    assert!(t1 < 0.051 && r1 < 1.05, "with loop closure {t1} m {r1} deg");
+    // The corrected poses score 0.0557 m / 1.132 deg (the test above). Measured with
+    // odometry synthesised from them (2 % per step, 0.57 deg/m of drift, seed 1): the
+    // single map 0.0455 m / 1.115 deg, global SLAM 0.0530 m / 0.996 deg.
+    assert!(t0 < 0.0557 && r0 < 1.132, "single map {t0} m {r0} deg");
+    assert!(
+        t1 < 0.0557 && r1 < 1.01,
+        "with loop closure {t1} m {r1} deg"
+    );
     // The redrawn map is exported like the frontend's.
     for f in [
         "map.pgm",
@@ -333,7 +349,9 @@ fn intel_with_odometry_beats_its_corrected_poses_on_the_relations() {
     }
     let config = std::fs::read_to_string(global.join("config.toml")).unwrap();
     assert!(
-        config.contains("[loop_closure]") && config.contains("enabled = true"),
+        config.contains("[loop_closure]")
+            && config.contains("enabled = true")
+            && config.contains("[synthetic_odometry]"),
         "{config}"
     );
 }
@@ -381,11 +399,12 @@ fn bench_datasets_prints_both_modes_and_writes_the_maps() {
         rows[0].contains("frontend") && rows[1].contains("loop closure"),
         "{out}"
     );
-    // ATE after alignment (the last cell), measured: frontend 0.053 m, global SLAM
-    // 0.042 m.
+    // ATE after alignment (the last cell), measured: frontend 0.042 m, global SLAM
+    // 0.040 m.
     for (row, limit) in rows.iter().zip([0.07, 0.06]) {
         let cells: Vec<&str> = row.split('|').map(str::trim).collect();
-        assert_eq!(cells[3], "241", "{row}");
+        // Seattle's odometry is its corrected poses: the bench synthesises odometry.
+        assert_eq!((cells[3], cells[4]), ("synthetic", "241"), "{row}");
         let ate: f64 = cells[cells.len() - 2].parse().unwrap();
         assert!(ate < limit, "{row}");
     }
