@@ -81,12 +81,13 @@ pub struct LoopClosureOptions {
     /// on the benchmark logs but defeat trimming on an hour in one place. Measured
     /// with `lislam bench datasets` (the corrected logs with synthetic odometry, see
     /// the README), loop-closure ATE summed over the 11 logs with a reference, with
-    /// the other defaults: 2.63 m with 30, 4.00 m with 60 (with `min_score` 0.45 and
+    /// `min_score` 0.4 and the other defaults: 2.63 m with 30, 4.00 m with 60 (4.11 m
+    /// at 60 with the default `min_score` 0.45; with `min_score` 0.45 and
     /// no whole-map fallback: 10.4 / 3.97 / 6.33 / 3.08 / 10.2 / 17.2 m with 20 / 30 /
     /// 40 / 50 / 60 / 120, a few logs swinging from setting to setting, the Freiburg
     /// campus 0.29 m at 30 and 5.97 m at 60). On the simulated hand-held walk of the
     /// README, 10 and 40 laps kept 57 and 218 submaps (59 and 231 MB) with 30 nodes,
-    /// 22 and 124 (34 and 157 MB) with 40, and 9 and 21 with 60.
+    /// 22 and 124 (34 and 157 MB) with 40, and 8 and 17 (23 and 42 MB) with 60.
     pub submap_nodes: usize,
     /// A node is searched in a submap whose centre is within this distance of it (m).
     /// Default 15, as Cartographer's `max_constraint_distance`. Measured from the
@@ -101,15 +102,15 @@ pub struct LoopClosureOptions {
     /// Half-width of the search window in heading (rad). Default 0.3 (17 deg).
     pub angular_window: f64,
     /// Least branch-and-bound score (mean dilated map value under the points) for a
-    /// candidate. Default 0.4, with `min_quality` 0.95 behind it. Measured with
+    /// candidate. Default 0.45, with `min_quality` 0.95 behind it. Measured with
     /// `lislam bench datasets --config C` (`[loop_closure] min_score`, synthetic
-    /// odometry), loop-closure ATE summed over the 11 logs with a reference, 0.45 ->
-    /// 0.4: 10.16 -> 9.87 m with 60-node submaps and no whole-map fallback (Acapulco
-    /// 4 -> 15 loops, 0.45 -> 0.25 m, but 110x -> 61x real time before the search
-    /// caps came down); 3.97 -> 2.85 m with 30-node submaps, where Acapulco finds no
-    /// loop at 0.45. At 0.45 with `min_quality` 0.9 the two-lap test of this module
-    /// took a loop edge 2 m off, to the parallel side of its block (score 0.46,
-    /// refined quality 0.91).
+    /// odometry), loop-closure ATE summed over the 11 logs with a reference: 4.11 m at
+    /// 0.45, 4.00 m at 0.4 with the other defaults, but at 0.4 the laps unit test of
+    /// this module keeps 33 of 192 new nodes in the graph (trimming bounds it at 0.45);
+    /// with 30-node submaps 0.45 -> 0.4 was 3.97 -> 2.85 m (Acapulco finds no loop at
+    /// 0.45). At 0.45 with `min_quality` 0.9 the two-lap test of this module took a
+    /// loop edge 2 m off, to the parallel side of its block (score 0.46, refined
+    /// quality 0.91).
     pub min_score: f32,
     /// Least frontend match quality (inlier fraction) after refinement for a loop
     /// edge. Default 0.95: on the Intel log nine in ten right loop matches scored 0.97
@@ -161,13 +162,15 @@ pub struct LoopClosureOptions {
     pub keep_nodes_of_passes: usize,
     /// A new node is searched in at most this many finished submaps, the nearest
     /// (0: all within `max_distance`), so that the cost of a node does not grow with
-    /// the submaps kept. Default 4 (with `max_searches_per_submap` 150; against 6 and
-    /// 300, measured with 30-node submaps: loop-closure ATE summed over the bench's
-    /// 11 logs 2.628 -> 2.625 m, Acapulco 91x -> 97x real time).
+    /// the submaps kept. Default 6. (4, with `max_searches_per_submap` 150, was as
+    /// accurate on the bench, 2.628 -> 2.625 m of loop-closure ATE summed with 30-node
+    /// submaps, and faster, Acapulco 91x -> 97x real time; but with fewer loop edges
+    /// tying a pass to the kept submaps, fewer passes are trimmed: 10 laps of the
+    /// README's walk kept 12 submaps, 29 MB, against 8, 23 MB.)
     pub max_searches_per_node: usize,
     /// A newly finished submap is searched for at most this many older nodes, the
     /// nearest (0: all within `max_distance`): in a place visited for an hour, every
-    /// pass need not be searched again. Default 150.
+    /// pass need not be searched again. Default 300.
     pub max_searches_per_submap: usize,
     /// Nodes less than this far along the path (m) from a submap's own nodes are not
     /// searched in it: the frontend already ties them. In metres travelled, not in
@@ -228,7 +231,7 @@ impl Default for LoopClosureOptions {
             max_distance: 15.0,
             linear_window: 4.0,
             angular_window: 0.3,
-            min_score: 0.4,
+            min_score: 0.45,
             min_quality: 0.95,
             max_ambiguity: 0.9,
             max_drift: 0.1,
@@ -238,8 +241,8 @@ impl Default for LoopClosureOptions {
             trim_coverage: 0.9,
             trim_min_loops: 2,
             keep_nodes_of_passes: 2,
-            max_searches_per_node: 4,
-            max_searches_per_submap: 150,
+            max_searches_per_node: 6,
+            max_searches_per_submap: 300,
             ambiguity_distance: 0.5,
             min_travel_gap: 5.0,
             optimize_every: 20,

@@ -103,10 +103,11 @@ pub struct SubmapOptions {
     /// paper's single map closes by itself (on Orebro, where the submap alone turned
     /// 8 deg off near the end, after the last loop edge). Measured with `lislam bench
     /// datasets` (synthetic odometry), loop-closure ATE summed over the 11 logs with a
-    /// reference: with 60-node submaps, 9.87 m without it (`min_score` 0.4), 4.00 m
-    /// with it (and the other defaults), 3.89 m with 1.01 (every scan, `min_score`
-    /// 0.45) but at 45x real time on Acapulco; with 30-node submaps 2.85 -> 2.59 m
-    /// (Orebro 0.50 -> 0.10 m).
+    /// reference: with 60-node submaps, 9.87 m without it (`min_score` 0.4, measured
+    /// before `min_quality` went to 0.95 and the search caps came down), 4.00 m with
+    /// it and the current defaults but `min_score` 0.4 (4.11 m at 0.45), 3.89 m with 1.01 (every scan, `min_score` 0.45)
+    /// but at 45x real time on Acapulco; with 30-node submaps, otherwise alike, 2.85
+    /// -> 2.59 m (Orebro 0.50 -> 0.10 m).
     pub whole_map_fallback_below: f32,
 }
 
