@@ -32,8 +32,9 @@ pub struct MotionOptions {
     /// 71.1 m with 0, 37.0 m with 0.05, 16.5 m with 0.1, 37.5 m with 0.2; Intel
     /// relations 0.891 -> 0.096 m): in-place turns of the Intel log had been matched
     /// 0.4 m off where odometry was right. Measured again with synthetic odometry
-    /// instead of the logs' own (their reference): 7.68 / 2.63 m (frontend / loop
-    /// closure) with 0.1, 8.05 / 3.85 m with 0.05.
+    /// instead of the logs' own (their reference), with 30-node submaps and loop
+    /// `min_score` 0.4: 7.68 / 2.63 m (frontend / loop closure) with 0.1, 8.05 /
+    /// 3.85 m with 0.05.
     pub odometry_margin_per_m: f32,
     /// Weight per point of the pull of the refinement from an odometry prediction
     /// towards it (see [`crate::matcher::Prediction::prior_weight`]): along a
@@ -46,11 +47,11 @@ pub struct MotionOptions {
     /// `min_quality` 0.9), and RPE fell on nearly every log (Intel relations with loop
     /// closure 0.053 -> 0.050 m). Those runs fed the corrected logs' own odometry,
     /// which is their reference; measured again with synthetic odometry (the bench's
-    /// default since), frontend / loop-closure ATE summed: 7.68 / 2.63 m with 0.5,
-    /// 14.1 / 7.11 m with 0.
+    /// default since; 30-node submaps, loop `min_score` 0.4), frontend / loop-closure
+    /// ATE summed: 7.68 / 2.63 m with 0.5, 14.1 / 7.11 m with 0.
     pub odometry_prior_weight: f64,
-    /// When odometry predicts the pose and a scan is rejected because too few of its
-    /// points fall on observed cells (see
+    /// When odometry predicts the pose and too few of a scan's matched points fall on
+    /// observed cells for a match (see
     /// [`crate::matcher::MatcherOptions::min_known_points`]), merge it at the
     /// prediction: the robot has driven onto ground the map has not seen, and a map
     /// that never takes such a scan can never match the next one either (on the
@@ -105,9 +106,9 @@ pub struct SubmapOptions {
     /// datasets` (synthetic odometry), loop-closure ATE summed over the 11 logs with a
     /// reference: with 60-node submaps, 9.87 m without it (`min_score` 0.4, measured
     /// before `min_quality` went to 0.95 and the search caps came down), 4.00 m with
-    /// it and the current defaults but `min_score` 0.4 (4.11 m at 0.45), 3.89 m with 1.01 (every scan, `min_score` 0.45)
-    /// but at 45x real time on Acapulco; with 30-node submaps, otherwise alike, 2.85
-    /// -> 2.59 m (Orebro 0.50 -> 0.10 m).
+    /// it and the current defaults but `min_score` 0.4 (4.11 m at 0.45), 3.89 m with
+    /// 1.01 (every scan, `min_score` 0.45) but at 45x real time on Acapulco; with
+    /// 30-node submaps, otherwise alike, 2.85 -> 2.59 m (Orebro 0.50 -> 0.10 m).
     pub whole_map_fallback_below: f32,
 }
 
