@@ -298,28 +298,73 @@ pub fn relations_metric_with(
     tolerance: f64,
     on_one_pose: SamePose,
 ) -> RelativeErrors {
+    let scored = relation_errors(trajectory, relations, time_offset, tolerance, on_one_pose);
+    let errors: Vec<Pose2> = scored.errors.iter().map(|e| e.error).collect();
+    RelativeErrors {
+        same_pose: scored.same_pose,
+        ..RelativeErrors::from_errors(&errors, scored.unmatched)
+    }
+}
+
+/// One scored relation: its position in the relations file (from 0), the trajectory
+/// poses standing for its two stamps, and `relation^-1 * estimate`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RelationError {
+    /// Index of the relation in the list given.
+    pub relation: usize,
+    /// Indices of the trajectory's poses at `t1` and `t2`.
+    pub poses: (usize, usize),
+    /// The error pose.
+    pub error: Pose2,
+}
+
+/// Every relation scored, as [`relations_metric_with`] scores them, with the counts
+/// of those left unscored.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ScoredRelations {
+    /// The scored relations, in file order.
+    pub errors: Vec<RelationError>,
+    /// Relations without a pose within the tolerance at one of their stamps.
+    pub unmatched: usize,
+    /// Relations whose two stamps fall on one pose (scored only with
+    /// [`SamePose::Score`]).
+    pub same_pose: usize,
+}
+
+/// Scores each relation against the trajectory (see [`relations_metric_with`]).
+pub fn relation_errors(
+    trajectory: &Trajectory,
+    relations: &[Relation],
+    time_offset: f64,
+    tolerance: f64,
+    on_one_pose: SamePose,
+) -> ScoredRelations {
     let offset = Stamp((time_offset * 1e9).round() as i64);
-    let mut errors = Vec::new();
-    let mut unmatched = 0;
-    let mut same_pose = 0;
-    for r in relations {
+    let mut out = ScoredRelations::default();
+    for (k, r) in relations.iter().enumerate() {
         let a = trajectory.lookup(Stamp(r.t1.0 - offset.0), tolerance);
         let b = trajectory.lookup(Stamp(r.t2.0 - offset.0), tolerance);
-        match (a, b) {
+        let (error, poses) = match (a, b) {
             (Some((i, _)), Some((j, _))) if i == j => {
-                same_pose += 1;
-                if on_one_pose == SamePose::Score {
-                    errors.push(r.delta.inverse());
+                out.same_pose += 1;
+                if on_one_pose != SamePose::Score {
+                    continue;
                 }
+                (r.delta.inverse(), (i, j))
             }
-            (Some((_, p1)), Some((_, p2))) => errors.push(r.delta.inverse() * p1.between(p2)),
-            _ => unmatched += 1,
-        }
+            (Some((i, p1)), Some((j, p2))) => (r.delta.inverse() * p1.between(p2), (i, j)),
+            _ => {
+                out.unmatched += 1;
+                continue;
+            }
+        };
+        out.errors.push(RelationError {
+            relation: k,
+            poses,
+            error,
+        });
     }
-    RelativeErrors {
-        same_pose,
-        ..RelativeErrors::from_errors(&errors, unmatched)
-    }
+    out
 }
 
 /// How the poses of two trajectories were paired.
@@ -588,6 +633,30 @@ mod tests {
         let scored = relations_metric_with(&t, &relations, 0.0, 0.01, SamePose::Score);
         assert_eq!((scored.used, scored.same_pose), (2, 1));
         assert!((scored.translation.mean - 0.15).abs() < 1e-12, "{scored:?}");
+    }
+
+    /// Each scored relation names its place in the file and the poses standing for
+    /// its stamps; the summary is made of the same errors.
+    #[test]
+    fn each_relation_is_scored_with_its_poses() {
+        let t = Trajectory {
+            stamps: (0..3).map(|k| Stamp(k * 1_000_000_000)).collect(),
+            poses: (0..3).map(|k| Pose2::new(f64::from(k), 0.0, 0.0)).collect(),
+        };
+        let rel = |t1: i64, t2: i64, dx: f64| Relation {
+            t1: Stamp(t1 * 1_000_000_000),
+            t2: Stamp(t2 * 1_000_000_000),
+            delta: Pose2::new(dx, 0.0, 0.0),
+        };
+        let relations = [rel(0, 1, 1.0), rel(9, 10, 1.0), rel(0, 2, 2.5)];
+        let s = relation_errors(&t, &relations, 0.0, 0.01, SamePose::LeaveOut);
+        assert_eq!(s.unmatched, 1);
+        let got: Vec<(usize, (usize, usize))> =
+            s.errors.iter().map(|e| (e.relation, e.poses)).collect();
+        assert_eq!(got, vec![(0, (0, 1)), (2, (0, 2))]);
+        assert!((s.errors[1].error.translation().norm() - 0.5).abs() < 1e-12);
+        let m = relations_metric(&t, &relations, 0.0, 0.01);
+        assert!((m.translation.mean - 0.25).abs() < 1e-12, "{m:?}");
     }
 
     #[test]

@@ -3,7 +3,8 @@
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use lislam_io::metrics::{
-    parse_relations, reference_metric, relations_metric_with, SamePose, Trajectory,
+    parse_relations, reference_metric, relation_errors, relations_metric_with, Relation,
+    RelationError, SamePose, ScoredRelations, Trajectory,
 };
 use lislam_io::{LogReader, ReaderOptions};
 use std::path::{Path, PathBuf};
@@ -31,6 +32,10 @@ pub enum EvalCommand {
         /// leaving them out.
         #[arg(long)]
         score_same_pose: bool,
+        /// Also list the N relations scored worst (by translation), with the
+        /// trajectory poses standing for their stamps.
+        #[arg(long, value_name = "N")]
+        worst: Option<usize>,
     },
     /// Pose error against a simulator's ground truth, in the paper's form (mean +- std
     /// of dx, dy, dtheta), the estimate carried into the world by the first true pose.
@@ -148,6 +153,7 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
             time_offset,
             tolerance,
             score_same_pose,
+            worst,
         } => {
             let t = read_tum(trajectory)?;
             let text = std::fs::read_to_string(relations)
@@ -165,6 +171,12 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
                  trajectory's stamps are relative to the log's start, pass --time-offset"
             );
             outln!("{}", m.report());
+            if let Some(n) = worst {
+                let scored = relation_errors(&t, &rel, *time_offset, *tolerance, on_one_pose);
+                for line in worst_relations(&scored, &rel, *time_offset, *n) {
+                    outln!("{line}");
+                }
+            }
         }
         EvalCommand::Reference {
             trajectory,
@@ -214,4 +226,68 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The `n` relations scored worst, by translational error, one line each: the
+/// relation's line in its file, its stamps (on the trajectory's clock), the poses
+/// standing for them and the error.
+fn worst_relations(
+    scored: &ScoredRelations,
+    relations: &[Relation],
+    time_offset: f64,
+    n: usize,
+) -> Vec<String> {
+    let mut order: Vec<&RelationError> = scored.errors.iter().collect();
+    order.sort_by(|a, b| {
+        b.error
+            .translation()
+            .norm()
+            .total_cmp(&a.error.translation().norm())
+    });
+    order
+        .iter()
+        .take(n)
+        .filter_map(|e| {
+            let r = relations.get(e.relation)?;
+            Some(format!(
+                "relation line {}: stamps {:.3} {:.3}, poses {} {}: {:.4} m, {:.3} deg",
+                e.relation + 1,
+                r.t1.as_secs_f64() - time_offset,
+                r.t2.as_secs_f64() - time_offset,
+                e.poses.0,
+                e.poses.1,
+                e.error.translation().norm(),
+                e.error.theta.abs().to_degrees()
+            ))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lislam_core::{Pose2, Stamp};
+
+    /// The worst relations come first, named by their line in the file.
+    #[test]
+    fn the_worst_relations_are_listed_worst_first() {
+        let t = Trajectory {
+            stamps: (0..3).map(|k| Stamp(k * 1_000_000_000)).collect(),
+            poses: (0..3).map(|k| Pose2::new(f64::from(k), 0.0, 0.0)).collect(),
+        };
+        let rel = |t1: i64, t2: i64, dx: f64| Relation {
+            t1: Stamp(t1 * 1_000_000_000),
+            t2: Stamp(t2 * 1_000_000_000),
+            delta: Pose2::new(dx, 0.0, 0.0),
+        };
+        let relations = [rel(0, 1, 1.1), rel(1, 2, 1.0), rel(0, 2, 2.5)];
+        let s = relation_errors(&t, &relations, 0.0, 0.01, SamePose::LeaveOut);
+        let lines = worst_relations(&s, &relations, 0.0, 2);
+        assert_eq!(lines.len(), 2);
+        assert!(
+            lines[0].starts_with("relation line 3: stamps 0.000 2.000, poses 0 2: 0.5000 m"),
+            "{lines:?}"
+        );
+        assert!(lines[1].starts_with("relation line 1:"), "{lines:?}");
+    }
 }
