@@ -1,7 +1,7 @@
 //! `lislam bench datasets`: every log in a data folder mapped with and without loop
 //! closure, with speed and accuracy in one table beside the published figures.
 
-use crate::config::RunConfig;
+use crate::config::{RunConfig, SyntheticOdometry};
 use crate::eval_cmd::{read_reference, read_tum};
 use crate::map_cmd::{log_odometry_is_reference, map_log, Replay};
 use anyhow::{Context, Result};
@@ -295,7 +295,9 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             });
         }
     }
-    let report = table(&rows);
+    let noise = base.synthetic_odometry.unwrap_or_default();
+    let synthesised = rows.iter().any(|r| r.odometry == "synthetic");
+    let report = table(&rows, synthesised.then_some(&noise));
     outln!("{report}");
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("cannot create {}", args.output.display()))?;
@@ -338,7 +340,7 @@ fn loop_precision(
     (good, judged)
 }
 
-fn table(rows: &[Row]) -> String {
+fn table(rows: &[Row], synthetic: Option<&SyntheticOdometry>) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
@@ -374,10 +376,11 @@ fn table(rows: &[Row]) -> String {
             opt(r.ate, 3),
         );
     }
-    if rows.iter().any(|r| r.odometry == "synthetic") {
+    if let Some(noise) = synthetic {
         let _ = writeln!(
             t,
-            "\nOdometry \"synthetic\": integrated from the reference poses with seeded noise (2 % per step, 0.57 deg/m of heading drift), because the log's odometry is its reference."
+            "\nOdometry \"synthetic\": integrated from the reference poses with seeded noise ({}).",
+            noise.describe()
         );
     }
     let _ = writeln!(

@@ -54,6 +54,20 @@ impl Default for SyntheticOdometry {
     }
 }
 
+impl SyntheticOdometry {
+    /// The noise in words, for reports.
+    pub fn describe(&self) -> String {
+        let n = &self.noise;
+        format!(
+            "{} % per step in translation, {} % in rotation, {:.2} deg/m of heading drift, seed {}",
+            n.linear * 100.0,
+            n.angular * 100.0,
+            n.drift.to_degrees(),
+            self.seed
+        )
+    }
+}
+
 impl RunConfig {
     /// Reads a TOML configuration; missing fields take their defaults.
     pub fn load(path: &Path) -> Result<Self> {

@@ -271,17 +271,29 @@ mod tests {
     /// The worst relations come first, named by their line in the file.
     #[test]
     fn the_worst_relations_are_listed_worst_first() {
-        let t = Trajectory {
-            stamps: (0..3).map(|k| Stamp(k * 1_000_000_000)).collect(),
-            poses: (0..3).map(|k| Pose2::new(f64::from(k), 0.0, 0.0)).collect(),
+        // Scored as `metrics::relation_errors` scores (its own tests): errors of 0.1,
+        // 0 and 0.5 m, in file order.
+        let scored = [((0, 1), 0.1), ((1, 2), 0.0), ((0, 2), 0.5)];
+        let relations: Vec<Relation> = scored
+            .iter()
+            .map(|&((a, b), _)| Relation {
+                t1: Stamp(a * 1_000_000_000),
+                t2: Stamp(b * 1_000_000_000),
+                delta: Pose2::IDENTITY,
+            })
+            .collect();
+        let s = ScoredRelations {
+            errors: scored
+                .iter()
+                .enumerate()
+                .map(|(k, &((a, b), e))| RelationError {
+                    relation: k,
+                    poses: (a as usize, b as usize),
+                    error: Pose2::new(e, 0.0, 0.0),
+                })
+                .collect(),
+            ..ScoredRelations::default()
         };
-        let rel = |t1: i64, t2: i64, dx: f64| Relation {
-            t1: Stamp(t1 * 1_000_000_000),
-            t2: Stamp(t2 * 1_000_000_000),
-            delta: Pose2::new(dx, 0.0, 0.0),
-        };
-        let relations = [rel(0, 1, 1.1), rel(1, 2, 1.0), rel(0, 2, 2.5)];
-        let s = relation_errors(&t, &relations, 0.0, 0.01, SamePose::LeaveOut);
         let lines = worst_relations(&s, &relations, 0.0, 2);
         assert_eq!(lines.len(), 2);
         assert!(
