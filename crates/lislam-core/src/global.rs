@@ -311,6 +311,14 @@ pub struct LoopEdge {
     /// The pose of `to` in the submap's frame (the frontend pose of `from`), as
     /// measured.
     pub measurement: Pose2,
+    /// The submap's node nearest where the match puts `to`.
+    pub near: usize,
+    /// The pose of `to` relative to `near` as the match implies, through the
+    /// submap's frame as the frontend drew it. Judged against ground truth, this is
+    /// the edge without the submap's own drift between `from` and the place matched:
+    /// a submap of 60 nodes can turn a degree from its first node to its last, which
+    /// is 0.17 m ten metres on.
+    pub near_from_node: Pose2,
     /// Branch-and-bound score.
     pub score: f32,
     /// Refined match quality.
@@ -340,6 +348,8 @@ struct Node {
     /// Once taken out of the graph: the vertex it hangs from and `vertex_from_node`.
     anchor: Option<(usize, Pose2)>,
     stamp: Stamp,
+    /// Its index among the scans processed.
+    scan: usize,
     local: Pose2,
     /// Path length travelled by the frontend up to this node (m).
     path: f64,
@@ -456,6 +466,13 @@ impl GlobalSlam {
     /// Stamps of the nodes, by node index.
     pub fn node_stamps(&self) -> impl Iterator<Item = Stamp> + '_ {
         self.nodes.iter().map(|n| n.stamp)
+    }
+
+    /// Of each node, by node index: which scan it is, counting the scans given to
+    /// [`Self::process`] from 0 (for pairing with a reference whose stamps do not
+    /// increase).
+    pub fn node_scans(&self) -> impl Iterator<Item = usize> + '_ {
+        self.nodes.iter().map(|n| n.scan)
     }
 
     /// Processes one scan; the outcome's pose is the global estimate.
@@ -668,6 +685,7 @@ impl GlobalSlam {
             vertex: g,
             anchor: None,
             stamp: scan.stamp,
+            scan: self.scans.len(),
             local,
             points: self.frontend.last_points().to_vec(),
             sensor: scan.geometry.robot_from_sensor.translation(),
@@ -860,10 +878,19 @@ impl GlobalSlam {
         let information = degeneracy_aware_information(&hessian, pose.theta, o.loop_sigma);
         let edge = Edge::with_information(from, to, measurement, information, true)
             .unwrap_or_else(|| Edge::with_sigma(from, to, measurement, o.loop_sigma, true));
+        let near = (record.first_node..=record.last_node)
+            .filter_map(|k| Some((k, self.nodes.get(k)?.local)))
+            .min_by(|a, b| {
+                let d = |p: &Pose2| p.translation().distance(pose.translation());
+                d(&a.1).total_cmp(&d(&b.1))
+            })
+            .unwrap_or((record.origin_node, record.origin_local));
         let found = LoopEdge {
             from: record.origin_node,
             to: node,
             measurement,
+            near: near.0,
+            near_from_node: near.1.between(pose),
             score: found.score,
             quality,
         };
@@ -1246,6 +1273,21 @@ mod tests {
         let worst = worst_error(&slam, &per_scan);
         assert!(worst < 0.1, "worst trajectory error {worst}");
         assert!(slam.render().unwrap().known_bounds().is_some());
+        // Seen from the submap's node nearest the match, each edge is as right, and
+        // that node is no farther from the match than the submap's first.
+        let stamps: Vec<Stamp> = slam.node_stamps().collect();
+        let scans: Vec<usize> = slam.node_scans().collect();
+        for e in slam.loop_edges() {
+            let truth = per_scan[scans[e.near]].between(per_scan[scans[e.to]]);
+            let err = truth.between(e.near_from_node);
+            assert!(
+                err.translation().norm() < 0.1 && err.theta.abs() < 0.02,
+                "{e:?}"
+            );
+            let (near, first) = (e.near_from_node.translation(), e.measurement.translation());
+            assert!(near.norm() <= first.norm() + 1e-9, "{e:?}");
+            assert_eq!(scans[e.to], (stamps[e.to].0 / 100_000_000) as usize);
+        }
     }
 
     /// Going round the same floor again and again, submaps of places mapped already are

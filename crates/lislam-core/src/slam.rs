@@ -96,6 +96,15 @@ pub struct SubmapOptions {
     /// the frontend's own map again and loop closure has nothing to correct (measured:
     /// no change of ATE on any benchmark log), while tracking against submaps of 60
     /// nodes and closing loops took the Intel relations error from 0.88 to 0.17 m.
+    /// Re-measured with synthetic odometry (`lislam bench datasets`), loop-closure ATE
+    /// summed over the 11 logs with a reference: 4.11 m either way, the whole map
+    /// better on Acapulco, Edmonton, fhw, Orebro and Intel, the submap on
+    /// Belgioioso and the infinite corridor. Tracked on the whole map only while
+    /// odometry predicts, with the active submap as the second chance below
+    /// `whole_map_fallback_below`, it was 3.19 m with odometry noise seed 1 but 5.18
+    /// m with seed 2 (the corridor 2.69 m), against 4.11 and 4.08 m on the submap,
+    /// and the featureless-corridor test of the global module went from 0.71 to
+    /// 1.08 m: not taken.
     pub match_whole_map: bool,
     /// With submaps (and not `match_whole_map`), a scan whose submap match is rejected
     /// or below this quality is matched against the whole map as well, and the better

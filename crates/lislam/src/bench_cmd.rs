@@ -3,7 +3,7 @@
 
 use crate::config::{RunConfig, SyntheticOdometry};
 use crate::eval_cmd::{read_reference, read_tum};
-use crate::map_cmd::{log_odometry_is_reference, map_log, Replay};
+use crate::map_cmd::{log_odometry_is_reference, map_log, JudgedLoopEdge, Replay};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use lislam_io::metrics::{
@@ -291,7 +291,7 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                 precision: reference
                     .as_ref()
                     .filter(|_| enabled)
-                    .map(|r| loop_precision(&s.loop_edges, r)),
+                    .map(|r| loop_precision(&s.loop_edges, r, s.scans)),
             });
         }
     }
@@ -312,27 +312,35 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
 }
 
 /// Loop edges that agree with the reference's relative pose of the same two scans
-/// (within 0.3 m and 3 deg), of the edges whose scans the reference has. The submap's
-/// frame is its first node's frontend pose, so an edge is judged against that node's
-/// reference pose.
+/// (within 0.3 m and 3 deg), of the edges whose scans the reference has: scans are
+/// paired by stamp when the reference's stamps increase, else by their index in the
+/// log when the reference has a pose for every scan read (`scans`). Each edge is
+/// judged from the submap's scan nearest the match, so that the submap's own drift
+/// from its first scan to the place matched is not counted against the edge.
 fn loop_precision(
-    edges: &[(lislam_core::Stamp, lislam_core::Stamp, lislam_core::Pose2)],
+    edges: &[JudgedLoopEdge],
     reference: &Trajectory,
+    scans: usize,
 ) -> (usize, usize) {
+    let by_stamp = reference.strictly_increasing();
+    let by_index = reference.len() == scans;
+    let find = |(index, stamp): (usize, lislam_core::Stamp)| {
+        if by_stamp {
+            reference.lookup(stamp, 0.001).map(|(_, p)| p)
+        } else if by_index {
+            reference.poses.get(index).copied()
+        } else {
+            None
+        }
+    };
     let mut good = 0;
     let mut judged = 0;
-    if !reference.strictly_increasing() {
-        // Scans cannot be paired by stamp.
-        return (0, 0);
-    }
-    for (a, b, z) in edges {
-        let (Some((_, ra)), Some((_, rb))) =
-            (reference.lookup(*a, 0.001), reference.lookup(*b, 0.001))
-        else {
+    for e in edges {
+        let (Some(ra), Some(rb)) = (find(e.near), find(e.node)) else {
             continue;
         };
         judged += 1;
-        let err = ra.between(rb).between(*z);
+        let err = ra.between(rb).between(e.measurement);
         if err.translation().norm() <= 0.3 && err.theta.abs() <= 3f64.to_radians() {
             good += 1;
         }
@@ -418,5 +426,57 @@ mod tests {
         let found = guess_time_offset(&t, &relations);
         assert!((found - 976_052_857.0).abs() < 1e-3, "{found}");
         assert_eq!(relations_metric(&t, &relations, found, 0.01).used, 40);
+    }
+
+    /// A reference of `n` poses along x at 1 m apart, turning 0.01 rad each.
+    fn along_x(n: usize, stamps: impl Fn(usize) -> i64) -> Trajectory {
+        let mut t = Trajectory::default();
+        for k in 0..n {
+            t.stamps.push(Stamp(stamps(k)));
+            t.poses.push(Pose2::new(k as f64, 0.0, 0.01 * k as f64));
+        }
+        t
+    }
+
+    fn edge(reference: &Trajectory, a: usize, b: usize, off: Pose2) -> JudgedLoopEdge {
+        let z = reference.poses[a].between(reference.poses[b]) * off;
+        JudgedLoopEdge {
+            near: (a, reference.stamps[a]),
+            node: (b, reference.stamps[b]),
+            measurement: z,
+        }
+    }
+
+    #[test]
+    fn loop_precision_counts_the_edges_the_reference_agrees_with() {
+        let reference = along_x(30, |k| k as i64 * 1_000_000_000);
+        let edges = [
+            edge(&reference, 2, 20, Pose2::IDENTITY),
+            edge(&reference, 3, 25, Pose2::new(0.1, -0.1, 0.02)),
+            // Off by 0.5 m and by 5 deg: wrong.
+            edge(&reference, 4, 26, Pose2::new(0.5, 0.0, 0.0)),
+            edge(&reference, 5, 27, Pose2::new(0.0, 0.0, 0.09)),
+        ];
+        assert_eq!(loop_precision(&edges, &reference, 30), (2, 4));
+        // A scan the reference does not have is not judged.
+        let mut unknown = edges[0];
+        unknown.node.1 = Stamp(99_500_000_000);
+        assert_eq!(loop_precision(&[unknown], &reference, 30), (0, 0));
+    }
+
+    #[test]
+    fn loop_precision_pairs_by_index_when_the_stamps_do_not_increase() {
+        // Stamps running backwards, as in the infinite-corridor log.
+        let reference = along_x(30, |k| -(k as i64) * 1_000_000_000);
+        let mut edges = [
+            edge(&reference, 2, 20, Pose2::IDENTITY),
+            edge(&reference, 4, 26, Pose2::new(0.5, 0.0, 0.0)),
+        ];
+        assert_eq!(loop_precision(&edges, &reference, 30), (1, 2));
+        // By index only when the reference has a pose for every scan read.
+        assert_eq!(loop_precision(&edges, &reference, 31), (0, 0));
+        // Stamps are not used then: a wrong stamp changes nothing.
+        edges[0].node.1 = Stamp(7);
+        assert_eq!(loop_precision(&edges, &reference, 30), (1, 2));
     }
 }

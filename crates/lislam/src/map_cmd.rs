@@ -229,11 +229,24 @@ pub struct RunSummary {
     pub interrupted: bool,
     /// Backend totals, with loop closure.
     pub loops: Option<LoopStats>,
-    /// Loop edges accepted: stamps of the submap's first node and of the node, and the
-    /// measured pose of the node in the submap's frame.
-    pub loop_edges: Vec<(Stamp, Stamp, Pose2)>,
+    /// Loop edges accepted, each as seen from the submap's node nearest the match
+    /// (for judging against a reference).
+    pub loop_edges: Vec<JudgedLoopEdge>,
     /// The final map and trajectory, when any scan was processed.
     pub result: Option<(ProbabilityGrid, Vec<(Stamp, Pose2)>)>,
+}
+
+/// A loop edge between two scans of the run, for judging against a reference: the
+/// matched scan's pose relative to the submap's scan nearest the match, as the edge
+/// implies (see [`lislam_core::LoopEdge::near_from_node`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JudgedLoopEdge {
+    /// The submap's scan: its index among the scans read (from 0) and its stamp.
+    pub near: (usize, Stamp),
+    /// The matched scan, likewise.
+    pub node: (usize, Stamp),
+    /// `near_from_node` as the edge measures it.
+    pub measurement: Pose2,
 }
 
 /// Whether a scan's odometry is its reference pose, the robot's or the laser's: the
@@ -579,10 +592,16 @@ pub fn map_log(
     }
     let loop_edges = match &slam {
         Mapper::Global(g) => {
-            let stamps: Vec<Stamp> = g.node_stamps().collect();
+            let nodes: Vec<(usize, Stamp)> = g.node_scans().zip(g.node_stamps()).collect();
             g.loop_edges()
                 .iter()
-                .filter_map(|e| Some((*stamps.get(e.from)?, *stamps.get(e.to)?, e.measurement)))
+                .filter_map(|e| {
+                    Some(JudgedLoopEdge {
+                        near: *nodes.get(e.near)?,
+                        node: *nodes.get(e.to)?,
+                        measurement: e.near_from_node,
+                    })
+                })
                 .collect()
         }
         Mapper::Frontend(_) => Vec::new(),

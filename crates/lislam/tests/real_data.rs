@@ -408,6 +408,19 @@ fn bench_datasets_prints_both_modes_and_writes_the_maps() {
         let ate: f64 = cells[cells.len() - 2].parse().unwrap();
         assert!(ate < limit, "{row}");
     }
+    // Loop precision against the corrected poses, measured 1.00 (94/94); judged from
+    // each submap's first scan, as the bench once did, it was 0.88.
+    let cells: Vec<&str> = rows[1].split('|').map(str::trim).collect();
+    let (share, counts) = cells[9].split_once(' ').unwrap();
+    let judged: usize = counts
+        .trim_matches(|c| c == '(' || c == ')')
+        .split('/')
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(share.parse::<f64>().unwrap() >= 0.97, "{}", rows[1]);
+    assert!(judged >= 80, "{}", rows[1]);
     assert!(std::fs::read_to_string(dir.join("report.md"))
         .unwrap()
         .contains("| seattle"));
