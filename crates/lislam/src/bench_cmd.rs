@@ -2,8 +2,8 @@
 //! closure, with speed and accuracy in one table beside the published figures.
 
 use crate::config::{RunConfig, SyntheticOdometry};
-use crate::eval_cmd::{read_reference, read_tum};
-use crate::map_cmd::{log_odometry_is_reference, map_log, JudgedLoopEdge, Replay};
+use crate::eval_cmd::read_tum;
+use crate::map_cmd::{map_log, read_log_reference, JudgedLoopEdge, LogReference, Replay};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use lislam_io::metrics::{
@@ -213,7 +213,13 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             continue;
         }
         let dataset = name.split('.').next().unwrap_or(&name).to_string();
-        let reference = read_reference(log).ok().filter(|t| t.len() >= 2);
+        // One pass over the log for its reference poses and the odometry check.
+        let LogReference {
+            poses,
+            odometry_is_reference,
+        } = read_log_reference(log, &base.reader)
+            .with_context(|| format!("cannot read {}", log.display()))?;
+        let reference = Some(poses).filter(|t| t.len() >= 2);
         let relations = match relations_for(log) {
             Some(p) => {
                 let text = std::fs::read_to_string(&p)
@@ -231,8 +237,7 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             OdometryArg::None => log_config.slam.motion.use_odometry = false,
             OdometryArg::Synthetic | OdometryArg::Auto => {
                 let synthesise = reference.is_some()
-                    && (args.odometry == OdometryArg::Synthetic
-                        || log_odometry_is_reference(log, &base.reader)?);
+                    && (args.odometry == OdometryArg::Synthetic || odometry_is_reference);
                 if synthesise {
                     log_config.synthetic_odometry =
                         Some(base.synthetic_odometry.unwrap_or_default());

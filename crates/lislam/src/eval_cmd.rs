@@ -6,7 +6,7 @@ use lislam_io::metrics::{
     parse_relations, reference_metric, relation_errors, relations_metric_with, Relation,
     RelationError, SamePose, ScoredRelations, Trajectory,
 };
-use lislam_io::{LogReader, ReaderOptions};
+use lislam_io::ReaderOptions;
 use std::path::{Path, PathBuf};
 
 /// `lislam eval` subcommands.
@@ -90,20 +90,14 @@ pub fn read_reference(path: &Path) -> Result<Trajectory> {
     if let Ok(t) = read_tum(path) {
         return Ok(t);
     }
-    let reader = LogReader::open(path, &ReaderOptions::default()).with_context(|| {
-        format!(
-            "{} is neither a TUM trajectory nor a readable log",
-            path.display()
-        )
-    })?;
-    let mut t = Trajectory::default();
-    for r in reader {
-        let r = r?;
-        if let Some(p) = r.reference {
-            t.stamps.push(r.scan.stamp);
-            t.poses.push(p);
-        }
-    }
+    let t = crate::map_cmd::read_log_reference(path, &ReaderOptions::default())
+        .with_context(|| {
+            format!(
+                "{} is neither a TUM trajectory nor a readable log",
+                path.display()
+            )
+        })?
+        .poses;
     anyhow::ensure!(
         !t.is_empty(),
         "{}: the log carries no reference poses",

@@ -262,18 +262,34 @@ pub fn odometry_is_reference(scan: &LaserScan, reference: Option<Pose2>) -> bool
     }
 }
 
-/// Whether every scan of a log has odometry and it is the scan's reference pose (see
-/// [`odometry_is_reference`]); false for a log without scans.
-pub fn log_odometry_is_reference(log: &Path, options: &ReaderOptions) -> Result<bool> {
+/// A log's reference poses, read in one pass with whether its odometry is them.
+#[derive(Debug, Clone, Default)]
+pub struct LogReference {
+    /// The reference pose of each scan that has one, with its stamp.
+    pub poses: lislam_io::metrics::Trajectory,
+    /// Whether every scan has odometry and it is the scan's reference pose (see
+    /// [`odometry_is_reference`]); false for a log without scans.
+    pub odometry_is_reference: bool,
+}
+
+/// Reads `log`'s reference poses and checks its odometry against them (one pass).
+pub fn read_log_reference(log: &Path, options: &ReaderOptions) -> Result<LogReference> {
+    let mut out = LogReference {
+        odometry_is_reference: true,
+        ..LogReference::default()
+    };
     let mut any = false;
     for item in LogReader::open(log, options)? {
         let r = item.with_context(|| format!("cannot read {}", log.display()))?;
-        if !odometry_is_reference(&r.scan, r.reference) {
-            return Ok(false);
+        out.odometry_is_reference &= odometry_is_reference(&r.scan, r.reference);
+        if let Some(p) = r.reference {
+            out.poses.stamps.push(r.scan.stamp);
+            out.poses.poses.push(p);
         }
         any = true;
     }
-    Ok(any)
+    out.odometry_is_reference &= any;
+    Ok(out)
 }
 
 /// The frontend alone or global SLAM over it.
