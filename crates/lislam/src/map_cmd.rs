@@ -87,8 +87,9 @@ pub struct MapArgs {
     #[arg(long, conflicts_with = "synthetic_odometry")]
     pub no_odometry: bool,
     /// Replace the log's odometry with odometry integrated from its reference poses
-    /// with seeded noise (2 % per step, 0.57 deg/m of heading drift; `[synthetic_odometry]`
-    /// in `--config` sets them). For corrected logs, whose odometry is their reference.
+    /// with seeded noise (by default 2 % per step, 0.57 deg/m of heading drift;
+    /// `[synthetic_odometry]` in `--config` sets them). For corrected logs, whose
+    /// odometry is their reference.
     #[arg(long)]
     pub synthetic_odometry: bool,
     /// Map updater.
