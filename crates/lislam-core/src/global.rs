@@ -142,14 +142,29 @@ pub struct LoopClosureOptions {
     pub consistency_angle: f64,
     /// A finished submap is trimmed (its grids dropped and never searched, the scans of
     /// the nodes only it held left out of the final map, and past
-    /// `keep_nodes_of_passes` those nodes taken out of the pose graph) when at least
-    /// this share of its occupied cells fall on observed cells of the kept submaps
-    /// that loop edges from `trim_min_loops` of its nodes tie it to: that place is
-    /// mapped already. This bounds memory, search and optimisation time by the area
-    /// mapped, not by the time spent in it. Default 0.9; above 1, never trim.
+    /// `keep_nodes_of_passes` those nodes taken out of the pose graph) when loop
+    /// edges from `trim_min_loops` of its nodes tie it to a kept submap and at least
+    /// this share of its occupied cells fall on observed cells of the kept submaps,
+    /// those it is tied to and every other one finished more than `min_travel_gap`
+    /// of path before it began: that place is mapped already. This bounds memory,
+    /// search and optimisation time by the area mapped, not by the time spent in it.
+    /// Default 0.9; above 1, never trim.
     pub trim_coverage: f64,
     /// See `trim_coverage`. Default 2.
     pub trim_min_loops: usize,
+    /// A submap kept when finished is checked for trimming again after each of the
+    /// next this many optimisations, unless submaps were trimmed against it (their
+    /// nodes may hang from it): at its finish the graph has not yet been optimised
+    /// with the loop edges of its own nodes, and a submap drawn while the frontend
+    /// slid (along a featureless corridor, say) is where the frontend put it, off the
+    /// kept submaps it maps again. 0: only when finished. Default 3. Measured on the
+    /// README's simulated walk, together with the coverage by every older kept
+    /// submap (see `trim_coverage`): 40 laps kept 11 submaps, 37 MB, ATE 0.66 m,
+    /// against 17, 43 MB, 0.64 m before both (the recheck alone 14, 41 MB, 0.68 m;
+    /// the wider coverage alone 19, 46 MB, 0.64 m); 10 laps 8 kept, 23 MB, ATE 0.58
+    /// m either way; `lislam bench datasets`, loop-closure ATE summed over the 11
+    /// logs with a reference, 4.111 -> 4.076 m.
+    pub recheck_optimizations: usize,
     /// The nodes of the first this many submaps trimmed as covered by one kept submap
     /// stay in the pose graph (their scans still leave the map); those of later
     /// passes leave it, hanging from the kept submap from then on. Default 2: the loop
@@ -240,6 +255,7 @@ impl Default for LoopClosureOptions {
             consistency_angle: 0.05,
             trim_coverage: 0.9,
             trim_min_loops: 2,
+            recheck_optimizations: 3,
             keep_nodes_of_passes: 2,
             max_searches_per_node: 6,
             max_searches_per_submap: 300,
@@ -405,6 +421,9 @@ pub struct GlobalSlam {
     scans: Vec<(Stamp, Option<usize>, Pose2)>,
     loop_edges: Vec<LoopEdge>,
     pending: Vec<Pending>,
+    /// Submaps kept when finished, with the optimisations left in which to check
+    /// them again (see [`LoopClosureOptions::recheck_optimizations`]).
+    probation: Vec<(usize, usize)>,
     nodes_since_optimization: usize,
     loops_since_optimization: usize,
     stats: LoopStats,
@@ -435,6 +454,7 @@ impl GlobalSlam {
             scans: Vec::new(),
             loop_edges: Vec::new(),
             pending: Vec::new(),
+            probation: Vec::new(),
             nodes_since_optimization: 0,
             loops_since_optimization: 0,
             stats: LoopStats::default(),
@@ -593,7 +613,37 @@ impl GlobalSlam {
         }
         self.last_report = report;
         self.stats.optimizations += 1;
+        self.recheck();
         Ok(())
+    }
+
+    /// Checks the submaps on probation for trimming again, now that the graph has
+    /// been optimised (see [`LoopClosureOptions::recheck_optimizations`]).
+    fn recheck(&mut self) {
+        let mut probation = std::mem::take(&mut self.probation);
+        probation.retain_mut(|(sid, left)| {
+            let Some(Some(record)) = self.submaps.get(*sid) else {
+                return false;
+            };
+            if record.trimmed || record.hosted > 0 {
+                return false;
+            }
+            let covered = record
+                .frozen
+                .as_ref()
+                .is_some_and(|f| self.redundant(*sid, &f.submap.grid));
+            if covered {
+                if let Some(Some(record)) = self.submaps.get_mut(*sid) {
+                    record.frozen = None;
+                }
+                self.stats.submaps = self.stats.submaps.saturating_sub(1);
+                self.trim(*sid);
+                return false;
+            }
+            *left -= 1;
+            *left > 0
+        });
+        self.probation = probation;
     }
 
     /// Optimises the graph with every loop edge found so far.
@@ -602,6 +652,7 @@ impl GlobalSlam {
         self.stats.optimizations += 1;
         self.nodes_since_optimization = 0;
         self.loops_since_optimization = 0;
+        self.recheck();
         Ok(())
     }
 
@@ -818,6 +869,10 @@ impl GlobalSlam {
             centre,
         });
         self.stats.submaps += 1;
+        if self.options.recheck_optimizations > 0 {
+            self.probation
+                .push((sid, self.options.recheck_optimizations));
+        }
         // Older nodes that pass through this submap's area, the nearest first.
         let pairs = (0..self.nodes.len()).map(|node| (sid, node));
         for (sid, node, guess) in self.nearest(pairs, self.options.max_searches_per_submap) {
@@ -1015,6 +1070,12 @@ impl GlobalSlam {
         // The kept submaps tied to this one by enough loop edges, with
         // `kept_from_new`: together they must cover it (a lap's submaps begin and end
         // elsewhere than the last lap's, so one alone rarely does).
+        let tied_enough = |k: usize| {
+            record
+                .ties
+                .iter()
+                .any(|(t, n)| *t == k && *n >= o.trim_min_loops.max(1))
+        };
         let tied: Vec<(&ProbabilityGrid, Pose2)> = record
             .ties
             .iter()
@@ -1029,10 +1090,31 @@ impl GlobalSlam {
         if tied.is_empty() {
             return false;
         }
+        // Tied, its place in the graph is the loop edges' as well as the
+        // frontend's: every kept submap older than a few metres of path back may
+        // cover it then (the kept submaps of a lap's other places may hold part of
+        // what it maps).
+        let first_path = self.nodes.get(record.first_node).map_or(0.0, |n| n.path);
+        let mut cover = tied;
+        for (k, kept) in self.submaps.iter().enumerate() {
+            let (Some(kept), false) = (kept.as_ref(), k == sid || tied_enough(k)) else {
+                continue;
+            };
+            let (Some(f), Some(last)) = (kept.frozen.as_ref(), self.nodes.get(kept.last_node))
+            else {
+                continue;
+            };
+            if last.path + o.min_travel_gap >= first_path {
+                continue;
+            }
+            if let Some(world_from_kept) = kept.world_from_grid(&self.graph) {
+                cover.push((&f.submap.grid, world_from_kept.inverse() * world_from_new));
+            }
+        }
         let covered = occupied
             .iter()
             .filter(|p| {
-                tied.iter().any(|(g, kept_from_new)| {
+                cover.iter().any(|(g, kept_from_new)| {
                     g.get(g.limits().cell_of(kept_from_new.transform(**p))) >= 0.0
                 })
             })
@@ -1294,9 +1376,9 @@ mod tests {
     /// trimmed and their nodes leave the pose graph: what is kept, searched and
     /// optimised grows with the area, not the time, and the trajectory stays on the
     /// truth. Measured: 2 laps keep 6 submaps (13 trimmed), 4 laps keep 6 (32 trimmed);
-    /// the graph has 143 nodes and 719 edges after 2 laps (186 nodes made) and the
-    /// same after 4 (378 made): the nodes of `keep_nodes_of_passes` passes per kept
-    /// submap stay, later ones leave. Without trimming 4 laps keep 38 submaps.
+    /// the graph has 165 nodes and 785 edges after 2 laps (186 nodes made) and 176
+    /// and 851 after 4 (378 made): the nodes of `keep_nodes_of_passes` passes per
+    /// kept submap stay, later ones leave. Without trimming 4 laps keep 38 submaps.
     #[test]
     fn laps_in_one_area_keep_the_submaps_bounded() {
         let (two, truth_two) = laps(2, false);

@@ -331,7 +331,7 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
     let (t1, r1) = intel_relations(&global.join("trajectory.tum"), &d);
     // The corrected poses score 0.0557 m / 1.132 deg (the test above). Measured with
     // odometry synthesised from them (2 % per step, 0.57 deg/m of drift, seed 1): the
-    // single map 0.0455 m / 1.115 deg, global SLAM 0.0536 m / 0.994 deg.
+    // single map 0.0455 m / 1.115 deg, global SLAM 0.0539 m / 0.996 deg.
     assert!(t0 < 0.0557 && r0 < 1.132, "single map {t0} m {r0} deg");
     assert!(
         t1 < 0.0557 && r1 < 1.01,
