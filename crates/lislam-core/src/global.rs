@@ -159,7 +159,7 @@ pub struct LoopClosureOptions {
     /// slid (along a featureless corridor, say) is where the frontend put it, off the
     /// kept submaps it maps again. 0: only when finished. Default 3. Measured on the
     /// README's simulated walk, together with the coverage by every older kept
-    /// submap (see `trim_coverage`): 40 laps kept 11 submaps, 37 MB, ATE 0.66 m,
+    /// submap (see `trim_coverage`): 40 laps kept 11 submaps, 38 MB, ATE 0.66 m,
     /// against 17, 43 MB, 0.64 m before both (the recheck alone 14, 41 MB, 0.68 m;
     /// the wider coverage alone 19, 46 MB, 0.64 m); 10 laps 8 kept, 23 MB, ATE 0.58
     /// m either way; `lislam bench datasets`, loop-closure ATE summed over the 11
@@ -1067,54 +1067,47 @@ impl GlobalSlam {
         if occupied.is_empty() {
             return false;
         }
-        // The kept submaps tied to this one by enough loop edges, with
-        // `kept_from_new`: together they must cover it (a lap's submaps begin and end
-        // elsewhere than the last lap's, so one alone rarely does).
+        // The kept submaps to cover it, with `kept_from_new`: those tied to it by
+        // enough loop edges and, once it is tied to one (its place in the graph is
+        // then the loop edges' as well as the frontend's), every other kept submap
+        // finished a few metres of path before it began. Together they must cover
+        // it: a lap's submaps begin and end elsewhere than the last lap's, so one
+        // alone rarely does.
         let tied_enough = |k: usize| {
             record
                 .ties
                 .iter()
                 .any(|(t, n)| *t == k && *n >= o.trim_min_loops.max(1))
         };
-        let tied: Vec<(&ProbabilityGrid, Pose2)> = record
-            .ties
+        let first_path = self.nodes.get(record.first_node).map_or(0.0, |n| n.path);
+        let cover: Vec<(bool, &ProbabilityGrid, Pose2)> = self
+            .submaps
             .iter()
-            .filter(|(_, n)| *n >= o.trim_min_loops.max(1))
-            .filter_map(|(k, _)| {
-                let kept = self.submaps.get(*k)?.as_ref()?;
+            .enumerate()
+            .filter(|(k, _)| *k != sid)
+            .filter_map(|(k, kept)| {
+                let kept = kept.as_ref()?;
                 let f = kept.frozen.as_ref()?;
+                let tied = tied_enough(k);
+                let last = self.nodes.get(kept.last_node)?.path;
+                if !tied && last + o.min_travel_gap >= first_path {
+                    return None;
+                }
                 let world_from_kept = kept.world_from_grid(&self.graph)?;
-                Some((&f.submap.grid, world_from_kept.inverse() * world_from_new))
+                Some((
+                    tied,
+                    &f.submap.grid,
+                    world_from_kept.inverse() * world_from_new,
+                ))
             })
             .collect();
-        if tied.is_empty() {
+        if !cover.iter().any(|(tied, _, _)| *tied) {
             return false;
-        }
-        // Tied, its place in the graph is the loop edges' as well as the
-        // frontend's: every kept submap older than a few metres of path back may
-        // cover it then (the kept submaps of a lap's other places may hold part of
-        // what it maps).
-        let first_path = self.nodes.get(record.first_node).map_or(0.0, |n| n.path);
-        let mut cover = tied;
-        for (k, kept) in self.submaps.iter().enumerate() {
-            let (Some(kept), false) = (kept.as_ref(), k == sid || tied_enough(k)) else {
-                continue;
-            };
-            let (Some(f), Some(last)) = (kept.frozen.as_ref(), self.nodes.get(kept.last_node))
-            else {
-                continue;
-            };
-            if last.path + o.min_travel_gap >= first_path {
-                continue;
-            }
-            if let Some(world_from_kept) = kept.world_from_grid(&self.graph) {
-                cover.push((&f.submap.grid, world_from_kept.inverse() * world_from_new));
-            }
         }
         let covered = occupied
             .iter()
             .filter(|p| {
-                cover.iter().any(|(g, kept_from_new)| {
+                cover.iter().any(|(_, g, kept_from_new)| {
                     g.get(g.limits().cell_of(kept_from_new.transform(**p))) >= 0.0
                 })
             })
