@@ -97,7 +97,8 @@ pub struct SubmapOptions {
     /// no change of ATE on any benchmark log), while tracking against submaps of 60
     /// nodes and closing loops took the Intel relations error from 0.88 to 0.17 m.
     /// Re-measured with synthetic odometry (`lislam bench datasets`), loop-closure ATE
-    /// summed over the 11 logs with a reference: 4.11 m either way, the whole map
+    /// summed over the 11 logs with a reference (before the wider trimming of
+    /// `LoopClosureOptions::recheck_optimizations`): 4.11 m either way, the whole map
     /// better on Acapulco, Edmonton, fhw, Orebro and Intel, the submap on
     /// Belgioioso and the infinite corridor. Tracked on the whole map only while
     /// odometry predicts, with the active submap as the second chance below
