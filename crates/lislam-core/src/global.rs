@@ -160,8 +160,9 @@ pub struct LoopClosureOptions {
     /// kept submaps it maps again. 0: only when finished. Default 3. Measured on the
     /// README's simulated walk, together with the coverage by every older kept
     /// submap (see `trim_coverage`): 40 laps kept 11 submaps, 38 MB, ATE 0.66 m,
-    /// against 17, 43 MB, 0.64 m before both (the recheck alone 14, 41 MB, 0.68 m;
-    /// the wider coverage alone 19, 46 MB, 0.64 m); 10 laps 8 kept, 23 MB, ATE 0.58
+    /// against 17, 43 MB, 0.64 m before both (with this 0, the wider coverage alone:
+    /// 19, 46 MB, 0.64 m; the recheck alone, in a build that had it without the wider
+    /// coverage: 14, 41 MB, 0.68 m); 10 laps 8 kept, 23 MB, ATE 0.58
     /// m either way; `lislam bench datasets`, loop-closure ATE summed over the 11
     /// logs with a reference, 4.111 -> 4.076 m.
     pub recheck_optimizations: usize,

@@ -101,7 +101,8 @@ pub struct SubmapOptions {
     /// `LoopClosureOptions::recheck_optimizations`): 4.11 m either way, the whole map
     /// better on Acapulco, Edmonton, fhw, Orebro and Intel, the submap on
     /// Belgioioso and the infinite corridor. Tracked on the whole map only while
-    /// odometry predicts, with the active submap as the second chance below
+    /// odometry predicts (a build that had it, not kept), with the active submap as
+    /// the second chance below
     /// `whole_map_fallback_below`, it was 3.19 m with odometry noise seed 1 but 5.18
     /// m with seed 2 (the corridor 2.69 m), against 4.11 and 4.08 m on the submap,
     /// and the featureless-corridor test of the global module went from 0.71 to
