@@ -54,6 +54,22 @@ pub enum GridError {
     BadResolution(f64),
 }
 
+/// `v.floor() as i32` without the call: on the x86-64 baseline, which has no rounding
+/// instruction, `f64::floor` is a libm call, and it took 8 % of a mapping run (the
+/// matcher floors two coordinates per point per evaluation). Saturates as `as` does;
+/// NaN gives 0.
+#[inline]
+pub fn floor_i32(v: f64) -> i32 {
+    let t = v as i32;
+    // Truncation rounds negative non-integers up; step those back down. Saturated
+    // values compare unequal only beyond the i32 range, where `t` stays saturated.
+    if f64::from(t) > v {
+        t.saturating_sub(1)
+    } else {
+        t
+    }
+}
+
 /// World/cell conversion for a grid of square cells whose cell (0, 0) has its lower-left
 /// corner at the world origin. Cell centres sit at half-integer multiples of the
 /// resolution; continuous grid coordinates ([`MapLimits::to_grid`]) put cell centres at
@@ -94,8 +110,8 @@ impl MapLimits {
     #[inline]
     pub fn cell_of(&self, p: Point2) -> CellIndex {
         CellIndex {
-            x: (p.x * self.inv_resolution).floor() as i32,
-            y: (p.y * self.inv_resolution).floor() as i32,
+            x: floor_i32(p.x * self.inv_resolution),
+            y: floor_i32(p.y * self.inv_resolution),
         }
     }
 
@@ -318,6 +334,37 @@ impl<T: Copy> TiledGrid<T> {
         self.ty0 = ny0;
         self.tw = nw;
         self.th = nh;
+    }
+
+    /// Copies the `width` x `height` cells whose lower-left one is `lo` into `out`,
+    /// row-major from the bottom row, unwritten cells as the fill value: a tile's row
+    /// at a time, for scans that read a window many times over (the matcher's search).
+    pub fn copy_window(&self, lo: CellIndex, width: usize, height: usize, out: &mut Vec<T>) {
+        out.clear();
+        out.resize(width * height, self.fill);
+        if width == 0 {
+            return;
+        }
+        for (row, dst) in out.chunks_exact_mut(width).enumerate() {
+            let y = lo.y.saturating_add(row as i32);
+            let mut x = lo.x;
+            let mut done = 0usize;
+            while done < width {
+                let c = CellIndex::new(x, y);
+                let (tx, ty, i) = Self::split(c);
+                // Cells left in this tile's row, and in the window.
+                let run = ((TILE_SIZE - (x & TILE_MASK)) as usize).min(width - done);
+                if let Some(Some(tile)) = self.slot(tx, ty).and_then(|s| self.tiles.get(s)) {
+                    if let (Some(src), Some(d)) =
+                        (tile.get(i..i + run), dst.get_mut(done..done + run))
+                    {
+                        d.copy_from_slice(src);
+                    }
+                }
+                done += run;
+                x = x.saturating_add(run as i32);
+            }
+        }
     }
 
     /// Allocated tiles with their index, in row-major order.
@@ -551,6 +598,35 @@ mod tests {
             let lo = l.cell_corner(c);
             prop_assert!(px >= lo.x - 1e-9 && px < lo.x + 0.04 + 1e-9);
             prop_assert!(py >= lo.y - 1e-9 && py < lo.y + 0.04 + 1e-9);
+        }
+
+        #[test]
+        fn copy_window_reads_what_get_reads(
+            writes in proptest::collection::vec((-150i32..150, -150i32..150, 1u16..1000), 0..60),
+            x0 in -200i32..200, y0 in -200i32..200, w in 0usize..140, h in 0usize..20,
+        ) {
+            // Windows that straddle tiles, start in unallocated ones or leave the
+            // directory altogether.
+            let mut g = TiledGrid::new(0u16);
+            for (x, y, v) in &writes {
+                g.set(CellIndex::new(*x, *y), *v);
+            }
+            let mut out = vec![7u16; 3];
+            g.copy_window(CellIndex::new(x0, y0), w, h, &mut out);
+            prop_assert_eq!(out.len(), w * h);
+            for (i, v) in out.iter().enumerate() {
+                let c = CellIndex::new(x0 + (i % w.max(1)) as i32, y0 + (i / w.max(1)) as i32);
+                prop_assert_eq!(*v, g.get(c));
+            }
+        }
+
+        #[test]
+        fn floor_i32_is_floor(v in any::<f64>(), small in -1e4..1e4f64) {
+            // Any bit pattern (NaN, infinities, beyond the i32 range), and values where
+            // the fractional part matters.
+            prop_assert_eq!(floor_i32(v), v.floor() as i32);
+            prop_assert_eq!(floor_i32(small), small.floor() as i32);
+            prop_assert_eq!(floor_i32(small.round()), small.round() as i32);
         }
 
         #[test]

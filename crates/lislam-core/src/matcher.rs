@@ -8,7 +8,7 @@
 //! convergence. When the result is poor (a fast turn the prediction missed), a
 //! correlative search over a window around the prediction seeds a second refinement.
 
-use crate::grid::{CellIndex, MapLimits, ProbabilityGrid, TiledGrid};
+use crate::grid::{floor_i32, CellIndex, MapLimits, ProbabilityGrid, TiledGrid};
 use crate::pose::{normalize_angle, Point2, Pose2};
 use crate::scan::far_range;
 use nalgebra::{Matrix3, Vector3};
@@ -170,9 +170,8 @@ impl Level<'_> {
     fn sample(&self, p: Point2) -> (f32, f32, f32) {
         let l = self.limits();
         let (u, v) = l.to_grid(p);
-        let (fu, fv) = (u.floor(), v.floor());
-        let c = CellIndex::new(fu as i32, fv as i32);
-        let (a, b) = ((u - fu) as f32, (v - fv) as f32);
+        let c = CellIndex::new(floor_i32(u), floor_i32(v));
+        let (a, b) = ((u - f64::from(c.x)) as f32, (v - f64::from(c.y)) as f32);
         let q = self.quad(c);
         let m = (1.0 - b) * ((1.0 - a) * q[0] + a * q[1]) + b * ((1.0 - a) * q[2] + a * q[3]);
         let du = (1.0 - b) * (q[1] - q[0]) + b * (q[3] - q[2]);
@@ -181,11 +180,18 @@ impl Level<'_> {
         (m, du * s, dv * s)
     }
 
-    /// Value of the cell containing a world point.
-    #[inline]
-    fn nearest(&self, p: Point2) -> f32 {
-        let c = self.limits().cell_of(p);
-        self.quad(c)[0]
+    /// The values of the `width` x `height` cells from `lo` (see
+    /// [`TiledGrid::copy_window`]), unknown cells as 0 as everywhere in matching.
+    fn copy_window(&self, lo: CellIndex, width: usize, height: usize, out: &mut Vec<f32>) {
+        match self {
+            Level::Fine(_, g) => {
+                g.cells().copy_window(lo, width, height, out);
+                for v in out.iter_mut() {
+                    *v = v.max(0.0);
+                }
+            }
+            Level::Coarse(_, g) => g.copy_window(lo, width, height, out),
+        }
     }
 }
 
@@ -245,10 +251,14 @@ impl Prediction {
 pub struct ScanMatcher {
     options: MatcherOptions,
     evidence: f32,
-    world: Vec<Point2>,
     search_points: Vec<Point2>,
     ranges: Vec<f64>,
     candidates: Vec<(f32, Pose2)>,
+    /// The search's buffers: per heading, the cell of each point at the window's
+    /// centre; the level's cells under the window; the scores of one heading.
+    search_cells: Vec<CellIndex>,
+    patch: Vec<f32>,
+    scores: Vec<f32>,
 }
 
 impl ScanMatcher {
@@ -259,10 +269,12 @@ impl ScanMatcher {
         Self {
             options,
             evidence,
-            world: Vec::new(),
             search_points: Vec::new(),
             ranges: Vec::new(),
             candidates: Vec::new(),
+            search_cells: Vec::new(),
+            patch: Vec::new(),
+            scores: Vec::new(),
         }
     }
 
@@ -454,7 +466,7 @@ impl ScanMatcher {
         for p in points {
             let w = pose.transform(*p);
             let (u, v) = coarse.limits().to_grid(w);
-            let q = coarse.quad(CellIndex::new(u.floor() as i32, v.floor() as i32));
+            let q = coarse.quad(CellIndex::new(floor_i32(u), floor_i32(v)));
             if q[0].max(q[1]).max(q[2]).max(q[3]) >= thr {
                 inliers += 1;
                 known += 1;
@@ -506,45 +518,85 @@ impl ScanMatcher {
         let nl = (linear / res).ceil() as i32;
         let k = o.search_candidates.max(1);
         self.candidates.clear();
+        // The translations step by one cell of the level, so a point's cell under
+        // offset (ix, iy) is its cell at the centre plus (ix, iy): per heading the
+        // points are placed once, and every offset reads a dense copy of the cells
+        // under the window instead of looking each cell up in the tiles.
+        let n = self.search_points.len();
+        if n == 0 {
+            return;
+        }
+        let limits = *level.limits();
+        self.search_cells.clear();
+        let mut lo = CellIndex::new(i32::MAX, i32::MAX);
+        let mut hi = CellIndex::new(i32::MIN, i32::MIN);
         for ia in -na..=na {
             let theta = normalize_angle(center.theta + f64::from(ia) * dtheta);
-            let rot = Pose2::new(0.0, 0.0, theta);
-            self.world.clear();
-            self.world
-                .extend(self.search_points.iter().map(|p| rot.transform(*p)));
-            for iy in -nl..=nl {
-                for ix in -nl..=nl {
-                    let tx = center.x + f64::from(ix) * res;
-                    let ty = center.y + f64::from(iy) * res;
-                    let mut score = 0.0f32;
-                    for p in &self.world {
-                        score += level.nearest(Point2::new(p.x + tx, p.y + ty));
+            let at = Pose2::new(center.x, center.y, theta);
+            for p in &self.search_points {
+                let c = limits.cell_of(at.transform(*p));
+                lo = CellIndex::new(lo.x.min(c.x), lo.y.min(c.y));
+                hi = CellIndex::new(hi.x.max(c.x), hi.y.max(c.y));
+                self.search_cells.push(c);
+            }
+        }
+        let lo = CellIndex::new(lo.x.saturating_sub(nl), lo.y.saturating_sub(nl));
+        let width = (i64::from(hi.x) + i64::from(nl) - i64::from(lo.x) + 1).max(0) as usize;
+        let height = (i64::from(hi.y) + i64::from(nl) - i64::from(lo.y) + 1).max(0) as usize;
+        level.copy_window(lo, width, height, &mut self.patch);
+        let side = (2 * nl + 1) as usize;
+        for (h, cells) in self.search_cells.chunks_exact(n).enumerate() {
+            let ia = h as i32 - na;
+            let theta = normalize_angle(center.theta + f64::from(ia) * dtheta);
+            // The scores of all offsets of this heading, a point at a time: each
+            // point adds a side x side block of the patch (summed in point order, as
+            // a candidate's score would be).
+            self.scores.clear();
+            self.scores.resize(side * side, 0.0);
+            for c in cells {
+                // The block's lower-left cell, offset (-nl, -nl), in patch coordinates.
+                let bx = (c.x - nl - lo.x) as usize;
+                let by = (c.y - nl - lo.y) as usize;
+                for (r, acc) in self.scores.chunks_exact_mut(side).enumerate() {
+                    let start = (by + r) * width + bx;
+                    if let Some(src) = self.patch.get(start..start + side) {
+                        for (a, v) in acc.iter_mut().zip(src) {
+                            *a += *v;
+                        }
                     }
-                    // Prefer candidates near the prediction on ties.
-                    let score = score - 1e-3 * (ix.abs() + iy.abs() + ia.abs()) as f32;
-                    let worst = self.candidates.last().map_or(f32::MIN, |c| c.0);
-                    if self.candidates.len() < k || score > worst {
-                        let cand = Pose2::new(tx, ty, theta);
-                        let near = |q: &Pose2| {
-                            (q.x - tx).abs() <= res * 1.01
-                                && (q.y - ty).abs() <= res * 1.01
-                                && normalize_angle(q.theta - theta).abs() <= dtheta * 1.01
-                        };
-                        match self.candidates.iter().position(|(_, q)| near(q)) {
-                            Some(i) => {
-                                if score > self.candidates[i].0 {
-                                    self.candidates[i] = (score, cand);
+                }
+            }
+            for (i, score) in self.scores.iter().enumerate() {
+                let ix = (i % side) as i32 - nl;
+                let iy = (i / side) as i32 - nl;
+                let tx = center.x + f64::from(ix) * res;
+                let ty = center.y + f64::from(iy) * res;
+                // Prefer candidates near the prediction on ties.
+                let score = score - 1e-3 * (ix.abs() + iy.abs() + ia.abs()) as f32;
+                let worst = self.candidates.last().map_or(f32::MIN, |c| c.0);
+                if self.candidates.len() < k || score > worst {
+                    let cand = Pose2::new(tx, ty, theta);
+                    let near = |q: &Pose2| {
+                        (q.x - tx).abs() <= res * 1.01
+                            && (q.y - ty).abs() <= res * 1.01
+                            && normalize_angle(q.theta - theta).abs() <= dtheta * 1.01
+                    };
+                    match self.candidates.iter().position(|(_, q)| near(q)) {
+                        Some(j) => {
+                            if let Some(c) = self.candidates.get_mut(j) {
+                                if score > c.0 {
+                                    *c = (score, cand);
                                 }
-                            }
-                            None => {
-                                if self.candidates.len() >= k {
-                                    self.candidates.pop();
-                                }
-                                self.candidates.push((score, cand));
                             }
                         }
-                        self.candidates.sort_by(|a, b| b.0.total_cmp(&a.0));
+                        None => {
+                            if self.candidates.len() >= k {
+                                self.candidates.pop();
+                            }
+                            self.candidates.push((score, cand));
+                        }
                     }
+                    self.candidates.sort_by(|a, b| b.0.total_cmp(&a.0));
                 }
             }
         }
@@ -730,6 +782,38 @@ mod tests {
             r.pose.translation().distance(truth.translation()) < 0.03,
             "{r:?}"
         );
+    }
+
+    #[test]
+    fn search_scores_are_the_sums_of_the_cells_the_points_fall_in() {
+        // The search reads a dense copy of the window; each candidate's score must
+        // still be the plain sum over its points of the cell each one lands in (less
+        // the tie-break), with candidates on both sides of the map's edge.
+        let (grid, pyr) = build_map();
+        let pts = room_points(Pose2::new(0.4, -0.3, 0.2));
+        let mut m = ScanMatcher::new(MatcherOptions::default(), 0.05);
+        for center in [Pose2::IDENTITY, Pose2::new(2.9, 1.6, -0.4)] {
+            m.search(&grid, &pyr, &pts, center, Some(0.1));
+            assert_eq!(m.candidates.len(), m.options.search_candidates);
+            let level = pyr.level(&grid, m.options.search_level);
+            let res = level.limits().resolution();
+            for (score, pose) in &m.candidates {
+                let sum: f32 = m
+                    .search_points
+                    .iter()
+                    .map(|p| {
+                        let c = level.limits().cell_of(pose.transform(*p));
+                        level.quad(c)[0]
+                    })
+                    .sum();
+                let steps = ((pose.x - center.x) / res).round().abs()
+                    + ((pose.y - center.y) / res).round().abs();
+                assert!(
+                    (score - sum).abs() <= 1e-3 * (steps as f32 + 40.0) + 1e-3,
+                    "{pose:?}: {score} against {sum}"
+                );
+            }
+        }
     }
 
     #[test]
