@@ -858,7 +858,11 @@ impl GlobalSlam {
             self.trim(sid);
             return Ok(());
         }
-        let Some(grids) = PrecomputedGrids::new(&submap.grid, self.options.search.depth) else {
+        let Some(grids) = PrecomputedGrids::new(
+            &submap.grid,
+            self.options.search.depth,
+            self.options.search.stride_lag,
+        ) else {
             return Ok(());
         };
         let Some(Some(record)) = self.submaps.get_mut(sid) else {

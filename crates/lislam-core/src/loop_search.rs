@@ -6,7 +6,10 @@
 //! maximum of the map over the `2^h x 2^h` cells starting there, so the score of a
 //! candidate translation range at level `h` bounds the score of every translation in
 //! it: the search returns exactly the best discretised pose an exhaustive search would,
-//! after scoring a small fraction of the candidates.
+//! after scoring a small fraction of the candidates. Unlike Cartographer, the coarse
+//! levels are stored at a stride (one value, the max, per block of cells): a looser
+//! bound, still a bound, in a fraction of the memory (see
+//! [`LoopSearchOptions::stride_lag`]).
 //!
 //! The lateral-inhibition map keeps walls about one cell thick, so the finest level is
 //! the map dilated by one cell: a point on a wall scores fully within a cell of it,
@@ -34,6 +37,19 @@ pub struct LoopSearchOptions {
     /// never finer than this. Default 0.008: half the cost of 0.004 on the Intel log
     /// for the same loops (the refinement recovers the heading).
     pub min_angular_step: f64,
+    /// Level `k` of the max-grids is stored one value per `2^(k - stride_lag)`
+    /// cells (at least 1), each the max over the union of the windows of the cells
+    /// it stands for: still a bound of every translation in a level-`k` candidate,
+    /// only looser, so the search stays exact and the leaves (level 0, always at full
+    /// resolution) decide. Memory per submap falls from `depth` full-size grids to
+    /// about `stride_lag + 4/3`; a value of `depth` or more keeps every level full.
+    /// Default 2: on Acapulco with loop closure (`lislam map --loop-closure
+    /// --synthetic-odometry`, `/usr/bin/time`) peak memory 866 MB with full levels,
+    /// 684 MB at 3, 616 MB at 2, 548 MB at 1, 481 MB at 0, at the same run time; on
+    /// Intel, whose 900 scans make 3,500 searches, the looser bounds cost 13 % more
+    /// time at 2 (three runs each: 22.8-24.1 s against 24.3-27.2 s) and twice the
+    /// time at 0. The trajectories were the same bit for bit at every value.
+    pub stride_lag: u32,
 }
 
 impl Default for LoopSearchOptions {
@@ -42,6 +58,7 @@ impl Default for LoopSearchOptions {
             depth: 7,
             max_points: 200,
             min_angular_step: 0.008,
+            stride_lag: 2,
         }
     }
 }
@@ -54,15 +71,55 @@ pub struct PrecomputedGrids {
     origin: CellIndex,
     width: i32,
     height: i32,
-    /// Level h: max over the `2^h` square starting at each cell, 0..=255.
-    levels: Vec<Vec<u8>>,
+    /// Level h: max over the `2^h` square starting at each cell, 0..=255, stored at
+    /// a stride (see [`MaxGrid`]).
+    levels: Vec<MaxGrid>,
+}
+
+/// One level of [`PrecomputedGrids`]: value `(X, Y)` is the max of the level over
+/// the `2^shift` square of cells from `(X, Y) << shift`.
+#[derive(Debug, Clone)]
+struct MaxGrid {
+    shift: u32,
+    /// Values per row.
+    width: usize,
+    values: Vec<u8>,
+}
+
+impl MaxGrid {
+    /// Max-pools a full-resolution level of `w` x `h` cells by `2^shift`.
+    fn pooled(full: &[u8], w: usize, h: usize, shift: u32) -> Self {
+        if shift == 0 {
+            return Self {
+                shift,
+                width: w,
+                values: full.to_vec(),
+            };
+        }
+        let s = 1usize << shift;
+        let (pw, ph) = (w.div_ceil(s), h.div_ceil(s));
+        let mut values = vec![0u8; pw * ph];
+        for (y, row) in full.chunks_exact(w).enumerate() {
+            let dst = values.get_mut((y >> shift) * pw..((y >> shift) + 1) * pw);
+            let Some(dst) = dst else { continue };
+            for (d, block) in dst.iter_mut().zip(row.chunks(s)) {
+                let m = block.iter().copied().max().unwrap_or(0);
+                *d = (*d).max(m);
+            }
+        }
+        Self {
+            shift,
+            width: pw,
+            values,
+        }
+    }
 }
 
 impl PrecomputedGrids {
     /// Precomputes `depth` levels over the observed part of `grid`; `None` for an empty
     /// map.
-    pub fn new(grid: &ProbabilityGrid, depth: u32) -> Option<Self> {
-        Self::coarsened(grid, 0, depth, None)
+    pub fn new(grid: &ProbabilityGrid, depth: u32, stride_lag: u32) -> Option<Self> {
+        Self::coarsened(grid, 0, depth, stride_lag, None)
     }
 
     /// As [`Self::new`], over the map max-pooled to cells `2^level` times larger (a
@@ -71,11 +128,13 @@ impl PrecomputedGrids {
     /// the full map recovers the detail), and only over `region` (lower-left and
     /// upper-right corners, world frame) if given, so that the cost follows the
     /// window searched, not the size of the map. `None` when nothing observed lies in
-    /// it.
+    /// it. Level `k` is stored at a stride of `2^(k - stride_lag)` cells (see
+    /// [`LoopSearchOptions::stride_lag`]).
     pub fn coarsened(
         grid: &ProbabilityGrid,
         level: u32,
         depth: u32,
+        stride_lag: u32,
         region: Option<(Point2, Point2)>,
     ) -> Option<Self> {
         let level = level.min(8);
@@ -142,12 +201,16 @@ impl PrecomputedGrids {
             }
         }
         // Level k: the max of four level-(k-1) windows offset by half its width (0
-        // beyond the grid).
-        let mut levels = vec![level0];
+        // beyond the grid), computed at full resolution a level at a time and kept
+        // pooled to its stride.
+        let shift = |k: u32| k.saturating_sub(stride_lag);
+        let mut levels = Vec::with_capacity(depth as usize);
+        levels.push(MaxGrid::pooled(&level0, w, h, 0));
+        let mut prev = level0;
+        let mut next = vec![0u8; w * h];
         for k in 1..depth {
-            let Some(prev) = levels.last() else { break };
             let off = 1usize << (k - 1);
-            let mut next = prev.clone();
+            next.copy_from_slice(&prev);
             for y in 0..h {
                 let row = y * w..(y + 1) * w;
                 let below = (y + off < h).then(|| (y + off) * w..(y + off + 1) * w);
@@ -165,7 +228,8 @@ impl PrecomputedGrids {
                     }
                 }
             }
-            levels.push(next);
+            levels.push(MaxGrid::pooled(&next, w, h, shift(k)));
+            std::mem::swap(&mut prev, &mut next);
         }
         Some(Self {
             limits: grid.limits().coarser(level),
@@ -178,7 +242,7 @@ impl PrecomputedGrids {
 
     /// Bytes held.
     pub fn memory_bytes(&self) -> usize {
-        self.levels.iter().map(Vec::len).sum()
+        self.levels.iter().map(|l| l.values.len()).sum()
     }
 
     /// Number of levels.
@@ -385,7 +449,7 @@ impl BranchAndBound {
         floor: u32,
     ) -> u32 {
         let n = self.points.len();
-        let (Some(cells), Some(values)) = (
+        let (Some(cells), Some(grid)) = (
             self.cells.get(rotation * n..(rotation + 1) * n),
             grids.levels.get(level),
         ) else {
@@ -394,6 +458,7 @@ impl BranchAndBound {
         // The hot loop of the search: one slice, one unsigned range test per point
         // (a negative coordinate wraps to a large one).
         let (w, h) = (grids.width as u32, grids.height as u32);
+        let (values, shift, pw) = (&grid.values, grid.shift, grid.width);
         let mut sum = 0u32;
         let mut left = n as u32;
         for chunk in cells.chunks(CHUNK) {
@@ -404,7 +469,7 @@ impl BranchAndBound {
                     let (x, y) = ((x + dx) as u32, (y + dy) as u32);
                     if x < w && y < h {
                         values
-                            .get((y * w + x) as usize)
+                            .get((y >> shift) as usize * pw + (x >> shift) as usize)
                             .map_or(0, |v| u32::from(*v))
                     } else {
                         0
@@ -558,7 +623,7 @@ mod tests {
 
     #[test]
     fn finds_a_known_offset() {
-        let grids = PrecomputedGrids::new(&map_of(&walls()), 7).unwrap();
+        let grids = PrecomputedGrids::new(&map_of(&walls()), 7, 2).unwrap();
         let (truth, found) = search_known_offset(&grids);
         assert!(
             found.pose.translation().distance(truth.translation()) < 0.1,
@@ -575,7 +640,7 @@ mod tests {
     /// cell or two of the truth, for the refinement to finish.
     #[test]
     fn finds_a_known_offset_on_a_coarsened_map() {
-        let grids = PrecomputedGrids::coarsened(&map_of(&walls()), 1, 6, None).unwrap();
+        let grids = PrecomputedGrids::coarsened(&map_of(&walls()), 1, 6, 2, None).unwrap();
         assert!((grids.limits.resolution() - 0.08).abs() < 1e-12);
         let (truth, found) = search_known_offset(&grids);
         assert!(
@@ -591,7 +656,7 @@ mod tests {
     #[test]
     fn a_scan_of_another_place_is_rejected() {
         let w = walls();
-        let grids = PrecomputedGrids::new(&map_of(&w), 7).unwrap();
+        let grids = PrecomputedGrids::new(&map_of(&w), 7, 2).unwrap();
         // A round room of radius 3 m seen from its centre: nothing like the floor.
         let points: Vec<Point2> = (0..360)
             .map(|i| {
@@ -618,7 +683,7 @@ mod tests {
     #[test]
     fn the_bound_is_exact_against_exhaustive_search() {
         let w = walls();
-        let grids = PrecomputedGrids::new(&map_of(&w), 5).unwrap();
+        let grids = PrecomputedGrids::new(&map_of(&w), 5, 2).unwrap();
         let points = scan(&w, Pose2::new(4.0, 5.0, -1.0));
         let mut bnb = BranchAndBound::new(LoopSearchOptions {
             depth: 5,
@@ -642,12 +707,13 @@ mod tests {
 
     /// Every level equals its definition computed cell by cell from the map: the max
     /// of the (coarsened, quantised) map over the 3 x 3 cells around, then over the
-    /// `2^k` square from each cell.
+    /// `2^k` square from each cell, then over the `2^shift` block of cells a stored
+    /// value stands for.
     #[test]
     fn the_grids_equal_their_definition() {
         let map = map_of(&walls());
-        for level in [0, 1] {
-            let g = PrecomputedGrids::coarsened(&map, level, 4, None).unwrap();
+        for (level, lag) in [(0, 2), (1, 2), (0, 0)] {
+            let g = PrecomputedGrids::coarsened(&map, level, 4, lag, None).unwrap();
             let (w, h) = (g.width, g.height);
             let side = 1i32 << level;
             let base = |x: i32, y: i32| -> u8 {
@@ -670,20 +736,28 @@ mod tests {
                 }
                 m
             };
-            for (k, values) in g.levels.iter().enumerate() {
+            for (k, grid) in g.levels.iter().enumerate() {
+                assert_eq!(grid.shift, (k as u32).saturating_sub(lag));
                 let span = 1i32 << k;
-                for y in (0..h).step_by(3) {
-                    for x in (0..w).step_by(3) {
+                let block = 1i32 << grid.shift;
+                let (pw, ph) = (grid.width as i32, (h + block - 1) / block);
+                assert_eq!(grid.values.len(), (pw * ph) as usize);
+                for py in (0..ph).step_by(3) {
+                    for px in (0..pw).step_by(3) {
                         let mut m = 0;
-                        for yy in y..(y + span).min(h) {
-                            for xx in x..(x + span).min(w) {
-                                m = m.max(dilated(xx, yy));
+                        for y in py * block..((py + 1) * block).min(h) {
+                            for x in px * block..((px + 1) * block).min(w) {
+                                for yy in y..(y + span).min(h) {
+                                    for xx in x..(x + span).min(w) {
+                                        m = m.max(dilated(xx, yy));
+                                    }
+                                }
                             }
                         }
                         assert_eq!(
-                            values[(y * w + x) as usize],
+                            grid.values[(py * pw + px) as usize],
                             m,
-                            "level {level}, k {k}, ({x}, {y})"
+                            "level {level}, lag {lag}, k {k}, ({px}, {py})"
                         );
                     }
                 }
@@ -691,9 +765,48 @@ mod tests {
         }
     }
 
+    /// Stored at a stride, the coarse levels still bound every leaf: the search
+    /// returns the exhaustive search's best with the levels full or pooled.
+    #[test]
+    fn pooled_levels_keep_the_search_exact() {
+        let w = walls();
+        let map = map_of(&w);
+        let points = scan(&w, Pose2::new(6.0, 3.0, 0.7));
+        let window = SearchWindow {
+            linear: 0.8,
+            angular: 0.04,
+        };
+        let center = Pose2::new(6.4, 2.7, 0.72);
+        let mut scores = Vec::new();
+        for lag in [0, 1, 2, 6] {
+            let grids = PrecomputedGrids::new(&map, 6, lag).unwrap();
+            let mut bnb = BranchAndBound::new(LoopSearchOptions {
+                depth: 6,
+                max_points: 80,
+                stride_lag: lag,
+                ..LoopSearchOptions::default()
+            });
+            let found = bnb
+                .search(&grids, &points, center, window, 0.0, None)
+                .unwrap();
+            let nl = (0.8f64 / 0.04).ceil() as i32;
+            let (best, _) = bnb.brute_force(&grids, nl);
+            let n = bnb.points.len() as f32;
+            assert_eq!((found.score * 255.0 * n).round() as u32, best, "lag {lag}");
+            scores.push((grids.memory_bytes(), best));
+        }
+        // The same best at every stride, in less memory the smaller the lag.
+        assert!(
+            scores
+                .windows(2)
+                .all(|p| p[0].1 == p[1].1 && p[0].0 < p[1].0),
+            "{scores:?}"
+        );
+    }
+
     #[test]
     fn an_empty_map_has_no_grids() {
         let g = ProbabilityGrid::new(&GridOptions::default()).unwrap();
-        assert!(PrecomputedGrids::new(&g, 7).is_none());
+        assert!(PrecomputedGrids::new(&g, 7, 2).is_none());
     }
 }

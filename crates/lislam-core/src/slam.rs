@@ -791,7 +791,13 @@ fn relocalize(
         Point2::new(around.x - reach, around.y - reach),
         Point2::new(around.x + reach, around.y + reach),
     );
-    let grids = PrecomputedGrids::coarsened(&target.grid, r.level, r.search.depth, Some(region))?;
+    let grids = PrecomputedGrids::coarsened(
+        &target.grid,
+        r.level,
+        r.search.depth,
+        r.search.stride_lag,
+        Some(region),
+    )?;
     let bnb = relocalizer.get_or_insert_with(|| BranchAndBound::new(r.search));
     let min_known = options.matcher.min_known_points;
     wide_search(&r, min_known, bnb, &grids, target, matcher, points, around)
