@@ -43,12 +43,14 @@ pub struct LoopSearchOptions {
     /// only looser, so the search stays exact and the leaves (level 0, always at full
     /// resolution) decide. Memory per submap falls from `depth` full-size grids to
     /// about `stride_lag + 4/3`; a value of `depth` or more keeps every level full.
-    /// Default 2: on Acapulco with loop closure (`lislam map --loop-closure
+    /// Default 3: on Acapulco with loop closure (`lislam map --loop-closure
     /// --synthetic-odometry`, `/usr/bin/time`) peak memory 866 MB with full levels,
     /// 684 MB at 3, 616 MB at 2, 548 MB at 1, 481 MB at 0, at the same run time; on
-    /// Intel, whose 900 scans make 3,500 searches, the looser bounds cost 13 % more
-    /// time at 2 (three runs each: 22.8-24.1 s against 24.3-27.2 s) and twice the
-    /// time at 0. The trajectories were the same bit for bit at every value.
+    /// Intel 159 / 126 / 114 MB at full / 3 / 2. The looser bounds cost where most
+    /// searches find nothing and must be explored to the end: exp1 with loop closure
+    /// (2,202 searches, no loop edge) 31.9 G instructions with full levels, 34.0 G
+    /// at 3, 38.3 G at 2 (`valgrind --tool=callgrind`). The trajectories were the
+    /// same bit for bit at every value.
     pub stride_lag: u32,
 }
 
@@ -58,7 +60,7 @@ impl Default for LoopSearchOptions {
             depth: 7,
             max_points: 200,
             min_angular_step: 0.008,
-            stride_lag: 2,
+            stride_lag: 3,
         }
     }
 }
