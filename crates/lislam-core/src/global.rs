@@ -88,6 +88,12 @@ pub struct LoopClosureOptions {
     /// campus 0.29 m at 30 and 5.97 m at 60). On the simulated hand-held walk of the
     /// README, 10 and 40 laps kept 57 and 218 submaps (59 and 231 MB) with 30 nodes,
     /// 22 and 124 (34 and 157 MB) with 40, and 8 and 17 (23 and 42 MB) with 60.
+    /// Again with today's trimming (`recheck_optimizations`, the wider coverage) and
+    /// defaults, 30 against 60: ATE summed 3.88 against 4.08 m, better on every log
+    /// but Acapulco (1.44 against 0.16 m: no loop edge at all, every one of its 3,029
+    /// searches below `min_score`, since a 30-scan submap of that hall holds too
+    /// little of what a scan sees), and the Intel relations 0.040 against 0.054 m;
+    /// the 10-lap walk kept 42 submaps against 8 (ATE 0.43 against 0.58 m).
     pub submap_nodes: usize,
     /// A node is searched in a submap whose centre is within this distance of it (m).
     /// Default 15, as Cartographer's `max_constraint_distance`. Measured from the
@@ -316,6 +322,9 @@ pub struct LoopStats {
     /// Kept submaps searched wide for a lost sensor (see
     /// [`LoopClosureOptions::relocalization_submaps`]).
     pub relocalization_searches: usize,
+    /// Bytes the kept finished submaps hold (their grids, matching pyramids and
+    /// max-grids): what grows with the area mapped, and what trimming bounds.
+    pub submap_bytes: usize,
 }
 
 /// A loop edge as found, for evaluation against ground truth.
@@ -379,6 +388,15 @@ struct Frozen {
     submap: Submap,
     grids: PrecomputedGrids,
     centre: Point2,
+}
+
+impl Frozen {
+    /// Bytes held by its grids (see [`LoopStats::submap_bytes`]).
+    fn memory_bytes(&self) -> usize {
+        self.submap.grid.memory_bytes()
+            + self.submap.pyramid.memory_bytes()
+            + self.grids.memory_bytes()
+    }
 }
 
 #[derive(Debug)]
@@ -635,7 +653,10 @@ impl GlobalSlam {
                 .is_some_and(|f| self.redundant(*sid, &f.submap.grid));
             if covered {
                 if let Some(Some(record)) = self.submaps.get_mut(*sid) {
-                    record.frozen = None;
+                    if let Some(f) = record.frozen.take() {
+                        self.stats.submap_bytes =
+                            self.stats.submap_bytes.saturating_sub(f.memory_bytes());
+                    }
                 }
                 self.stats.submaps = self.stats.submaps.saturating_sub(1);
                 self.trim(*sid);
@@ -868,11 +889,13 @@ impl GlobalSlam {
         let Some(Some(record)) = self.submaps.get_mut(sid) else {
             return Ok(());
         };
-        record.frozen = Some(Frozen {
+        let frozen = Frozen {
             submap,
             grids,
             centre,
-        });
+        };
+        self.stats.submap_bytes += frozen.memory_bytes();
+        record.frozen = Some(frozen);
         self.stats.submaps += 1;
         if self.options.recheck_optimizations > 0 {
             self.probation
@@ -1432,6 +1455,25 @@ mod tests {
             all.stats().submaps > 2 * b.submaps,
             "{:?} {b:?}",
             all.stats()
+        );
+        // The bytes reported are those the kept submaps hold, and trimming is what
+        // keeps them down.
+        let held = |s: &GlobalSlam| -> usize {
+            s.submaps
+                .iter()
+                .flatten()
+                .filter_map(|r| r.frozen.as_ref())
+                .map(Frozen::memory_bytes)
+                .sum()
+        };
+        for s in [&two, &four, &all] {
+            assert_eq!(s.stats().submap_bytes, held(s));
+        }
+        assert!(
+            b.submap_bytes > 0 && all.stats().submap_bytes > 2 * b.submap_bytes,
+            "{} against {}",
+            b.submap_bytes,
+            all.stats().submap_bytes
         );
     }
 

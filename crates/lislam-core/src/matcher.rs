@@ -103,6 +103,11 @@ impl MatchPyramid {
         }
     }
 
+    /// Bytes held by the coarse levels' cells.
+    pub fn memory_bytes(&self) -> usize {
+        self.levels.iter().map(|(_, g)| g.memory_bytes()).sum()
+    }
+
     /// Number of levels including the map itself.
     pub fn level_count(&self) -> u32 {
         self.levels.len() as u32 + 1
