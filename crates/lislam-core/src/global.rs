@@ -77,23 +77,24 @@ pub struct LoopClosureOptions {
     /// Default false: measured on the benchmark logs (`lislam bench datasets`), global
     /// SLAM does not yet beat the single map on every log (see the README).
     pub enabled: bool,
-    /// Nodes per submap. Default 60. Smaller submaps track and close loops better
-    /// on the benchmark logs but defeat trimming on an hour in one place. Measured
-    /// with `lislam bench datasets` (the corrected logs with synthetic odometry, see
-    /// the README), loop-closure ATE summed over the 11 logs with a reference, with
-    /// `min_score` 0.4 and the other defaults: 2.63 m with 30, 4.00 m with 60 (4.11 m
-    /// at 60 with the default `min_score` 0.45; with `min_score` 0.45 and
-    /// no whole-map fallback: 10.4 / 3.97 / 6.33 / 3.08 / 10.2 / 17.2 m with 20 / 30 /
+    /// Nodes per submap. Default 30, with `search_known_points` and
+    /// `trim_after_trimmed`: `lislam bench datasets` (the corrected logs with
+    /// synthetic odometry, see the README), loop-closure ATE summed over the 11 logs
+    /// with a reference, 2.63 m against 4.08 m with 60 (the previous default), the
+    /// Intel relations 0.044 against 0.054 m; on the README's simulated hand-held
+    /// walk, 10 and 40 laps kept 17 and 27 submaps (ATE 0.49 and 0.48 m, 43 MB at 40)
+    /// against 8 and 11 with 60 (0.58 and 0.66 m, 38 MB). Without those two options,
+    /// 30 against 60: 3.88 against 4.08 m, better on every log but Acapulco (1.44
+    /// against 0.16 m: no loop edge at all, every one of its 3,029 searches below
+    /// `min_score`, a 30-scan submap of that hall holding too little of what a scan
+    /// sees), and the 10-lap walk kept 42 submaps. Measured before both, with
+    /// `min_score` 0.4: 2.63 m with 30, 4.00 m with 60; with `min_score` 0.45 and no
+    /// whole-map fallback: 10.4 / 3.97 / 6.33 / 3.08 / 10.2 / 17.2 m with 20 / 30 /
     /// 40 / 50 / 60 / 120, a few logs swinging from setting to setting, the Freiburg
-    /// campus 0.29 m at 30 and 5.97 m at 60). On the simulated hand-held walk of the
-    /// README, 10 and 40 laps kept 57 and 218 submaps (59 and 231 MB) with 30 nodes,
-    /// 22 and 124 (34 and 157 MB) with 40, and 8 and 17 (23 and 42 MB) with 60.
-    /// Again with today's trimming (`recheck_optimizations`, the wider coverage) and
-    /// defaults, 30 against 60: ATE summed 3.88 against 4.08 m, better on every log
-    /// but Acapulco (1.44 against 0.16 m: no loop edge at all, every one of its 3,029
-    /// searches below `min_score`, since a 30-scan submap of that hall holds too
-    /// little of what a scan sees), and the Intel relations 0.040 against 0.054 m;
-    /// the 10-lap walk kept 42 submaps against 8 (ATE 0.43 against 0.58 m).
+    /// campus 0.29 m at 30 and 5.97 m at 60. On the walk, before the recheck and the
+    /// wider coverage of `recheck_optimizations`, 10 and 40 laps kept 57 and 218
+    /// submaps (59 and 231 MB) with 30 nodes, 22 and 124 (34 and 157 MB) with 40, and
+    /// 8 and 17 (23 and 42 MB) with 60.
     pub submap_nodes: usize,
     /// A node is searched in a submap whose centre is within this distance of it (m).
     /// Default 15, as Cartographer's `max_constraint_distance`. Measured from the
@@ -158,13 +159,28 @@ pub struct LoopClosureOptions {
     pub trim_coverage: f64,
     /// See `trim_coverage`. Default 2.
     pub trim_min_loops: usize,
+    /// A finished submap no loop edge ties to a kept one may be trimmed all the same,
+    /// as covered by the kept submaps finished more than `min_travel_gap` of path
+    /// before it (see `trim_coverage`), when the submap before it was trimmed and
+    /// its nodes left the graph (its host had been passed more than
+    /// `keep_nodes_of_passes` times): an area mapped over and over, where the
+    /// stretch of a pass whose loop matches are refused as ambiguous (a featureless
+    /// corridor) goes with the tied stretch before it, and memory would otherwise
+    /// grow. On a first pass nothing before it was trimmed, so nothing unverified
+    /// is. Its own nodes stay in the graph (it has no host). Default true: on the
+    /// README's walk with 30-node submaps, 10 laps kept 17 submaps (ATE 0.49 m)
+    /// against 41 without it (0.41 m); after any trimmed submap instead, 13 (0.48 m), but then 40
+    /// laps scored 0.87 m and Acapulco lost its loops (`lislam bench datasets`,
+    /// loop-closure ATE 0.29 -> 0.82 m). The benchmark logs are never passed that
+    /// often: their figures are the same either way.
+    pub trim_after_trimmed: bool,
     /// A submap kept when finished is checked for trimming again after each of the
     /// next this many optimisations, unless submaps were trimmed against it (their
     /// nodes may hang from it): at its finish the graph has not yet been optimised
     /// with the loop edges of its own nodes, and a submap drawn while the frontend
     /// slid (along a featureless corridor, say) is where the frontend put it, off the
     /// kept submaps it maps again. 0: only when finished. Default 3. Measured on the
-    /// README's simulated walk, together with the coverage by every older kept
+    /// README's simulated walk with 60-node submaps, together with the coverage by every older kept
     /// submap (see `trim_coverage`): 40 laps kept 11 submaps, 38 MB, ATE 0.66 m,
     /// against 17, 43 MB, 0.64 m before both (with this 0, the wider coverage alone:
     /// 19, 46 MB, 0.64 m; the recheck alone, in a build that had it without the wider
@@ -239,6 +255,17 @@ pub struct LoopClosureOptions {
     /// 2 m off the corrected pose (quality 0.97, a look-alike facade; odometry had it
     /// 0.6 m off), loop-closure ATE 0.244 -> 0.773 m.
     pub relocalization_submaps: usize,
+    /// Search a node in a submap with only the points of its scan that land on the
+    /// submap's observed cells at the estimate: a point beyond what the submap saw
+    /// says nothing for or against the match, and scoring it 0 sinks every search in
+    /// a submap smaller than what the sensor sees (a hall, a long-range laser). The
+    /// refinement that follows judges the match over all points, on observed cells,
+    /// as the frontend does. Default true: with 30-node submaps, `lislam bench
+    /// datasets` loop-closure ATE summed 2.63 m against 3.88 m without it (Acapulco
+    /// 0.29 against 1.44 m, 12 loop edges against none; the Intel relations 0.044
+    /// against 0.040 m); with 60-node submaps 4.31 against 4.08 m (the infinite
+    /// corridor 1.47 against 1.18 m).
+    pub search_known_points: bool,
     /// The branch-and-bound search.
     pub search: LoopSearchOptions,
     /// The optimiser.
@@ -249,7 +276,7 @@ impl Default for LoopClosureOptions {
     fn default() -> Self {
         Self {
             enabled: false,
-            submap_nodes: 60,
+            submap_nodes: 30,
             max_distance: 15.0,
             linear_window: 4.0,
             angular_window: 0.3,
@@ -262,6 +289,7 @@ impl Default for LoopClosureOptions {
             consistency_angle: 0.05,
             trim_coverage: 0.9,
             trim_min_loops: 2,
+            trim_after_trimmed: true,
             recheck_optimizations: 3,
             keep_nodes_of_passes: 2,
             max_searches_per_node: 6,
@@ -275,6 +303,7 @@ impl Default for LoopClosureOptions {
             submap_sigma: [0.05, 0.05, 0.01],
             loop_sigma: [0.02, 0.02, 0.005],
             relocalization_submaps: 6,
+            search_known_points: true,
             search: LoopSearchOptions::default(),
             optimizer: OptimizerOptions::default(),
         }
@@ -415,6 +444,9 @@ struct SubmapRecord {
     trimmed: bool,
     /// Submaps trimmed as covered by this one.
     hosted: usize,
+    /// Trimmed, and its vertex left the graph: its host had been passed more than
+    /// `keep_nodes_of_passes` times.
+    left_graph: bool,
 }
 
 impl SubmapRecord {
@@ -439,6 +471,9 @@ pub struct GlobalSlam {
     /// frontend pose before the first node.
     scans: Vec<(Stamp, Option<usize>, Pose2)>,
     loop_edges: Vec<LoopEdge>,
+    /// The points of a node searched in a submap (see
+    /// [`LoopClosureOptions::search_known_points`]).
+    search_buffer: Vec<Point2>,
     pending: Vec<Pending>,
     /// Submaps kept when finished, with the optimisations left in which to check
     /// them again (see [`LoopClosureOptions::recheck_optimizations`]).
@@ -472,6 +507,7 @@ impl GlobalSlam {
             relocalizer,
             scans: Vec::new(),
             loop_edges: Vec::new(),
+            search_buffer: Vec::new(),
             pending: Vec::new(),
             probation: Vec::new(),
             nodes_since_optimization: 0,
@@ -784,6 +820,7 @@ impl GlobalSlam {
                     ties: Vec::new(),
                     trimmed: false,
                     hosted: 0,
+                    left_graph: false,
                 });
             }
             if let Some(record) = self.submaps[sid].as_mut() {
@@ -932,9 +969,22 @@ impl GlobalSlam {
             exclusion: o.ambiguity_distance,
             floor: o.max_ambiguity,
         };
+        let points: &[Point2] = if o.search_known_points {
+            let g = &frozen.submap.grid;
+            self.search_buffer.clear();
+            self.search_buffer.extend(
+                n.points
+                    .iter()
+                    .filter(|p| g.get(g.limits().cell_of(guess.transform(**p))) >= 0.0)
+                    .copied(),
+            );
+            &self.search_buffer
+        } else {
+            &n.points
+        };
         let Some(found) = self.bnb.search(
             &frozen.grids,
-            &n.points,
+            points,
             guess,
             window,
             o.min_score,
@@ -1129,7 +1179,14 @@ impl GlobalSlam {
                 ))
             })
             .collect();
-        if !cover.iter().any(|(tied, _, _)| *tied) {
+        // Or, with `trim_after_trimmed`, when the submap before it was trimmed.
+        let after_trimmed = o.trim_after_trimmed
+            && sid > 0
+            && self
+                .submaps
+                .get(sid - 1)
+                .is_some_and(|r| r.as_ref().is_some_and(|r| r.left_graph));
+        if !after_trimmed && !cover.iter().any(|(tied, _, _)| *tied) {
             return false;
         }
         let covered = occupied
@@ -1170,6 +1227,9 @@ impl GlobalSlam {
                 (r.hosted > self.options.keep_nodes_of_passes).then_some(r.vertex)
             });
         let host = host_vertex.and_then(|v| Some((v, self.graph.pose(v)?)));
+        if let Some(Some(record)) = self.submaps.get_mut(sid) {
+            record.left_graph = host.is_some();
+        }
         let mut removed = if host.is_some() {
             vec![submap_vertex]
         } else {
@@ -1400,6 +1460,41 @@ mod tests {
     /// the graph has 165 nodes and 785 edges after 2 laps (186 nodes made) and 176
     /// and 851 after 4 (378 made): the nodes of `keep_nodes_of_passes` passes per
     /// kept submap stay, later ones leave. Without trimming 4 laps keep 38 submaps.
+    /// Submaps of a few nodes hold a fraction of what a 20 m scan sees from a few
+    /// metres away: scored over every point, a right match sinks below `min_score`;
+    /// over the points on cells the submap observed, it is found.
+    #[test]
+    fn small_submaps_are_searched_with_the_points_they_can_explain() {
+        let corners = [(1.5, 1.5), (10.5, 1.5), (10.5, 6.5), (1.5, 6.5)];
+        let wp: Vec<(f64, f64)> = std::iter::repeat_n(corners, 2)
+            .flatten()
+            .chain(corners[..1].iter().copied())
+            .collect();
+        let loops = |known: bool| {
+            let options = LoopClosureOptions {
+                submap_nodes: 4,
+                min_travel_gap: 8.0,
+                sample_every: 1,
+                optimize_every: 5,
+                search_known_points: known,
+                ..LoopClosureOptions::default()
+            };
+            let (slam, truth) = run(&walls(), 20.0, &path(&wp, 0.4), options, None);
+            (*slam.stats(), worst_error(&slam, &truth))
+        };
+        let (with, w1) = loops(true);
+        let (without, w0) = loops(false);
+        // Measured: 2529 loop edges against 1491, worst error 0.014 against 0.023 m,
+        // and no candidate refused as implausible against 26.
+        assert!(
+            2 * with.loops > 3 * without.loops
+                && w1 < 0.02
+                && w1 < w0
+                && with.implausible < without.implausible,
+            "{with:?} {w1} against {without:?} {w0}"
+        );
+    }
+
     #[test]
     fn laps_in_one_area_keep_the_submaps_bounded() {
         let (two, truth_two) = laps(2, false);

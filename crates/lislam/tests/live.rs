@@ -276,9 +276,13 @@ fn polled_and_two_character_acquisition() {
 fn live_global_slam_optimises_in_the_background() {
     let (s, rmse) = live_walk("live-lc", 200, &["--loop-closure"]);
     assert!(s.contains("loop closure:"), "{s}");
-    // Measured: RMSE 0.023 m, as the frontend alone (the walk has no loop to close;
-    // the background optimiser itself is tested in lislam-core).
-    assert!(rmse < 0.035, "{rmse}");
+    // Measured: RMSE 0.0449 m, as mapping the same 200 scans offline with loop
+    // closure (`lislam map --loop-closure --max-scans 200`; the background optimiser
+    // itself is tested in lislam-core). The frontend alone scores 0.022 m, and 60-node
+    // submaps did 0.023 m: 30-node ones drift 6 cm from the start over these 20 s
+    // before any loop can close (after alignment they score better, 0.019 against
+    // 0.021 m), the price of the submap size that does best on the benchmark logs.
+    assert!(rmse < 0.05, "{rmse}");
 }
 
 /// exp1.dat with its stamps rounded to whole milliseconds, SCIP's resolution: the log

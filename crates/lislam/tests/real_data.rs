@@ -331,11 +331,13 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
     let (t1, r1) = intel_relations(&global.join("trajectory.tum"), &d);
     // The corrected poses score 0.0557 m / 1.132 deg (the test above). Measured with
     // odometry synthesised from them (2 % per step, 0.57 deg/m of drift, seed 1): the
-    // single map 0.0455 m / 1.115 deg, global SLAM 0.0539 m / 0.996 deg.
+    // single map 0.0455 m / 1.115 deg, global SLAM 0.0437 m / 1.005 deg (0.0539 m /
+    // 0.996 deg with 60-node submaps and every point searched): loop closure now
+    // beats the single map on both.
     assert!(t0 < 0.0557 && r0 < 1.132, "single map {t0} m {r0} deg");
     assert!(
-        t1 < 0.0557 && r1 < 1.01,
-        "with loop closure {t1} m {r1} deg"
+        t1 < 0.0445 && r1 < 1.02 && t1 < t0 && r1 < r0,
+        "with loop closure {t1} m {r1} deg (single map {t0} m {r0} deg)"
     );
     // The redrawn map is exported like the frontend's.
     for f in [
@@ -400,7 +402,7 @@ fn bench_datasets_prints_both_modes_and_writes_the_maps() {
         "{out}"
     );
     // ATE after alignment (the last cell), measured: frontend 0.042 m, global SLAM
-    // 0.040 m.
+    // 0.046 m (0.040 m with 60-node submaps).
     for (row, limit) in rows.iter().zip([0.07, 0.06]) {
         let cells: Vec<&str> = row.split('|').map(str::trim).collect();
         // Seattle's odometry is its corrected poses: the bench synthesises odometry.
@@ -408,8 +410,9 @@ fn bench_datasets_prints_both_modes_and_writes_the_maps() {
         let ate: f64 = cells[cells.len() - 2].parse().unwrap();
         assert!(ate < limit, "{row}");
     }
-    // Loop precision against the corrected poses, measured 1.00 (94/94); judged from
-    // each submap's first scan, as the bench once did, it was 0.88.
+    // Loop precision against the corrected poses, measured 1.00 (122/122; 94/94 with
+    // 60-node submaps); judged from each submap's first scan, as the bench once did,
+    // it was 0.88.
     let cells: Vec<&str> = rows[1].split('|').map(str::trim).collect();
     let (share, counts) = cells[9].split_once(' ').unwrap();
     let judged: usize = counts
