@@ -169,10 +169,11 @@ pub struct LoopClosureOptions {
     /// grow. On a first pass nothing before it was trimmed, so nothing unverified
     /// is. Its own nodes stay in the graph (it has no host). Default true: on the
     /// README's walk with 30-node submaps, 10 laps kept 17 submaps (ATE 0.49 m)
-    /// against 41 without it (0.41 m); after any trimmed submap instead, 13 (0.48 m), but then 40
-    /// laps scored 0.87 m and Acapulco lost its loops (`lislam bench datasets`,
-    /// loop-closure ATE 0.29 -> 0.82 m). The benchmark logs are never passed that
-    /// often: their figures are the same either way.
+    /// against 41 without it (0.41 m); after any trimmed submap instead (a build
+    /// that had it, not kept), 13 (0.48 m), but then 40 laps scored 0.87 m and
+    /// Acapulco 0.82 m against 0.29 m (`lislam bench datasets`, loop closure). The
+    /// benchmark logs are never passed that often: their figures are the same
+    /// either way.
     pub trim_after_trimmed: bool,
     /// A submap kept when finished is checked for trimming again after each of the
     /// next this many optimisations, unless submaps were trimmed against it (their
@@ -180,8 +181,8 @@ pub struct LoopClosureOptions {
     /// with the loop edges of its own nodes, and a submap drawn while the frontend
     /// slid (along a featureless corridor, say) is where the frontend put it, off the
     /// kept submaps it maps again. 0: only when finished. Default 3. Measured on the
-    /// README's simulated walk with 60-node submaps, together with the coverage by every older kept
-    /// submap (see `trim_coverage`): 40 laps kept 11 submaps, 38 MB, ATE 0.66 m,
+    /// README's simulated walk with 60-node submaps, together with the coverage by
+    /// every older kept submap (see `trim_coverage`): 40 laps kept 11 submaps, 38 MB, ATE 0.66 m,
     /// against 17, 43 MB, 0.64 m before both (with this 0, the wider coverage alone:
     /// 19, 46 MB, 0.64 m; the recheck alone, in a build that had it without the wider
     /// coverage: 14, 41 MB, 0.68 m); 10 laps 8 kept, 23 MB, ATE 0.58

@@ -37,15 +37,16 @@ pub struct LoopSearchOptions {
     /// never finer than this. Default 0.008: half the cost of 0.004 on the Intel log
     /// for the same loops (the refinement recovers the heading).
     pub min_angular_step: f64,
-    /// Level `k` of the max-grids is stored one value per `2^(k - stride_lag)`
-    /// cells (at least 1), each the max over the union of the windows of the cells
-    /// it stands for: still a bound of every translation in a level-`k` candidate,
+    /// Level `k` of the max-grids is stored one value per square block of cells
+    /// `2^(k - stride_lag)` on a side (at least 1), each the max over the union of
+    /// the windows of the cells it stands for: still a bound of every translation in a level-`k` candidate,
     /// only looser, so the search stays exact and the leaves (level 0, always at full
     /// resolution) decide. Memory per submap falls from `depth` full-size grids to
     /// about `stride_lag + 4/3`; a value of `depth` or more keeps every level full.
-    /// Default 3: on Acapulco with loop closure (`lislam map --loop-closure
-    /// --synthetic-odometry`, `/usr/bin/time`) peak memory 866 MB with full levels,
-    /// 684 MB at 3, 616 MB at 2, 548 MB at 1, 481 MB at 0, at the same run time; on
+    /// Default 3: on Acapulco with loop closure and 60-node submaps (`lislam map
+    /// --loop-closure --synthetic-odometry`, `/usr/bin/time`) peak memory 866 MB
+    /// with full levels, 684 MB at 3, 616 MB at 2, 548 MB at 1, 481 MB at 0, at the
+    /// same run time; on
     /// Intel 159 / 126 / 114 MB at full / 3 / 2. The looser bounds cost where most
     /// searches find nothing and must be explored to the end: exp1 with loop closure
     /// (2,202 searches, no loop edge) 31.9 G instructions with full levels, 34.0 G
