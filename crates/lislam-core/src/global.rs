@@ -82,8 +82,9 @@ pub struct LoopClosureOptions {
     /// synthetic odometry, see the README), loop-closure ATE summed over the 11 logs
     /// with a reference, 2.63 m against 4.08 m with 60 (the previous default), the
     /// Intel relations 0.044 against 0.054 m; on the README's simulated hand-held
-    /// walk, 10 and 40 laps kept 17 and 27 submaps (ATE 0.49 and 0.48 m, 43 MB at 40)
-    /// against 8 and 11 with 60 (0.58 and 0.66 m, 38 MB). Without those two options,
+    /// walk, 10 and 40 laps kept 17 and 27 submaps (ATE 0.49 and 0.48 m, 43 MB at
+    /// 40, 41 MB with `max_search_grids`) against 8 and 11 with 60 (0.58 and 0.66 m,
+    /// 38 MB). Without those two options,
     /// 30 against 60: 3.88 against 4.08 m, better on every log but Acapulco (1.44
     /// against 0.16 m: no loop edge at all, every one of its 3,029 searches below
     /// `min_score`, a 30-scan submap of that hall holding too little of what a scan
@@ -267,6 +268,19 @@ pub struct LoopClosureOptions {
     /// against 0.040 m); with 60-node submaps 4.31 against 4.08 m (the infinite
     /// corridor 1.47 against 1.18 m).
     pub search_known_points: bool,
+    /// At most this many kept submaps keep their max-grids built, the most recently
+    /// searched; the others build theirs again when next searched. The max-grids
+    /// are a function of the frozen submap alone, so the result does not change,
+    /// only the memory (they are most of a submap's) and the time to rebuild (a
+    /// relocalisation search builds a dropped one for that search only). 0: all
+    /// kept. Default 16, measured with `lislam map --synthetic-odometry
+    /// --loop-closure` and `/usr/bin/time`, the same trajectories bit for bit: peak
+    /// memory on Acapulco 943 -> 646 MB (the kept submaps holding 747 -> 408 MB, 35
+    /// max-grids built again), on the Freiburg campus 2.37 -> 1.63 GB (49), on
+    /// Intel 166 -> 128 MB (90), where rebuilding took 3.7 % of the run's samples
+    /// against 1.2 % for the first builds (`perf record`); at 24, Acapulco held 484 MB,
+    /// at 12, 381 MB with Intel rebuilding 417.
+    pub max_search_grids: usize,
     /// The branch-and-bound search.
     pub search: LoopSearchOptions,
     /// The optimiser.
@@ -305,6 +319,7 @@ impl Default for LoopClosureOptions {
             loop_sigma: [0.02, 0.02, 0.005],
             relocalization_submaps: 6,
             search_known_points: true,
+            max_search_grids: 16,
             search: LoopSearchOptions::default(),
             optimizer: OptimizerOptions::default(),
         }
@@ -355,6 +370,9 @@ pub struct LoopStats {
     /// Bytes the kept finished submaps hold (their grids, matching pyramids and
     /// max-grids): what grows with the area mapped, and what trimming bounds.
     pub submap_bytes: usize,
+    /// Max-grids built again after being dropped (see
+    /// [`LoopClosureOptions::max_search_grids`]).
+    pub grid_rebuilds: usize,
 }
 
 /// A loop edge as found, for evaluation against ground truth.
@@ -416,7 +434,10 @@ struct Node {
 #[derive(Debug)]
 struct Frozen {
     submap: Submap,
-    grids: PrecomputedGrids,
+    /// Its max-grids, while built (see [`LoopClosureOptions::max_search_grids`]).
+    grids: Option<PrecomputedGrids>,
+    /// When its max-grids were last searched (a count of searches).
+    used: u64,
     centre: Point2,
 }
 
@@ -425,7 +446,10 @@ impl Frozen {
     fn memory_bytes(&self) -> usize {
         self.submap.grid.memory_bytes()
             + self.submap.pyramid.memory_bytes()
-            + self.grids.memory_bytes()
+            + self
+                .grids
+                .as_ref()
+                .map_or(0, PrecomputedGrids::memory_bytes)
     }
 }
 
@@ -475,6 +499,8 @@ pub struct GlobalSlam {
     /// The points of a node searched in a submap (see
     /// [`LoopClosureOptions::search_known_points`]).
     search_buffer: Vec<Point2>,
+    /// Searches of max-grids so far, to find the least recently used.
+    search_clock: u64,
     pending: Vec<Pending>,
     /// Submaps kept when finished, with the optimisations left in which to check
     /// them again (see [`LoopClosureOptions::recheck_optimizations`]).
@@ -509,6 +535,7 @@ impl GlobalSlam {
             scans: Vec::new(),
             loop_edges: Vec::new(),
             search_buffer: Vec::new(),
+            search_clock: 0,
             pending: Vec::new(),
             probation: Vec::new(),
             nodes_since_optimization: 0,
@@ -567,6 +594,7 @@ impl GlobalSlam {
             reach: self.options.max_distance,
             cap: self.options.relocalization_submaps,
             options: frontend.relocalization,
+            search_options: self.options.search,
             min_known: frontend.matcher.min_known_points,
         };
         let (bnb, searches) = (
@@ -897,6 +925,60 @@ impl GlobalSlam {
         (d <= o.max_distance).then_some((d, guess))
     }
 
+    /// Builds submap `sid`'s max-grids again if they were dropped, marks them used,
+    /// and drops the least recently used beyond the cap.
+    fn ensure_grids(&mut self, sid: usize) {
+        let o = self.options.search;
+        self.search_clock += 1;
+        let clock = self.search_clock;
+        let Some(Some(SubmapRecord {
+            frozen: Some(frozen),
+            ..
+        })) = self.submaps.get_mut(sid)
+        else {
+            return;
+        };
+        frozen.used = clock;
+        if frozen.grids.is_some() {
+            return;
+        }
+        frozen.grids = PrecomputedGrids::new(&frozen.submap.grid, o.depth, o.stride_lag);
+        if let Some(g) = &frozen.grids {
+            self.stats.submap_bytes += g.memory_bytes();
+            self.stats.grid_rebuilds += 1;
+        }
+        self.evict_grids(sid);
+    }
+
+    /// Drops the max-grids of the least recently searched submaps (never `keep`'s)
+    /// while more than [`LoopClosureOptions::max_search_grids`] are built.
+    fn evict_grids(&mut self, keep: usize) {
+        let cap = self.options.max_search_grids;
+        if cap == 0 {
+            return;
+        }
+        loop {
+            let built = self.submaps.iter().enumerate().filter_map(|(k, r)| {
+                let f = r.as_ref()?.frozen.as_ref()?;
+                f.grids.as_ref().map(|_| (k, f.used))
+            });
+            let (count, oldest) = built.fold((0usize, None), |(n, old), (k, used)| {
+                let older = k != keep && old.is_none_or(|(_, u)| used < u);
+                (n + 1, if older { Some((k, used)) } else { old })
+            });
+            let Some((k, _)) = oldest.filter(|_| count > cap) else {
+                return;
+            };
+            let dropped = self
+                .submaps
+                .get_mut(k)
+                .and_then(|r| r.as_mut()?.frozen.as_mut()?.grids.take());
+            if let Some(g) = dropped {
+                self.stats.submap_bytes = self.stats.submap_bytes.saturating_sub(g.memory_bytes());
+            }
+        }
+    }
+
     fn freeze(&mut self, submap: Submap) -> Result<(), GlobalError> {
         let sid = submap.id;
         let Some(Some(record)) = self.submaps.get_mut(sid) else {
@@ -927,13 +1009,16 @@ impl GlobalSlam {
         let Some(Some(record)) = self.submaps.get_mut(sid) else {
             return Ok(());
         };
+        self.search_clock += 1;
         let frozen = Frozen {
             submap,
-            grids,
+            grids: Some(grids),
+            used: self.search_clock,
             centre,
         };
         self.stats.submap_bytes += frozen.memory_bytes();
         record.frozen = Some(frozen);
+        self.evict_grids(sid);
         self.stats.submaps += 1;
         if self.options.recheck_optimizations > 0 {
             self.probation
@@ -951,6 +1036,7 @@ impl GlobalSlam {
     /// [`Self::nearest`]); adds a loop edge when the match passes.
     fn try_loop(&mut self, sid: usize, node: usize, guess: Pose2) -> Result<(), GlobalError> {
         let o = self.options;
+        self.ensure_grids(sid);
         let (Some(Some(record)), Some(n)) = (self.submaps.get(sid), self.nodes.get(node)) else {
             return Ok(());
         };
@@ -959,6 +1045,9 @@ impl GlobalSlam {
             self.graph.pose(record.vertex),
             self.node_pose(n),
         ) else {
+            return Ok(());
+        };
+        let Some(grids) = &frozen.grids else {
             return Ok(());
         };
         self.stats.searches += 1;
@@ -983,14 +1072,10 @@ impl GlobalSlam {
         } else {
             &n.points
         };
-        let Some(found) = self.bnb.search(
-            &frozen.grids,
-            points,
-            guess,
-            window,
-            o.min_score,
-            Some(ambiguity),
-        ) else {
+        let Some(found) =
+            self.bnb
+                .search(grids, points, guess, window, o.min_score, Some(ambiguity))
+        else {
             return Ok(());
         };
         if found.runner_up.is_some() {
@@ -1311,6 +1396,8 @@ struct KeptSubmaps<'a> {
     reach: f64,
     cap: usize,
     options: RelocalizationOptions,
+    /// How the loop search builds max-grids, to build dropped ones again.
+    search_options: LoopSearchOptions,
     min_known: usize,
 }
 
@@ -1348,7 +1435,18 @@ impl KeptSubmaps<'_> {
         for (_, frozen, world_from_grid) in near.into_iter().take(self.cap) {
             *searches += 1;
             let around = world_from_grid.inverse() * world_guess;
-            let (grids, submap) = (&frozen.grids, &frozen.submap);
+            // Dropped max-grids are built for this search only: relocalisation is rare.
+            let rebuilt;
+            let grids = match &frozen.grids {
+                Some(g) => g,
+                None => {
+                    let s = self.search_options;
+                    rebuilt = PrecomputedGrids::new(&frozen.submap.grid, s.depth, s.stride_lag);
+                    let Some(g) = &rebuilt else { continue };
+                    g
+                }
+            };
+            let submap = &frozen.submap;
             let found = wide_search(
                 &r,
                 self.min_known,
@@ -1834,6 +1932,36 @@ mod tests {
             back.relocalization_searches > 0 && back.loops > 0,
             "{back:?}"
         );
+    }
+
+    /// With the max-grids of all but one submap dropped, every search builds the ones
+    /// it needs again (relocalisation for that search only): the same run, pose for
+    /// pose, in less memory.
+    #[test]
+    fn dropped_max_grids_are_built_again_with_the_same_result() {
+        let (all, errors_all) = carried_to_the_start(submaps_only(), relocalization_options());
+        let one = LoopClosureOptions {
+            max_search_grids: 1,
+            ..relocalization_options()
+        };
+        let (few, errors_few) = carried_to_the_start(submaps_only(), one);
+        assert_eq!(errors_all, errors_few);
+        assert_eq!(all.trajectory(), few.trajectory());
+        let (a, b) = (all.stats(), few.stats());
+        assert_eq!((a.loops, a.searches), (b.loops, b.searches));
+        assert!(
+            b.relocalization_searches > 1 && b.grid_rebuilds > 0,
+            "{b:?}"
+        );
+        assert!(b.submap_bytes < a.submap_bytes, "{b:?} {a:?}");
+        let built = few
+            .submaps
+            .iter()
+            .flatten()
+            .filter_map(|r| r.frozen.as_ref())
+            .filter(|f| f.grids.is_some())
+            .count();
+        assert_eq!(built, 1);
     }
 
     /// Without it the poor match is merged and the rest of the run is metres off.

@@ -742,8 +742,8 @@ pub fn run(args: &MapArgs) -> Result<()> {
     }
     if let Some(l) = &s.loops {
         outln!(
-            "loop closure: {} nodes ({} left the graph), {} submaps ({} trimmed; the kept hold {:.1} MB), {} searches, {} loop edges ({} candidates refused: {} by refinement, {} ambiguous, {} implausible), {} optimisations",
-            l.nodes, l.removed, l.submaps, l.trimmed, l.submap_bytes as f64 / 1e6, l.searches, l.loops, l.rejected + l.ambiguous + l.implausible, l.rejected, l.ambiguous, l.implausible, l.optimizations
+            "loop closure: {} nodes ({} left the graph), {} submaps ({} trimmed; the kept hold {:.1} MB, {} max-grids built again), {} searches, {} loop edges ({} candidates refused: {} by refinement, {} ambiguous, {} implausible), {} optimisations",
+            l.nodes, l.removed, l.submaps, l.trimmed, l.submap_bytes as f64 / 1e6, l.grid_rebuilds, l.searches, l.loops, l.rejected + l.ambiguous + l.implausible, l.rejected, l.ambiguous, l.implausible, l.optimizations
         );
     }
     outln!(
