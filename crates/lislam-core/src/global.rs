@@ -174,7 +174,9 @@ pub struct LoopClosureOptions {
     /// that had it, not kept), 13 (0.48 m), but then 40 laps scored 0.87 m and
     /// Acapulco 0.82 m against 0.29 m (`lislam bench datasets`, loop closure). The
     /// benchmark logs are never passed that often: their figures are the same
-    /// either way.
+    /// either way. It costs accuracy where it acts: the walk's 10-lap ATE 0.41 ->
+    /// 0.49 m, and in the unit test of a room and a corridor the worst scan 0.40 ->
+    /// 0.76 m off; bounded memory over the hour is the point.
     pub trim_after_trimmed: bool,
     /// A submap kept when finished is checked for trimming again after each of the
     /// next this many optimisations, unless submaps were trimmed against it (their
@@ -1559,6 +1561,58 @@ mod tests {
     /// the graph has 165 nodes and 785 edges after 2 laps (186 nodes made) and 176
     /// and 851 after 4 (378 made): the nodes of `keep_nodes_of_passes` passes per
     /// kept submap stay, later ones leave. Without trimming 4 laps keep 38 submaps.
+    /// Laps through a furnished room and down a featureless corridor off it: once a
+    /// pass's room submaps are trimmed and their nodes have left the graph, the
+    /// corridor submap after them, whose loop matches are ambiguous, goes too with
+    /// `trim_after_trimmed`, and is kept without.
+    #[test]
+    fn the_untied_submap_after_a_trimmed_pass_is_trimmed_too() {
+        let p = Point2::new;
+        let mut world = crate::test_world::floor();
+        // The floor's east wall opens at y 2-4 on a corridor 30 m long.
+        world.retain(|(a, b)| !(a.x == 10.0 && b.x == 10.0));
+        world.extend([
+            (p(10.0, 0.0), p(10.0, 2.0)),
+            (p(10.0, 4.0), p(10.0, 7.0)),
+            (p(10.0, 2.0), p(40.0, 2.0)),
+            (p(10.0, 4.0), p(40.0, 4.0)),
+            (p(40.0, 2.0), p(40.0, 4.0)),
+        ]);
+        let lap = [
+            (1.0, 1.5),
+            (9.0, 1.5),
+            (9.0, 3.0),
+            (30.0, 3.0),
+            (9.0, 3.0),
+            (9.0, 6.0),
+            (1.0, 6.0),
+            (1.0, 1.5),
+        ];
+        let wp: Vec<(f64, f64)> = std::iter::repeat_n(lap, 4).flatten().collect();
+        let truth = path(&wp, 0.4);
+        let trimmed = |on: bool| {
+            let options = LoopClosureOptions {
+                submap_nodes: 10,
+                min_travel_gap: 6.0,
+                keep_nodes_of_passes: 0,
+                trim_after_trimmed: on,
+                ..LoopClosureOptions::default()
+            };
+            let (slam, per_scan) = run(&world, 8.0, &truth, options, Some(1.02));
+            (*slam.stats(), worst_error(&slam, &per_scan))
+        };
+        let (on, w1) = trimmed(true);
+        let (off, w0) = trimmed(false);
+        // Measured: 91 trimmed against 86, the kept holding 33.5 against 36.1 MB. The
+        // price: the corridor's worst scan 0.76 m off against 0.40 m (odometry 2 %
+        // long there, and fewer submaps to close loops on).
+        assert!(
+            on.trimmed > off.trimmed && on.submap_bytes < off.submap_bytes,
+            "{on:?} {off:?}"
+        );
+        assert!(w1 < 0.8 && w0 < 0.45, "worst {w1} m with, {w0} m without");
+    }
+
     /// Submaps of a few nodes hold a fraction of what a 20 m scan sees from a few
     /// metres away: scored over every point, a right match sinks below `min_score`;
     /// over the points on cells the submap observed, it is found.
