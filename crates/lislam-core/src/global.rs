@@ -175,8 +175,8 @@ pub struct LoopClosureOptions {
     /// Acapulco 0.82 m against 0.29 m (`lislam bench datasets`, loop closure). The
     /// benchmark logs are never passed that often: their figures are the same
     /// either way. It costs accuracy where it acts: the walk's 10-lap ATE 0.41 ->
-    /// 0.49 m, and in the unit test of a room and a corridor the worst scan 0.40 ->
-    /// 0.76 m off; bounded memory over the hour is the point.
+    /// 0.49 m, and in the unit test of a room and a corridor the worst scan 0.33 ->
+    /// 0.36 m off; bounded memory over the hour is the point.
     pub trim_after_trimmed: bool,
     /// A submap kept when finished is checked for trimming again after each of the
     /// next this many optimisations, unless submaps were trimmed against it (their
@@ -1584,8 +1584,9 @@ mod tests {
             (9.0, 3.0),
             (30.0, 3.0),
             (9.0, 3.0),
-            (9.0, 6.0),
-            (1.0, 6.0),
+            // North of the pillar at (3-3.6, 5.5-6.1).
+            (9.0, 6.5),
+            (1.0, 6.5),
             (1.0, 1.5),
         ];
         let wp: Vec<(f64, f64)> = std::iter::repeat_n(lap, 4).flatten().collect();
@@ -1603,14 +1604,14 @@ mod tests {
         };
         let (on, w1) = trimmed(true);
         let (off, w0) = trimmed(false);
-        // Measured: 91 trimmed against 86, the kept holding 33.5 against 36.1 MB. The
-        // price: the corridor's worst scan 0.76 m off against 0.40 m (odometry 2 %
-        // long there, and fewer submaps to close loops on).
+        // Measured: 93 trimmed against 90, the kept holding 32.5 against 34.1 MB. The
+        // price: the worst scan 0.36 m off against 0.33 m (in the corridor, where
+        // odometry runs 2 % long, with fewer submaps to close loops on).
         assert!(
             on.trimmed > off.trimmed && on.submap_bytes < off.submap_bytes,
             "{on:?} {off:?}"
         );
-        assert!(w1 < 0.8 && w0 < 0.45, "worst {w1} m with, {w0} m without");
+        assert!(w1 < 0.4 && w0 < 0.37, "worst {w1} m with, {w0} m without");
     }
 
     /// Submaps of a few nodes hold a fraction of what a 20 m scan sees from a few
