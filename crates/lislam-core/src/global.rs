@@ -471,9 +471,6 @@ struct SubmapRecord {
     trimmed: bool,
     /// Submaps trimmed as covered by this one.
     hosted: usize,
-    /// Trimmed, and its vertex left the graph: its host had been passed more than
-    /// `keep_nodes_of_passes` times.
-    left_graph: bool,
 }
 
 impl SubmapRecord {
@@ -851,7 +848,6 @@ impl GlobalSlam {
                     ties: Vec::new(),
                     trimmed: false,
                     hosted: 0,
-                    left_graph: false,
                 });
             }
             if let Some(record) = self.submaps[sid].as_mut() {
@@ -960,15 +956,19 @@ impl GlobalSlam {
             return;
         }
         loop {
-            let built = self.submaps.iter().enumerate().filter_map(|(k, r)| {
-                let f = r.as_ref()?.frozen.as_ref()?;
-                f.grids.as_ref().map(|_| (k, f.used))
-            });
-            let (count, oldest) = built.fold((0usize, None), |(n, old), (k, used)| {
-                let older = k != keep && old.is_none_or(|(_, u)| used < u);
-                (n + 1, if older { Some((k, used)) } else { old })
-            });
-            let Some((k, _)) = oldest.filter(|_| count > cap) else {
+            let built = || {
+                self.submaps.iter().enumerate().filter_map(|(k, r)| {
+                    let f = r.as_ref()?.frozen.as_ref()?;
+                    f.grids.as_ref().map(|_| (k, f.used))
+                })
+            };
+            if built().count() <= cap {
+                return;
+            }
+            let Some((k, _)) = built()
+                .filter(|(k, _)| *k != keep)
+                .min_by_key(|(_, used)| *used)
+            else {
                 return;
             };
             let dropped = self
@@ -1270,10 +1270,12 @@ impl GlobalSlam {
         // Or, with `trim_after_trimmed`, when the submap before it was trimmed.
         let after_trimmed = o.trim_after_trimmed
             && sid > 0
-            && self
-                .submaps
-                .get(sid - 1)
-                .is_some_and(|r| r.as_ref().is_some_and(|r| r.left_graph));
+            && self.submaps.get(sid - 1).is_some_and(|r| {
+                // Trimmed with its vertex out of the graph: its host had been passed
+                // more than `keep_nodes_of_passes` times.
+                r.as_ref()
+                    .is_some_and(|r| r.trimmed && self.graph.is_removed(r.vertex))
+            });
         if !after_trimmed && !cover.iter().any(|(tied, _, _)| *tied) {
             return false;
         }
@@ -1315,9 +1317,6 @@ impl GlobalSlam {
                 (r.hosted > self.options.keep_nodes_of_passes).then_some(r.vertex)
             });
         let host = host_vertex.and_then(|v| Some((v, self.graph.pose(v)?)));
-        if let Some(Some(record)) = self.submaps.get_mut(sid) {
-            record.left_graph = host.is_some();
-        }
         let mut removed = if host.is_some() {
             vec![submap_vertex]
         } else {
