@@ -16,7 +16,7 @@ use crate::grid::{CellIndex, ProbabilityGrid, TiledGrid, TILE_SIZE};
 use crate::loop_search::{
     Ambiguity, BranchAndBound, LoopSearchOptions, PrecomputedGrids, SearchWindow,
 };
-use crate::matcher::ScanMatcher;
+use crate::matcher::{MatchPyramid, ScanMatcher};
 use crate::pose::{Point2, Pose2};
 use crate::scan::LaserScan;
 use crate::slam::{
@@ -283,6 +283,28 @@ pub struct LoopClosureOptions {
     /// against 1.2 % for the first builds (`perf record`); at 24, Acapulco held 484 MB,
     /// at 12, 381 MB with Intel rebuilding 417.
     pub max_search_grids: usize,
+    /// Passes of the final refinement at the end of the run (see
+    /// [`GlobalSlam::finish`]). Each pass redraws the map from the optimised poses
+    /// and matches every node in the graph against it again from its pose, by the
+    /// frontend's refinement alone. A match of at least `min_quality`, within
+    /// `consistency_distance` and `consistency_angle` of the pose, becomes an edge
+    /// from the map's frame with the information of a loop edge (weak along a
+    /// corridor); the graph is optimised with them and they are dropped. A submap of
+    /// 30 scans is a narrow view to track against; the map of the whole run holds
+    /// every scan, and the frontend's and submaps' edges keep a poor match from
+    /// pulling a node out of line. 0 turns it off. Default 3, measured with
+    /// `lislam bench datasets` (synthetic odometry): the Intel relations 0.0437 m /
+    /// 1.005 deg without, 0.0429 / 0.986 with 1 pass, 0.0413 / 0.980 with 3, 0.0409 /
+    /// 0.980 with 5 (0.0408 with 10); loop-closure ATE summed over the 11 logs 2.628
+    /// -> 2.609 m (Acapulco 0.293 -> 0.281, Intel 0.089 -> 0.086), RPE against the
+    /// corrected poses within 1 mm on every log. It costs what drawing the map and
+    /// matching every node do, once a pass: Acapulco 2.5 s more at the end of an
+    /// 11.8 s run, the 10 Hz demo.bag 5.3 -> 8.9 G instructions (callgrind). Setting
+    /// each node at its match instead of through edges did better on the Intel
+    /// relations (0.0394 m with 5 passes) but worse between consecutive scans
+    /// elsewhere: RPE on Acapulco 0.058 -> 0.064 m, ACES 0.033 -> 0.038 m, where a
+    /// node matched alone in a map with a doubled wall goes to one copy.
+    pub final_passes: usize,
     /// The branch-and-bound search.
     pub search: LoopSearchOptions,
     /// The optimiser.
@@ -322,6 +344,7 @@ impl Default for LoopClosureOptions {
             relocalization_submaps: 6,
             search_known_points: true,
             max_search_grids: 16,
+            final_passes: 3,
             search: LoopSearchOptions::default(),
             optimizer: OptimizerOptions::default(),
         }
@@ -375,6 +398,11 @@ pub struct LoopStats {
     /// Max-grids built again after being dropped (see
     /// [`LoopClosureOptions::max_search_grids`]).
     pub grid_rebuilds: usize,
+    /// Passes of the final refinement run (see [`LoopClosureOptions::final_passes`]).
+    pub final_passes: usize,
+    /// Nodes the last pass of the final refinement matched well enough to pull
+    /// towards their match.
+    pub final_refined: usize,
 }
 
 /// A loop edge as found, for evaluation against ground truth.
@@ -742,7 +770,10 @@ impl GlobalSlam {
         Ok(())
     }
 
-    /// Ends the run: closes loops into the submaps still active and optimises.
+    /// Ends the run: closes loops into the submaps still active, optimises, and
+    /// refines every node against the map of the whole run (see
+    /// [`LoopClosureOptions::final_passes`]). The refined poses are not the
+    /// graph's optimum, so nothing is to be processed or optimised after it.
     pub fn finish(&mut self) -> Result<(), GlobalError> {
         if let Some((handle, vertices)) = self.job.take() {
             self.apply_job(handle, vertices)?;
@@ -752,7 +783,67 @@ impl GlobalSlam {
         for s in active {
             self.freeze(s)?;
         }
-        self.optimize()
+        self.optimize()?;
+        for _ in 0..self.options.final_passes {
+            if self.refine_final()? == 0 {
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    /// One pass of the final refinement (see [`LoopClosureOptions::final_passes`]):
+    /// the nodes it moved.
+    fn refine_final(&mut self) -> Result<usize, GlobalError> {
+        let grid = self.render()?;
+        let options = self.frontend.options();
+        let (levels, min_known) = (options.matcher.levels, options.matcher.min_known_points);
+        let mut pyramid = MatchPyramid::new(grid.limits(), levels);
+        pyramid.rebuild(&grid);
+        let o = self.options;
+        let mut found = Vec::new();
+        for node in &self.nodes {
+            if node.anchor.is_some() || node.points.is_empty() {
+                continue;
+            }
+            let Some(pose) = self.graph.pose(node.vertex) else {
+                continue;
+            };
+            let (refined, quality, known) =
+                self.frontend.refine_on(&grid, &pyramid, &node.points, pose);
+            let d = pose.between(refined);
+            if quality < o.min_quality
+                || known < min_known
+                || !refined.is_finite()
+                || d.translation().norm() >= o.consistency_distance
+                || d.theta.abs() >= o.consistency_angle
+            {
+                continue;
+            }
+            // Weak along a corridor, as a loop edge is: the map pins only what it
+            // constrains.
+            let hessian = self.frontend.hessian_on(&grid, &node.points, refined);
+            let information = degeneracy_aware_information(&hessian, refined.theta, o.loop_sigma);
+            found.push((node.vertex, refined, information));
+        }
+        if found.is_empty() {
+            return Ok(0);
+        }
+        // The map's frame is the graph's: each match is an edge from a fixed vertex
+        // at the origin, there for this optimisation only.
+        let map = self.graph.add_node(Pose2::IDENTITY);
+        self.graph.set_fixed(map, true);
+        for &(vertex, pose, information) in &found {
+            if let Some(edge) = Edge::with_information(map, vertex, pose, information, true) {
+                self.graph.add_edge(edge)?;
+            }
+        }
+        let report = self.graph.optimize(&o.optimizer);
+        self.graph.remove_nodes(&[map]);
+        report?;
+        self.stats.final_passes += 1;
+        self.stats.final_refined = found.len();
+        Ok(found.len())
     }
 
     /// The global pose of every scan: `(stamp, world_from_robot)`.
@@ -1648,6 +1739,48 @@ mod tests {
         );
     }
 
+    /// Each node matched again in the map of the whole run: with noisy ranges, the
+    /// trajectory is truer at the small scale and the large (measured with the
+    /// default 3 passes: 11.6 -> 10.9 mm mean error between scans a pose apart, the
+    /// worst scan 64 -> 42 mm).
+    #[test]
+    fn the_final_refinement_brings_the_nodes_closer_to_the_truth() {
+        let corners = [(1.5, 1.5), (10.5, 1.5), (10.5, 6.5), (1.5, 6.5)];
+        let laps: Vec<(f64, f64)> = std::iter::repeat_n(corners, 2)
+            .flatten()
+            .chain(corners[..1].iter().copied())
+            .collect();
+        let truth = path(&laps, 0.4);
+        let measure = |final_passes: usize| {
+            let options = LoopClosureOptions {
+                submap_nodes: 20,
+                min_travel_gap: 8.0,
+                final_passes,
+                ..LoopClosureOptions::default()
+            };
+            let (slam, per_scan) = run_noisy(&walls(), 20.0, &truth, options, None, 0.05);
+            let poses: Vec<Pose2> = slam.trajectory().iter().map(|(_, p)| *p).collect();
+            // Between scans one pose (three scans) apart, and anchored at the first.
+            let steps: Vec<f64> = (3..poses.len())
+                .map(|k| {
+                    let est = poses[k - 3].between(poses[k]);
+                    let t = per_scan[k - 3].between(per_scan[k]);
+                    t.between(est).translation().norm()
+                })
+                .collect();
+            let step = steps.iter().sum::<f64>() / steps.len() as f64;
+            (step, worst_error(&slam, &per_scan), *slam.stats())
+        };
+        let (step0, worst0, stats0) = measure(0);
+        let passes = LoopClosureOptions::default().final_passes;
+        let (step, worst, stats) = measure(passes);
+        assert_eq!(stats0.final_passes, 0);
+        assert_eq!(stats.final_passes, passes);
+        assert!(stats.final_refined > 0, "{stats:?}");
+        assert!(step < step0, "{step} against {step0}");
+        assert!(worst < worst0, "{worst} against {worst0}");
+    }
+
     #[test]
     fn laps_in_one_area_keep_the_submaps_bounded() {
         let (two, truth_two) = laps(2, false);
@@ -1734,12 +1867,35 @@ mod tests {
         options: LoopClosureOptions,
         odometry_scale: Option<f64>,
     ) -> (GlobalSlam, Vec<Pose2>) {
+        run_noisy(world, range, truth, options, odometry_scale, 0.0)
+    }
+
+    /// As [`run`], each range off by up to `noise` m (uniform, seeded).
+    fn run_noisy(
+        world: &[(Point2, Point2)],
+        range: f64,
+        truth: &[Pose2],
+        options: LoopClosureOptions,
+        odometry_scale: Option<f64>,
+        noise: f32,
+    ) -> (GlobalSlam, Vec<Pose2>) {
         let mut slam = GlobalSlam::new(SlamOptions::default(), options).unwrap();
         let mut per_scan = Vec::new();
+        // xorshift64: the same noise on every run.
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut uniform = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+        };
         for (k, p) in truth.iter().enumerate() {
             for r in 0..3 {
                 let stamp = Stamp::from_micros((k * 3 + r) as i64 * 100_000);
                 let mut scan = scan_in(world, range, *p, stamp);
+                for v in scan.ranges.iter_mut().filter(|v| v.is_finite()) {
+                    *v += noise * uniform();
+                }
                 // Wheel odometry that overestimates distance by the given factor.
                 scan.odometry = odometry_scale.map(|f| Pose2::new(p.x * f, p.y * f, p.theta));
                 slam.process(&scan).unwrap();

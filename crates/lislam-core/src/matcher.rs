@@ -8,7 +8,7 @@
 //! convergence. When the result is poor (a fast turn the prediction missed), a
 //! correlative search over a window around the prediction seeds a second refinement.
 
-use crate::grid::{floor_i32, CellIndex, MapLimits, ProbabilityGrid, TiledGrid};
+use crate::grid::{floor_i32, CellIndex, MapLimits, ProbabilityGrid, TiledGrid, TILE_SIZE};
 use crate::pose::{normalize_angle, Point2, Pose2};
 use crate::scan::far_range;
 use nalgebra::{Matrix3, Vector3};
@@ -111,6 +111,24 @@ impl MatchPyramid {
     /// Number of levels including the map itself.
     pub fn level_count(&self) -> u32 {
         self.levels.len() as u32 + 1
+    }
+
+    /// Recomputes every coarse cell from `grid`: a pyramid for a map drawn at once
+    /// (such as the final map redrawn from optimised poses). A tile at a time, so that
+    /// it needs no more than one tile's worth of scratch.
+    pub fn rebuild(&mut self, grid: &ProbabilityGrid) {
+        let mut cells = Vec::new();
+        for (t, _) in grid.cells().tiles() {
+            let o = TiledGrid::<f32>::tile_origin(t);
+            cells.clear();
+            // One cell per 2x2 block: `refresh` recomputes the block's parent.
+            for y in (0..TILE_SIZE).step_by(2) {
+                for x in (0..TILE_SIZE).step_by(2) {
+                    cells.push(CellIndex::new(o.x + x, o.y + y));
+                }
+            }
+            self.refresh(grid, &cells);
+        }
     }
 
     /// Recomputes the coarse cells above the `changed` map cells.
@@ -886,6 +904,37 @@ mod tests {
                 "{weight}: {r:?}"
             );
         }
+    }
+
+    /// A pyramid built at once from a finished map is the one kept up to date while
+    /// it was drawn, cell for cell on every level.
+    #[test]
+    fn a_rebuilt_pyramid_is_the_refreshed_one() {
+        let (grid, refreshed) = map_from(&[
+            (Pose2::IDENTITY, room_points(Pose2::IDENTITY)),
+            (Pose2::new(1.3, -0.4, 0.3), room_points(Pose2::IDENTITY)),
+        ]);
+        let mut rebuilt = MatchPyramid::new(grid.limits(), 4);
+        rebuilt.rebuild(&grid);
+        assert_eq!(rebuilt.level_count(), refreshed.level_count());
+        let mut compared = 0;
+        for ((_, a), (_, b)) in refreshed.levels.iter().zip(&rebuilt.levels) {
+            for (one, other) in [(a, b), (b, a)] {
+                for (t, cells) in one.tiles() {
+                    let o = TiledGrid::<f32>::tile_origin(t);
+                    for (i, v) in cells.iter().enumerate() {
+                        let c = CellIndex::new(
+                            o.x + (i as i32 % TILE_SIZE),
+                            o.y + (i as i32 / TILE_SIZE),
+                        );
+                        assert_eq!(*v, other.get(c), "{c:?}");
+                        compared += usize::from(*v > 0.0);
+                    }
+                }
+            }
+        }
+        // Measured: 828 occupied coarse cells compared (each twice).
+        assert!(compared > 400, "{compared}");
     }
 
     #[test]

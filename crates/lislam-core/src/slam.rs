@@ -462,7 +462,17 @@ impl Slam {
         points: &[Point2],
         pose: Pose2,
     ) -> nalgebra::Matrix3<f64> {
-        self.matcher.hessian_at(&submap.grid, points, pose)
+        self.hessian_on(&submap.grid, points, pose)
+    }
+
+    /// As [`Self::hessian_in`], on any map.
+    pub fn hessian_on(
+        &self,
+        grid: &ProbabilityGrid,
+        points: &[Point2],
+        pose: Pose2,
+    ) -> nalgebra::Matrix3<f64> {
+        self.matcher.hessian_at(grid, points, pose)
     }
 
     /// Match `points` (robot frame) against a submap from `guess` (`submap grid from
@@ -473,8 +483,19 @@ impl Slam {
         points: &[Point2],
         guess: Pose2,
     ) -> (Pose2, f32, usize) {
-        self.matcher
-            .refine_only(&submap.grid, &submap.pyramid, points, guess)
+        self.refine_on(&submap.grid, &submap.pyramid, points, guess)
+    }
+
+    /// As [`Self::refine_in`], against any map with its pyramid (`guess` is
+    /// `grid_from_robot`).
+    pub fn refine_on(
+        &mut self,
+        grid: &ProbabilityGrid,
+        pyramid: &MatchPyramid,
+        points: &[Point2],
+        guess: Pose2,
+    ) -> (Pose2, f32, usize) {
+        self.matcher.refine_only(grid, pyramid, points, guess)
     }
 
     /// Running totals.

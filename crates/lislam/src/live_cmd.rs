@@ -475,12 +475,13 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
     }
     if let Some(l) = slam.loop_stats() {
         outln!(
-            "loop closure: {} nodes, {} submaps (the kept hold {:.1} MB), {} loop edges, {} optimisations",
+            "loop closure: {} nodes, {} submaps (the kept hold {:.1} MB), {} loop edges, {} optimisations, {} passes of final refinement",
             l.nodes,
             l.submaps,
             l.submap_bytes as f64 / 1e6,
             l.loops,
-            l.optimizations
+            l.optimizations,
+            l.final_passes
         );
     }
     outln!(

@@ -217,8 +217,12 @@ pub(crate) fn wide_searches(st: &SlamStats, loops: Option<&LoopStats>) -> Option
 pub struct RunSummary {
     /// Scans processed.
     pub scans: usize,
-    /// Wall-clock seconds.
+    /// Wall-clock seconds, from the first scan read to the final map and trajectory
+    /// (not writing them).
     pub wall: f64,
+    /// Of `wall`, the seconds after the last scan: the final optimisation and
+    /// refinement with loop closure, and drawing the final map.
+    pub finish: f64,
     /// Seconds of log covered: consecutive scans' intervals, those over
     /// [`MAX_LOG_GAP`] left out.
     pub log_seconds: f64,
@@ -565,7 +569,8 @@ pub fn map_log(
         }
     }
     bar.finish_and_clear();
-    let wall = started.elapsed().as_secs_f64();
+    let mapped = started.elapsed().as_secs_f64();
+    let mut wall = mapped;
     let w = reader.warnings();
     if w.count > 0 {
         eprintln!(
@@ -590,6 +595,7 @@ pub fn map_log(
     let mut finished = None;
     if slam.stats().scans > 0 {
         let (map, trajectory) = slam.finish(trajectory)?;
+        wall = started.elapsed().as_secs_f64();
         write_outputs(out, config, &map, &trajectory)?;
         finished = Some((map, trajectory));
     }
@@ -632,6 +638,7 @@ pub fn map_log(
         },
         scans,
         wall,
+        finish: wall - mapped,
         log_seconds,
         stats: *slam.stats(),
         mean_quality: if matched > 0 {
@@ -701,7 +708,7 @@ pub fn run(args: &MapArgs) -> Result<()> {
     let st = &s.stats;
     let rate = s.scans as f64 / s.wall.max(1e-9);
     outln!(
-        "{}{} scans in {:.2} s: {:.0} scans/s, {}",
+        "{}{} scans in {:.2} s ({:.2} s of it after the last scan): {:.0} scans/s, {}",
         if s.interrupted {
             "interrupted after "
         } else {
@@ -709,6 +716,7 @@ pub fn run(args: &MapArgs) -> Result<()> {
         },
         s.scans,
         s.wall,
+        s.finish,
         rate,
         if s.log_seconds > 0.0 {
             format!(
@@ -742,8 +750,8 @@ pub fn run(args: &MapArgs) -> Result<()> {
     }
     if let Some(l) = &s.loops {
         outln!(
-            "loop closure: {} nodes ({} left the graph), {} submaps ({} trimmed; the kept hold {:.1} MB, {} max-grids built again), {} searches, {} loop edges ({} candidates refused: {} by refinement, {} ambiguous, {} implausible), {} optimisations",
-            l.nodes, l.removed, l.submaps, l.trimmed, l.submap_bytes as f64 / 1e6, l.grid_rebuilds, l.searches, l.loops, l.rejected + l.ambiguous + l.implausible, l.rejected, l.ambiguous, l.implausible, l.optimizations
+            "loop closure: {} nodes ({} left the graph), {} submaps ({} trimmed; the kept hold {:.1} MB, {} max-grids built again), {} searches, {} loop edges ({} candidates refused: {} by refinement, {} ambiguous, {} implausible), {} optimisations, {} passes of final refinement ({} nodes matched in the last)",
+            l.nodes, l.removed, l.submaps, l.trimmed, l.submap_bytes as f64 / 1e6, l.grid_rebuilds, l.searches, l.loops, l.rejected + l.ambiguous + l.implausible, l.rejected, l.ambiguous, l.implausible, l.optimizations, l.final_passes, l.final_refined
         );
     }
     outln!(
