@@ -24,7 +24,7 @@ use crate::slam::{
     SlamOptions, Submap,
 };
 use crate::stamp::Stamp;
-use crate::update::MapUpdater;
+use crate::update::{MapUpdater, UpdaterOptions};
 use nalgebra::{Matrix2, Matrix3};
 use serde::{Deserialize, Serialize};
 
@@ -297,9 +297,11 @@ pub struct LoopClosureOptions {
     /// 1.005 deg without, 0.0429 / 0.986 with 1 pass, 0.0413 / 0.980 with 3, 0.0409 /
     /// 0.980 with 5 (0.0408 with 10); loop-closure ATE summed over the 11 logs 2.628
     /// -> 2.609 m (Acapulco 0.293 -> 0.281, Intel 0.089 -> 0.086), RPE against the
-    /// corrected poses within 1 mm on every log. It costs what drawing the map and
-    /// matching every node do, once a pass: Acapulco 2.5 s more at the end of an
-    /// 11.8 s run, the 10 Hz demo.bag 5.3 -> 8.9 G instructions (callgrind). Setting
+    /// corrected poses within 1 mm on every log. It costs what drawing the map (from
+    /// the hits alone) and matching every node do, once a pass: Acapulco 1.7 s more
+    /// at the end of a 12.3 s run, the 10 Hz demo.bag 5.3 -> 8.0 G instructions
+    /// (callgrind; 8.9 G with the beams traced too); matching from the finest two
+    /// levels only instead of all four took Acapulco's gain away (ATE 0.292 m). Setting
     /// each node at its match instead of through edges did better on the Intel
     /// relations (0.0394 m with 5 passes) but worse between consecutive scans
     /// elsewhere: RPE on Acapulco 0.058 -> 0.064 m, ACES 0.033 -> 0.038 m, where a
@@ -795,7 +797,12 @@ impl GlobalSlam {
     /// One pass of the final refinement (see [`LoopClosureOptions::final_passes`]):
     /// the nodes it moved.
     fn refine_final(&mut self) -> Result<usize, GlobalError> {
-        let grid = self.render()?;
+        // Drawn from the hits alone, no beam traced through free space: matching reads
+        // only the cells the points fall on. A quarter less work for the same result
+        // (Intel relations 0.0408 against 0.0413 m, Acapulco ATE 0.283 against 0.281).
+        let mut hits_only = self.frontend.options().updater;
+        hits_only.lateral_inhibition.miss_margin = f64::INFINITY;
+        let grid = self.render_with(&hits_only)?;
         let options = self.frontend.options();
         let (levels, min_known) = (options.matcher.levels, options.matcher.min_known_points);
         let mut pyramid = MatchPyramid::new(grid.limits(), levels);
@@ -856,9 +863,14 @@ impl GlobalSlam {
 
     /// Redraws the map from the nodes' optimised poses with the frontend's updater.
     pub fn render(&self) -> Result<ProbabilityGrid, GlobalError> {
+        self.render_with(&self.frontend.options().updater)
+    }
+
+    /// [`Self::render`] with another updater's options.
+    fn render_with(&self, updater: &UpdaterOptions) -> Result<ProbabilityGrid, GlobalError> {
         let options = self.frontend.options();
         let mut grid = ProbabilityGrid::new(&options.grid).map_err(SlamError::from)?;
-        let mut updater = MapUpdater::new(&options.updater);
+        let mut updater = MapUpdater::new(updater);
         let mut hits = Vec::new();
         let mut changed = Vec::new();
         for node in &self.nodes {
@@ -1741,8 +1753,8 @@ mod tests {
 
     /// Each node matched again in the map of the whole run: with noisy ranges, the
     /// trajectory is truer at the small scale and the large (measured with the
-    /// default 3 passes: 11.6 -> 10.9 mm mean error between scans a pose apart, the
-    /// worst scan 64 -> 42 mm).
+    /// default 3 passes: 11.6 -> 11.0 mm mean error between scans a pose apart, the
+    /// worst scan 64 -> 47 mm).
     #[test]
     fn the_final_refinement_brings_the_nodes_closer_to_the_truth() {
         let corners = [(1.5, 1.5), (10.5, 1.5), (10.5, 6.5), (1.5, 6.5)];
