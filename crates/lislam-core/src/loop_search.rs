@@ -89,6 +89,14 @@ struct MaxGrid {
     values: Vec<u8>,
 }
 
+/// `dst[i] = max(dst[i], src[i])` over the shorter of the two.
+fn max_into(dst: &mut [u8], src: &[u8]) {
+    let n = dst.len().min(src.len());
+    for (d, s) in dst[..n].iter_mut().zip(&src[..n]) {
+        *d = (*d).max(*s);
+    }
+}
+
 impl MaxGrid {
     /// Max-pools a full-resolution level of `w` x `h` cells by `2^shift`.
     fn pooled(full: &[u8], w: usize, h: usize, shift: u32) -> Self {
@@ -102,12 +110,16 @@ impl MaxGrid {
         let s = 1usize << shift;
         let (pw, ph) = (w.div_ceil(s), h.div_ceil(s));
         let mut values = vec![0u8; pw * ph];
-        for (y, row) in full.chunks_exact(w).enumerate() {
-            let dst = values.get_mut((y >> shift) * pw..((y >> shift) + 1) * pw);
-            let Some(dst) = dst else { continue };
-            for (d, block) in dst.iter_mut().zip(row.chunks(s)) {
-                let m = block.iter().copied().max().unwrap_or(0);
-                *d = (*d).max(m);
+        // The rows of a block row folded into one first (whole rows, vector code),
+        // then that row pooled across.
+        let mut folded = vec![0u8; w];
+        for (dst, rows) in values.chunks_exact_mut(pw).zip(full.chunks(w * s)) {
+            folded.fill(0);
+            for row in rows.chunks_exact(w) {
+                max_into(&mut folded, row);
+            }
+            for (d, block) in dst.iter_mut().zip(folded.chunks(s)) {
+                *d = block.iter().copied().max().unwrap_or(0);
             }
         }
         Self {
@@ -183,15 +195,11 @@ impl PrecomputedGrids {
             }
         }
         // Dilate by one cell (3 x 3 max), as a row pass then a column pass.
-        let mut rows = vec![0u8; w * h];
+        // Whole-row shifted maxima, which the compiler turns into vector code.
+        let mut rows = base.clone();
         for (src, dst) in base.chunks_exact(w).zip(rows.chunks_exact_mut(w)) {
-            for (x, d) in dst.iter_mut().enumerate() {
-                let (a, b) = (x.saturating_sub(1), (x + 2).min(w));
-                *d = src
-                    .get(a..b)
-                    .and_then(|r| r.iter().copied().max())
-                    .unwrap_or(0);
-            }
+            max_into(dst, src.get(1..).unwrap_or_default());
+            max_into(dst.get_mut(1..).unwrap_or_default(), src);
         }
         let mut level0 = vec![0u8; w * h];
         for y in 0..h {
@@ -218,17 +226,11 @@ impl PrecomputedGrids {
                 let row = y * w..(y + 1) * w;
                 let below = (y + off < h).then(|| (y + off) * w..(y + off + 1) * w);
                 let dst = &mut next[row.clone()];
-                for (d, s) in dst.iter_mut().zip(prev[row].iter().skip(off)) {
-                    *d = (*d).max(*s);
-                }
+                max_into(dst, prev[row].get(off..).unwrap_or_default());
                 if let Some(below) = below {
                     let src = &prev[below];
-                    for (d, s) in dst.iter_mut().zip(src) {
-                        *d = (*d).max(*s);
-                    }
-                    for (d, s) in dst.iter_mut().zip(src.iter().skip(off)) {
-                        *d = (*d).max(*s);
-                    }
+                    max_into(dst, src);
+                    max_into(dst, src.get(off..).unwrap_or_default());
                 }
             }
             levels.push(MaxGrid::pooled(&next, w, h, shift(k)));
