@@ -298,8 +298,8 @@ pub struct LoopClosureOptions {
     /// 0.980 with 5 (0.0408 with 10); loop-closure ATE summed over the 11 logs 2.628
     /// -> 2.609 m (Acapulco 0.293 -> 0.281, Intel 0.089 -> 0.086), RPE against the
     /// corrected poses within 1 mm on every log. It costs what drawing the map (from
-    /// the hits alone) and matching every node do, once a pass: Acapulco 1.7 s more
-    /// at the end of a 12.3 s run, the 10 Hz demo.bag 5.3 -> 8.0 G instructions
+    /// the hits alone) and matching every node do, once a pass: Acapulco 9.4 -> 10.8
+    /// s run back to back, exp1 1.95 -> 2.44 s, the 10 Hz demo.bag 5.3 -> 8.0 G instructions
     /// (callgrind; 8.9 G with the beams traced too); matching from the finest two
     /// levels only instead of all four took Acapulco's gain away (ATE 0.292 m). Setting
     /// each node at its match instead of through edges did better on the Intel
