@@ -297,7 +297,9 @@ pub struct LoopClosureOptions {
     /// 1.005 deg without, 0.0429 / 0.986 with 1 pass, 0.0413 / 0.980 with 3, 0.0409 /
     /// 0.980 with 5 (0.0408 with 10); loop-closure ATE summed over the 11 logs 2.628
     /// -> 2.609 m (Acapulco 0.293 -> 0.281, Intel 0.089 -> 0.086), RPE against the
-    /// corrected poses within 1 mm on every log. It costs what drawing the map (from
+    /// corrected poses within 1 mm on every log (all with the beams traced through
+    /// the map; drawn from the hits alone, as now, 3 passes give the Intel relations
+    /// 0.0408 m and Acapulco 0.283 m, the sum again 2.609 m). It costs what drawing the map (from
     /// the hits alone) and matching every node do, once a pass: Acapulco 9.4 -> 10.8
     /// s run back to back, exp1 1.95 -> 2.44 s, the 10 Hz demo.bag 5.3 -> 8.0 G instructions
     /// (callgrind; 8.9 G with the beams traced too); matching from the finest two
