@@ -1606,13 +1606,18 @@ mod tests {
         laps(2, background)
     }
 
-    /// `n` laps around the inner block.
-    fn laps(n: usize, background: bool) -> (GlobalSlam, Vec<Pose2>) {
+    /// The corners of `n` laps around the inner block, back at the first.
+    fn lap_waypoints(n: usize) -> Vec<(f64, f64)> {
         let corners = [(1.5, 1.5), (10.5, 1.5), (10.5, 6.5), (1.5, 6.5)];
-        let laps: Vec<(f64, f64)> = std::iter::repeat_n(corners, n)
+        std::iter::repeat_n(corners, n)
             .flatten()
             .chain(corners[..1].iter().copied())
-            .collect();
+            .collect()
+    }
+
+    /// `n` laps around the inner block.
+    fn laps(n: usize, background: bool) -> (GlobalSlam, Vec<Pose2>) {
+        let laps = lap_waypoints(n);
         let options = LoopClosureOptions {
             submap_nodes: 20,
             // 20 nodes 0.4 m apart.
@@ -1723,11 +1728,7 @@ mod tests {
     /// over the points on cells the submap observed, it is found.
     #[test]
     fn small_submaps_are_searched_with_the_points_they_can_explain() {
-        let corners = [(1.5, 1.5), (10.5, 1.5), (10.5, 6.5), (1.5, 6.5)];
-        let wp: Vec<(f64, f64)> = std::iter::repeat_n(corners, 2)
-            .flatten()
-            .chain(corners[..1].iter().copied())
-            .collect();
+        let wp = lap_waypoints(2);
         let loops = |known: bool| {
             let options = LoopClosureOptions {
                 submap_nodes: 4,
@@ -1759,12 +1760,7 @@ mod tests {
     /// worst scan 64 -> 47 mm).
     #[test]
     fn the_final_refinement_brings_the_nodes_closer_to_the_truth() {
-        let corners = [(1.5, 1.5), (10.5, 1.5), (10.5, 6.5), (1.5, 6.5)];
-        let laps: Vec<(f64, f64)> = std::iter::repeat_n(corners, 2)
-            .flatten()
-            .chain(corners[..1].iter().copied())
-            .collect();
-        let truth = path(&laps, 0.4);
+        let truth = path(&lap_waypoints(2), 0.4);
         let measure = |final_passes: usize| {
             let options = LoopClosureOptions {
                 submap_nodes: 20,
@@ -1839,12 +1835,13 @@ mod tests {
             trim_coverage: 2.0,
             ..four.options
         };
-        let corners = [(1.5, 1.5), (10.5, 1.5), (10.5, 6.5), (1.5, 6.5)];
-        let wp: Vec<(f64, f64)> = std::iter::repeat_n(corners, 4)
-            .flatten()
-            .chain(corners[..1].iter().copied())
-            .collect();
-        let (all, _) = run(&walls(), 20.0, &path(&wp, 0.4), untrimmed, None);
+        let (all, _) = run(
+            &walls(),
+            20.0,
+            &path(&lap_waypoints(4), 0.4),
+            untrimmed,
+            None,
+        );
         assert_eq!(all.stats().trimmed, 0);
         assert!(
             all.stats().submaps > 2 * b.submaps,
