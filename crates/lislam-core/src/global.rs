@@ -1045,7 +1045,7 @@ impl GlobalSlam {
         if frozen.grids.is_some() {
             return;
         }
-        frozen.grids = PrecomputedGrids::new(&frozen.submap.grid, o.depth, o.stride_lag);
+        frozen.grids = PrecomputedGrids::for_search(&frozen.submap.grid, &o);
         if let Some(g) = &frozen.grids {
             self.stats.submap_bytes += g.memory_bytes();
             self.stats.grid_rebuilds += 1;
@@ -1106,11 +1106,7 @@ impl GlobalSlam {
             self.trim(sid);
             return Ok(());
         }
-        let Some(grids) = PrecomputedGrids::new(
-            &submap.grid,
-            self.options.search.depth,
-            self.options.search.stride_lag,
-        ) else {
+        let Some(grids) = PrecomputedGrids::for_search(&submap.grid, &self.options.search) else {
             return Ok(());
         };
         let Some(Some(record)) = self.submaps.get_mut(sid) else {
@@ -1546,8 +1542,8 @@ impl KeptSubmaps<'_> {
             let grids = match &frozen.grids {
                 Some(g) => g,
                 None => {
-                    let s = self.search_options;
-                    rebuilt = PrecomputedGrids::new(&frozen.submap.grid, s.depth, s.stride_lag);
+                    rebuilt =
+                        PrecomputedGrids::for_search(&frozen.submap.grid, &self.search_options);
                     let Some(g) = &rebuilt else { continue };
                     g
                 }

@@ -137,6 +137,12 @@ impl PrecomputedGrids {
         Self::coarsened(grid, 0, depth, stride_lag, None)
     }
 
+    /// [`Self::new`] with the depth and stride of `options`: the grids a search with
+    /// those options reads.
+    pub fn for_search(grid: &ProbabilityGrid, options: &LoopSearchOptions) -> Option<Self> {
+        Self::new(grid, options.depth, options.stride_lag)
+    }
+
     /// As [`Self::new`], over the map max-pooled to cells `2^level` times larger (a
     /// wide search then costs about `8^level` times less: a quarter of the
     /// translations, half the headings at each level; the refinement that follows on

@@ -61,6 +61,8 @@ pub struct LateralInhibitionOptions {
     /// Probability removed from a cell each time a beam passes through it. Default 0.02.
     pub miss_decrement: f32,
     /// Length (m) before each hit where beams do not clear cells. Default 0.1.
+    /// Infinite, no beam clears anything and only the hits are drawn (the map the
+    /// final refinement of loop closure matches in).
     pub miss_margin: f64,
 }
 
