@@ -178,6 +178,21 @@ pub struct LoopClosureOptions {
     /// 0.49 m, and in the unit test of a room and a corridor the worst scan 0.33 ->
     /// 0.36 m off; bounded memory over the hour is the point.
     pub trim_after_trimmed: bool,
+    /// A finished submap no loop edge ties to a kept one is trimmed all the same
+    /// when at least `trim_coverage` of its occupied cells fall, at the graph's
+    /// estimate, on observed cells of at least this many kept submaps finished more
+    /// than `min_travel_gap` of path before it: that place has been kept that often
+    /// already. A featureless corridor walked lap after lap, whose loop matches are
+    /// refused as ambiguous, otherwise keeps a submap or two each pass whenever the
+    /// one before was not trimmed (`trim_after_trimmed`). It hangs from the kept
+    /// submap covering most of it, and past `keep_nodes_of_passes` its nodes leave
+    /// the graph. 0: never. Default 3, measured on the README's simulated walk: 80
+    /// laps (89 min) kept 17 submaps (9.1 MB held, 47 MB peak, 930 of 25,559 nodes in
+    /// the graph, ATE 0.49 m) against 54 with 0 (20.6 MB, 69 MB, 2175 nodes, 0.48 m),
+    /// 40 laps 16 against 18. It costs accuracy where it acts: in the unit test of a
+    /// room and a corridor with odometry 2 % long, the worst scan is 0.80 m off
+    /// against 0.36 m.
+    pub untied_trim_depth: usize,
     /// A submap kept when finished is checked for trimming again after each of the
     /// next this many optimisations, unless submaps were trimmed against it (their
     /// nodes may hang from it): at its finish the graph has not yet been optimised
@@ -333,6 +348,7 @@ impl Default for LoopClosureOptions {
             trim_coverage: 0.9,
             trim_min_loops: 2,
             trim_after_trimmed: true,
+            untied_trim_depth: 3,
             recheck_optimizations: 3,
             keep_nodes_of_passes: 2,
             max_searches_per_node: 6,
@@ -536,6 +552,14 @@ pub struct GlobalSlam {
     /// Submaps kept when finished, with the optimisations left in which to check
     /// them again (see [`LoopClosureOptions::recheck_optimizations`]).
     probation: Vec<(usize, usize)>,
+    /// The submaps kept (finished, frozen and not trimmed), in order: what the
+    /// per-node work walks, so that its cost follows what is kept, not every submap
+    /// ever made.
+    kept: Vec<usize>,
+    /// The nodes whose points are still held (those of trimmed submaps are dropped),
+    /// in order, pruned when a submap is finished: the nodes a finished submap is
+    /// searched for.
+    searchable: Vec<usize>,
     nodes_since_optimization: usize,
     loops_since_optimization: usize,
     stats: LoopStats,
@@ -569,6 +593,8 @@ impl GlobalSlam {
             search_clock: 0,
             pending: Vec::new(),
             probation: Vec::new(),
+            kept: Vec::new(),
+            searchable: Vec::new(),
             nodes_since_optimization: 0,
             loops_since_optimization: 0,
             stats: LoopStats::default(),
@@ -620,6 +646,7 @@ impl GlobalSlam {
         let frontend = self.frontend.options();
         let kept = KeptSubmaps {
             submaps: &self.submaps,
+            kept: &self.kept,
             graph: &self.graph,
             world_from_frontend,
             reach: self.options.max_distance,
@@ -743,19 +770,20 @@ impl GlobalSlam {
             if record.trimmed || record.hosted > 0 {
                 return false;
             }
-            let covered = record
+            let verdict = record
                 .frozen
                 .as_ref()
-                .is_some_and(|f| self.redundant(*sid, &f.submap.grid));
-            if covered {
+                .and_then(|f| self.redundant(*sid, &f.submap.grid));
+            if let Some(host) = verdict {
                 if let Some(Some(record)) = self.submaps.get_mut(*sid) {
                     if let Some(f) = record.frozen.take() {
                         self.stats.submap_bytes =
                             self.stats.submap_bytes.saturating_sub(f.memory_bytes());
                     }
+                    self.kept.retain(|k| k != sid);
                 }
                 self.stats.submaps = self.stats.submaps.saturating_sub(1);
-                self.trim(*sid);
+                self.trim(*sid, host);
                 return false;
             }
             *left -= 1;
@@ -972,8 +1000,9 @@ impl GlobalSlam {
         }
         self.stats.nodes += 1;
         self.nodes_since_optimization += 1;
+        self.searchable.push(id);
         // Search the new node in the finished submaps nearest it.
-        let pairs = (0..self.submaps.len()).map(|sid| (sid, id));
+        let pairs = self.kept.iter().map(|sid| (*sid, id));
         for (sid, node, guess) in self.nearest(pairs, self.options.max_searches_per_node) {
             self.try_loop(sid, node, guess)?;
         }
@@ -1062,9 +1091,9 @@ impl GlobalSlam {
         }
         loop {
             let built = || {
-                self.submaps.iter().enumerate().filter_map(|(k, r)| {
-                    let f = r.as_ref()?.frozen.as_ref()?;
-                    f.grids.as_ref().map(|_| (k, f.used))
+                self.kept.iter().filter_map(|k| {
+                    let f = self.submaps.get(*k)?.as_ref()?.frozen.as_ref()?;
+                    f.grids.as_ref().map(|_| (*k, f.used))
                 })
             };
             if built().count() <= cap {
@@ -1102,8 +1131,8 @@ impl GlobalSlam {
             }
             None => record.origin_local.translation(),
         };
-        if self.redundant(sid, &submap.grid) {
-            self.trim(sid);
+        if let Some(host) = self.redundant(sid, &submap.grid) {
+            self.trim(sid, host);
             return Ok(());
         }
         let Some(grids) = PrecomputedGrids::for_search(&submap.grid, &self.options.search) else {
@@ -1121,6 +1150,7 @@ impl GlobalSlam {
         };
         self.stats.submap_bytes += frozen.memory_bytes();
         record.frozen = Some(frozen);
+        self.kept.push(sid);
         self.evict_grids(sid);
         self.stats.submaps += 1;
         if self.options.recheck_optimizations > 0 {
@@ -1128,7 +1158,10 @@ impl GlobalSlam {
                 .push((sid, self.options.recheck_optimizations));
         }
         // Older nodes that pass through this submap's area, the nearest first.
-        let pairs = (0..self.nodes.len()).map(|node| (sid, node));
+        let nodes = &self.nodes;
+        self.searchable
+            .retain(|k| nodes.get(*k).is_some_and(|n| !n.points.is_empty()));
+        let pairs = self.searchable.iter().map(|node| (sid, *node));
         for (sid, node, guess) in self.nearest(pairs, self.options.max_searches_per_submap) {
             self.try_loop(sid, node, guess)?;
         }
@@ -1307,18 +1340,16 @@ impl GlobalSlam {
     }
 
     /// Whether a submap just finished maps nothing that a kept submap it is tied to by
-    /// loop edges does not map already.
-    fn redundant(&self, sid: usize, grid: &ProbabilityGrid) -> bool {
+    /// loop edges does not map already: `Some` with the kept submap to hang it from
+    /// when no loop edge names one (see [`LoopClosureOptions::untied_trim_depth`]),
+    /// `None` to keep it.
+    fn redundant(&self, sid: usize, grid: &ProbabilityGrid) -> Option<Option<usize>> {
         let o = &self.options;
-        let Some(Some(record)) = self.submaps.get(sid) else {
-            return false;
-        };
+        let record = self.submaps.get(sid)?.as_ref()?;
         if o.trim_coverage > 1.0 {
-            return false;
+            return None;
         }
-        let Some(world_from_new) = record.world_from_grid(&self.graph) else {
-            return false;
-        };
+        let world_from_new = record.world_from_grid(&self.graph)?;
         let occupied: Vec<Point2> = grid
             .cells()
             .tiles()
@@ -1332,7 +1363,7 @@ impl GlobalSlam {
             .map(|c| grid.limits().cell_center(c))
             .collect();
         if occupied.is_empty() {
-            return false;
+            return None;
         }
         // The kept submaps to cover it, with `kept_from_new`: those tied to it by
         // enough loop edges and, once it is tied to one (its place in the graph is
@@ -1347,13 +1378,12 @@ impl GlobalSlam {
                 .any(|(t, n)| *t == k && *n >= o.trim_min_loops.max(1))
         };
         let first_path = self.nodes.get(record.first_node).map_or(0.0, |n| n.path);
-        let cover: Vec<(bool, &ProbabilityGrid, Pose2)> = self
-            .submaps
+        let cover: Vec<(usize, bool, &ProbabilityGrid, Pose2)> = self
+            .kept
             .iter()
-            .enumerate()
-            .filter(|(k, _)| *k != sid)
-            .filter_map(|(k, kept)| {
-                let kept = kept.as_ref()?;
+            .filter(|k| **k != sid)
+            .filter_map(|&k| {
+                let kept = self.submaps.get(k)?.as_ref()?;
                 let f = kept.frozen.as_ref()?;
                 let tied = tied_enough(k);
                 let last = self.nodes.get(kept.last_node)?.path;
@@ -1362,12 +1392,14 @@ impl GlobalSlam {
                 }
                 let world_from_kept = kept.world_from_grid(&self.graph)?;
                 Some((
+                    k,
                     tied,
                     &f.submap.grid,
                     world_from_kept.inverse() * world_from_new,
                 ))
             })
             .collect();
+        let tied = cover.iter().any(|(_, tied, _, _)| *tied);
         // Or, with `trim_after_trimmed`, when the submap before it was trimmed.
         let after_trimmed = o.trim_after_trimmed
             && sid > 0
@@ -1377,18 +1409,41 @@ impl GlobalSlam {
                 r.as_ref()
                     .is_some_and(|r| r.trimmed && self.graph.is_removed(r.vertex))
             });
-        if !after_trimmed && !cover.iter().any(|(tied, _, _)| *tied) {
-            return false;
-        }
+        let depth = if tied || after_trimmed {
+            1
+        } else if o.untied_trim_depth > 0 {
+            o.untied_trim_depth
+        } else {
+            return None;
+        };
+        // Per kept submap, the occupied cells it observes.
+        let mut seen = vec![0usize; cover.len()];
         let covered = occupied
             .iter()
             .filter(|p| {
-                cover.iter().any(|(_, g, kept_from_new)| {
-                    g.get(g.limits().cell_of(kept_from_new.transform(**p))) >= 0.0
-                })
+                let mut n = 0;
+                for (s, (_, _, g, kept_from_new)) in seen.iter_mut().zip(&cover) {
+                    if g.get(g.limits().cell_of(kept_from_new.transform(**p))) >= 0.0 {
+                        *s += 1;
+                        n += 1;
+                    }
+                }
+                n >= depth
             })
             .count();
-        covered as f64 >= o.trim_coverage * occupied.len() as f64
+        if (covered as f64) < o.trim_coverage * occupied.len() as f64 {
+            return None;
+        }
+        if tied {
+            return Some(None);
+        }
+        let host = seen
+            .iter()
+            .zip(&cover)
+            .max_by_key(|(s, _)| **s)
+            .map(|(_, (k, _, _, _))| *k);
+        // After a trimmed submap it has no host, as before the depth rule.
+        Some(host.filter(|_| depth > 1))
     }
 
     /// Trims submap `sid`: the scans of the nodes no kept or active submap holds are
@@ -1400,7 +1455,7 @@ impl GlobalSlam {
     /// the nodes either side, its measurement the frontend's and its standard
     /// deviation grown with the square root of the nodes it spans. The graph then
     /// grows with the area mapped, not with the time spent in it.
-    fn trim(&mut self, sid: usize) {
+    fn trim(&mut self, sid: usize, host: Option<usize>) {
         let Some(Some(record)) = self.submaps.get_mut(sid) else {
             return;
         };
@@ -1408,11 +1463,11 @@ impl GlobalSlam {
         let ties = std::mem::take(&mut record.ties);
         let (range, submap_vertex) = (record.first_node..=record.last_node, record.vertex);
         self.stats.trimmed += 1;
-        // The host: the kept submap most loop edges tie `sid` to, counting this pass.
-        let host_vertex = ties
-            .iter()
-            .max_by_key(|(_, n)| *n)
-            .and_then(|(k, _)| self.submaps.get_mut(*k)?.as_mut())
+        // The host: the kept submap most loop edges tie `sid` to, counting this pass
+        // (or, untied, the one `redundant` names).
+        let host_vertex = host
+            .or_else(|| ties.iter().max_by_key(|(_, n)| *n).map(|(k, _)| *k))
+            .and_then(|k| self.submaps.get_mut(k)?.as_mut())
             .and_then(|r| {
                 r.hosted += 1;
                 (r.hosted > self.options.keep_nodes_of_passes).then_some(r.vertex)
@@ -1448,8 +1503,9 @@ impl GlobalSlam {
     }
 
     /// Frontend edges over each run of nodes of `range` about to leave the graph
-    /// (their vertices in `removed`): one edge from the last node before the run still
-    /// in the graph to the first after it.
+    /// (their vertices in `removed`): one edge from the node just before the run (or,
+    /// when that one left the graph before, from the vertex it hangs from) to the
+    /// first node after it still in the graph, its measurement the frontend's.
     fn bridge(&mut self, range: std::ops::RangeInclusive<usize>, removed: &[usize]) {
         let leaving = |n: &Node| n.anchor.is_some() && removed.contains(&n.vertex);
         let end = (*range.end() + 1).min(self.nodes.len());
@@ -1463,20 +1519,36 @@ impl GlobalSlam {
             while self.nodes.get(k).is_some_and(leaving) {
                 k += 1;
             }
-            let before = self.nodes[..start].iter().rposition(|n| n.anchor.is_none());
-            let (Some(b), Some(after)) = (before, self.nodes.get(k)) else {
+            // From where the node before the run is held: its vertex, or the kept
+            // submap it hangs from, where trimming pinned it. Reaching back instead
+            // to the last node still in the graph (before a stretch trimmed pass
+            // after pass) spans hundreds of nodes of frontend drift with one weak
+            // edge: on the README's walk (40 laps) a featureless corridor, whose
+            // loop matches are refused, then hung from that edge alone, and the
+            // optimiser moved the newest nodes 10 m along it.
+            let Some(b) = start.checked_sub(1) else {
                 continue;
             };
-            if after.anchor.is_some() {
+            // To the first node after it still in the graph. Past the run may lie
+            // nodes that left before (a submap rechecked after the one that followed
+            // it was trimmed): the edge bridging those hung from this run's last node
+            // and leaves with it, so this one must reach past them too, or the graph
+            // falls in two.
+            let Some(a) = self.nodes[k..].iter().position(|n| n.anchor.is_none()) else {
+                continue;
+            };
+            let a = a + k;
+            let (before, after) = (&self.nodes[b], &self.nodes[a]);
+            let (from, from_before) = before.anchor.unwrap_or((before.vertex, Pose2::IDENTITY));
+            if self.graph.is_removed(from) {
                 continue;
             }
-            let before = &self.nodes[b];
-            let scale = ((k - b) as f64).sqrt();
+            let scale = ((a - b) as f64).sqrt();
             let sigma = self.options.frontend_sigma.map(|s| s * scale);
             let edge = Edge::with_sigma(
-                before.vertex,
+                from,
                 after.vertex,
-                before.local.between(after.local),
+                from_before * before.local.between(after.local),
                 sigma,
                 false,
             );
@@ -1491,6 +1563,8 @@ impl GlobalSlam {
 /// [`LoopClosureOptions::relocalization_submaps`]).
 struct KeptSubmaps<'a> {
     submaps: &'a [Option<SubmapRecord>],
+    /// Which of them are kept (see [`GlobalSlam::kept`]).
+    kept: &'a [usize],
     graph: &'a PoseGraph,
     world_from_frontend: Pose2,
     /// Submaps whose centre is farther than the window plus this from the guess are
@@ -1517,9 +1591,9 @@ impl KeptSubmaps<'_> {
         let r = self.options;
         let world_guess = self.world_from_frontend * guess;
         let mut near: Vec<(f64, &Frozen, Pose2)> = self
-            .submaps
+            .kept
             .iter()
-            .flatten()
+            .filter_map(|k| self.submaps.get(*k)?.as_ref())
             .filter(|record| !record.trimmed)
             .filter_map(|record| {
                 let frozen = record.frozen.as_ref()?;
@@ -1659,19 +1733,9 @@ mod tests {
         }
     }
 
-    /// Going round the same floor again and again, submaps of places mapped already are
-    /// trimmed and their nodes leave the pose graph: what is kept, searched and
-    /// optimised grows with the area, not the time, and the trajectory stays on the
-    /// truth. Measured: 2 laps keep 6 submaps (13 trimmed), 4 laps keep 6 (32 trimmed);
-    /// the graph has 165 nodes and 785 edges after 2 laps (186 nodes made) and 176
-    /// and 851 after 4 (378 made): the nodes of `keep_nodes_of_passes` passes per
-    /// kept submap stay, later ones leave. Without trimming 4 laps keep 38 submaps.
-    /// Laps through a furnished room and down a featureless corridor off it: once a
-    /// pass's room submaps are trimmed and their nodes have left the graph, the
-    /// corridor submap after them, whose loop matches are ambiguous, goes too with
-    /// `trim_after_trimmed`, and is kept without.
-    #[test]
-    fn the_untied_submap_after_a_trimmed_pass_is_trimmed_too() {
+    /// The floor with its east wall opened on a featureless corridor 30 m long, and
+    /// `laps` laps through the room and 21 m down the corridor and back.
+    fn room_and_corridor_laps(laps: usize) -> (Vec<(Point2, Point2)>, Vec<Pose2>) {
         let p = Point2::new;
         let mut world = crate::test_world::floor();
         // The floor's east wall opens at y 2-4 on a corridor 30 m long.
@@ -1694,14 +1758,55 @@ mod tests {
             (1.0, 6.5),
             (1.0, 1.5),
         ];
-        let wp: Vec<(f64, f64)> = std::iter::repeat_n(lap, 4).flatten().collect();
-        let truth = path(&wp, 0.4);
+        let wp: Vec<(f64, f64)> = std::iter::repeat_n(lap, laps).flatten().collect();
+        (world, path(&wp, 0.4))
+    }
+
+    /// Without `trim_after_trimmed`, the corridor submaps no loop edge ties are
+    /// trimmed once `untied_trim_depth` kept submaps cover them: the corridor has been
+    /// kept that often already.
+    #[test]
+    fn an_untied_submap_kept_often_enough_already_is_trimmed() {
+        let (world, truth) = room_and_corridor_laps(5);
+        let kept = |depth: usize| {
+            let options = LoopClosureOptions {
+                submap_nodes: 10,
+                min_travel_gap: 6.0,
+                keep_nodes_of_passes: 0,
+                trim_after_trimmed: false,
+                untied_trim_depth: depth,
+                ..LoopClosureOptions::default()
+            };
+            let (slam, per_scan) = run(&world, 8.0, &truth, options, Some(1.02));
+            (*slam.stats(), worst_error(&slam, &per_scan))
+        };
+        let (off, w0) = kept(0);
+        let (on, w1) = kept(3);
+        // Measured: 22 kept (15.1 MB) against 105 (40.5 MB), 197 trimmed against
+        // 114. The price: the worst scan 0.80 m off against 0.36 m, the corridor's
+        // nodes hanging where odometry 2 % long put them, with fewer submaps there
+        // to close loops on.
+        assert!(
+            on.submaps * 3 < off.submaps && 2 * on.submap_bytes < off.submap_bytes,
+            "{on:?} {off:?}"
+        );
+        assert!(w1 < 0.85 && w0 < 0.37, "worst {w1} m with, {w0} m without");
+    }
+
+    /// Laps through a furnished room and down a featureless corridor off it: once a
+    /// pass's room submaps are trimmed and their nodes have left the graph, the
+    /// corridor submap after them, whose loop matches are ambiguous, goes too with
+    /// `trim_after_trimmed`, and is kept without.
+    #[test]
+    fn the_untied_submap_after_a_trimmed_pass_is_trimmed_too() {
+        let (world, truth) = room_and_corridor_laps(4);
         let trimmed = |on: bool| {
             let options = LoopClosureOptions {
                 submap_nodes: 10,
                 min_travel_gap: 6.0,
                 keep_nodes_of_passes: 0,
                 trim_after_trimmed: on,
+                untied_trim_depth: 0,
                 ..LoopClosureOptions::default()
             };
             let (slam, per_scan) = run(&world, 8.0, &truth, options, Some(1.02));
@@ -1709,14 +1814,112 @@ mod tests {
         };
         let (on, w1) = trimmed(true);
         let (off, w0) = trimmed(false);
-        // Measured: 93 trimmed against 90, the kept holding 32.5 against 34.1 MB. The
-        // price: the worst scan 0.36 m off against 0.33 m (in the corridor, where
-        // odometry runs 2 % long, with fewer submaps to close loops on).
+        // Measured: 93 trimmed against 90, the kept holding 32.5 against 34.1 MB; the
+        // worst scan 0.355 m off against 0.395 m (in the corridor, where odometry
+        // runs 2 % long). Before trimmed runs were bridged from their hosts (see
+        // `bridge`) it was 0.36 against 0.33 m, the price of fewer submaps to close
+        // loops on; with the nodes after a trimmed run held where it hangs, the
+        // trimming no longer costs the corridor anything.
         assert!(
             on.trimmed > off.trimmed && on.submap_bytes < off.submap_bytes,
             "{on:?} {off:?}"
         );
-        assert!(w1 < 0.4 && w0 < 0.37, "worst {w1} m with, {w0} m without");
+        assert!(w1 < 0.37 && w0 < 0.42, "worst {w1} m with, {w0} m without");
+    }
+
+    /// Whether every vertex still in the graph is joined to the first by edges.
+    fn connected(graph: &PoseGraph) -> bool {
+        let mut reached = vec![false; graph.len()];
+        let Some(first) = (0..graph.len()).find(|v| !graph.is_removed(*v)) else {
+            return true;
+        };
+        reached[first] = true;
+        let mut grew = true;
+        while grew {
+            grew = false;
+            for e in graph.edges() {
+                if reached[e.from] != reached[e.to] {
+                    (reached[e.from], reached[e.to]) = (true, true);
+                    grew = true;
+                }
+            }
+        }
+        (0..graph.len()).all(|v| graph.is_removed(v) || reached[v])
+    }
+
+    /// A submap kept when finished may be trimmed at a later check, after the two
+    /// following it were (see [`LoopClosureOptions::recheck_optimizations`]): the
+    /// nodes it shares with the next then leave the graph, and beyond them lie nodes
+    /// that left before. The frontend edges must bridge both runs at once, or the
+    /// graph falls in two (on the README's walk, 40 laps, the later part then lay
+    /// 10 m off).
+    #[test]
+    fn trimming_out_of_order_keeps_the_graph_in_one_piece() {
+        let options = LoopClosureOptions {
+            submap_nodes: 10,
+            // No loop edges and no trimming of its own: only the trims below.
+            min_score: 1.1,
+            trim_coverage: 2.0,
+            keep_nodes_of_passes: 0,
+            final_passes: 0,
+            ..LoopClosureOptions::default()
+        };
+        let (mut slam, _) = run(&walls(), 20.0, &path(&lap_waypoints(1), 0.4), options, None);
+        let finished = slam
+            .submaps
+            .iter()
+            .flatten()
+            .filter(|r| r.frozen.is_some())
+            .count();
+        assert!(finished >= 6, "{finished} finished submaps");
+        assert!(connected(&slam.graph));
+        // Submap 0 hosts; 3 and 4 go, then 2 (whose nodes shared with 3 leave now).
+        for sid in [3, 4, 2] {
+            slam.trim(sid, Some(0));
+        }
+        assert!(slam.stats.removed > 0, "{:?}", slam.stats);
+        assert!(connected(&slam.graph), "the graph fell in two");
+    }
+
+    /// Trimming pass after pass along one stretch: each run of nodes leaving the graph
+    /// is bridged from where the node before it hangs (the host), not from the last
+    /// node still in the graph before the whole stretch, whose one weak edge would
+    /// then span the stretch's drift (on the README's walk the newest nodes, held by
+    /// it alone along a corridor, were moved 10 m).
+    #[test]
+    fn a_trimmed_stretch_is_bridged_from_its_host() {
+        let options = LoopClosureOptions {
+            submap_nodes: 10,
+            min_score: 1.1,
+            trim_coverage: 2.0,
+            keep_nodes_of_passes: 0,
+            final_passes: 0,
+            ..LoopClosureOptions::default()
+        };
+        let (mut slam, _) = run(&walls(), 20.0, &path(&lap_waypoints(2), 0.4), options, None);
+        let finished = slam
+            .submaps
+            .iter()
+            .flatten()
+            .filter(|r| r.frozen.is_some())
+            .count();
+        assert!(finished >= 10, "{finished} finished submaps");
+        for sid in 3..=8 {
+            slam.trim(sid, Some(0));
+        }
+        assert!(slam.stats.removed >= 20, "{:?}", slam.stats);
+        assert!(connected(&slam.graph));
+        let node_of: std::collections::HashMap<usize, usize> = slam
+            .nodes
+            .iter()
+            .enumerate()
+            .map(|(k, n)| (n.vertex, k))
+            .collect();
+        for e in slam.graph.edges().iter().filter(|e| !e.robust) {
+            if let (Some(a), Some(b)) = (node_of.get(&e.from), node_of.get(&e.to)) {
+                assert!(a.abs_diff(*b) <= 10, "a frontend edge over nodes {a}..{b}");
+            }
+        }
     }
 
     /// Submaps of a few nodes hold a fraction of what a 20 m scan sees from a few
@@ -1787,6 +1990,13 @@ mod tests {
         assert!(worst < worst0, "{worst} against {worst0}");
     }
 
+    /// Going round the same floor again and again, submaps of places mapped already are
+    /// trimmed and their nodes leave the pose graph: what is kept, searched and
+    /// optimised grows with the area, not the time, and the trajectory stays on the
+    /// truth. Measured: 2 laps keep 6 submaps (13 trimmed), 4 laps keep 6 (32 trimmed);
+    /// the graph has 165 nodes and 785 edges after 2 laps (186 nodes made) and 176
+    /// and 851 after 4 (378 made): the nodes of `keep_nodes_of_passes` passes per
+    /// kept submap stay, later ones leave. Without trimming 4 laps keep 38 submaps.
     #[test]
     fn laps_in_one_area_keep_the_submaps_bounded() {
         let (two, truth_two) = laps(2, false);

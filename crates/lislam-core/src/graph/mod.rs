@@ -171,6 +171,11 @@ impl PoseGraph {
         self.removed.get(node).copied().unwrap_or(false)
     }
 
+    /// The edges, between nodes still in the graph.
+    pub fn edges(&self) -> &[Edge] {
+        &self.edges
+    }
+
     /// Number of edges.
     pub fn edge_count(&self) -> usize {
         self.edges.len()
@@ -278,7 +283,12 @@ impl PoseGraph {
         let mut gradient = vec![Vector3::zeros(); free];
         let mut cost = initial;
         let mut lambda = 1e-4;
-        let mut trial = self.poses.clone();
+        // The free nodes by variable index, and their poses as last accepted: a trial
+        // step is written over the free poses and undone if it does not pay, so an
+        // iteration costs what the free nodes and edges do, not every node ever
+        // added (those taken out of the graph stay in `poses`).
+        let free_nodes: Vec<usize> = (0..n).filter(|i| var[*i] != usize::MAX).collect();
+        let mut accepted: Vec<Pose2> = free_nodes.iter().map(|i| self.poses[*i]).collect();
         while report.iterations < options.max_iterations {
             report.iterations += 1;
             system.clear();
@@ -316,16 +326,15 @@ impl PoseGraph {
                         continue;
                     }
                 };
-                for (i, p) in self.poses.iter().enumerate() {
-                    trial[i] = match var[i] {
-                        usize::MAX => *p,
-                        v => Pose2::new(p.x + step[v][0], p.y + step[v][1], p.theta + step[v][2]),
-                    };
+                for ((i, p), d) in free_nodes.iter().zip(&accepted).zip(&step) {
+                    self.poses[*i] = Pose2::new(p.x + d[0], p.y + d[1], p.theta + d[2]);
                 }
-                let c = self.cost(&trial, options.huber);
+                let c = self.cost(&self.poses, options.huber);
                 if c.is_finite() && c <= cost {
                     improved = true;
-                    std::mem::swap(&mut self.poses, &mut trial);
+                    for (i, p) in free_nodes.iter().zip(accepted.iter_mut()) {
+                        *p = self.poses[*i];
+                    }
                     let done = cost - c <= options.relative_tolerance * cost;
                     cost = c;
                     lambda = (lambda * 0.1).max(1e-9);
@@ -334,6 +343,9 @@ impl PoseGraph {
                         return Ok(report);
                     }
                     break;
+                }
+                for (i, p) in free_nodes.iter().zip(&accepted) {
+                    self.poses[*i] = *p;
                 }
                 lambda *= 10.0;
                 system = undamped.clone();
