@@ -1847,30 +1847,42 @@ mod tests {
         (0..graph.len()).all(|v| graph.is_removed(v) || reached[v])
     }
 
-    /// A submap kept when finished may be trimmed at a later check, after the two
-    /// following it were (see [`LoopClosureOptions::recheck_optimizations`]): the
-    /// nodes it shares with the next then leave the graph, and beyond them lie nodes
-    /// that left before. The frontend edges must bridge both runs at once, or the
-    /// graph falls in two (on the README's walk, 40 laps, the later part then lay
-    /// 10 m off).
-    #[test]
-    fn trimming_out_of_order_keeps_the_graph_in_one_piece() {
+    /// `laps` laps of the inner block in 10-node submaps with no loop edge and no
+    /// trimming of its own, for the trims a test makes by hand; and how many of its
+    /// submaps are finished.
+    fn untrimmed_laps(laps: usize) -> (GlobalSlam, usize) {
         let options = LoopClosureOptions {
             submap_nodes: 10,
-            // No loop edges and no trimming of its own: only the trims below.
             min_score: 1.1,
             trim_coverage: 2.0,
             keep_nodes_of_passes: 0,
             final_passes: 0,
             ..LoopClosureOptions::default()
         };
-        let (mut slam, _) = run(&walls(), 20.0, &path(&lap_waypoints(1), 0.4), options, None);
+        let (slam, _) = run(
+            &walls(),
+            20.0,
+            &path(&lap_waypoints(laps), 0.4),
+            options,
+            None,
+        );
         let finished = slam
             .submaps
             .iter()
             .flatten()
             .filter(|r| r.frozen.is_some())
             .count();
+        (slam, finished)
+    }
+
+    /// A submap kept when finished may be trimmed at a later check, after the two
+    /// following it were (see [`LoopClosureOptions::recheck_optimizations`]): the
+    /// nodes it shares with the next then leave the graph, and beyond them lie nodes
+    /// that left before. The frontend edges must bridge both runs at once, or the
+    /// graph falls in two, the later part held by loop edges alone.
+    #[test]
+    fn trimming_out_of_order_keeps_the_graph_in_one_piece() {
+        let (mut slam, finished) = untrimmed_laps(1);
         assert!(finished >= 6, "{finished} finished submaps");
         assert!(connected(&slam.graph));
         // Submap 0 hosts; 3 and 4 go, then 2 (whose nodes shared with 3 leave now).
@@ -1888,21 +1900,7 @@ mod tests {
     /// it alone along a corridor, were moved 10 m).
     #[test]
     fn a_trimmed_stretch_is_bridged_from_its_host() {
-        let options = LoopClosureOptions {
-            submap_nodes: 10,
-            min_score: 1.1,
-            trim_coverage: 2.0,
-            keep_nodes_of_passes: 0,
-            final_passes: 0,
-            ..LoopClosureOptions::default()
-        };
-        let (mut slam, _) = run(&walls(), 20.0, &path(&lap_waypoints(2), 0.4), options, None);
-        let finished = slam
-            .submaps
-            .iter()
-            .flatten()
-            .filter(|r| r.frozen.is_some())
-            .count();
+        let (mut slam, finished) = untrimmed_laps(2);
         assert!(finished >= 10, "{finished} finished submaps");
         for sid in 3..=8 {
             slam.trim(sid, Some(0));
