@@ -1416,7 +1416,10 @@ impl GlobalSlam {
         } else {
             return None;
         };
-        // Per kept submap, the occupied cells it observes.
+        // Per kept submap, the occupied cells it observes: counted in full only for
+        // the host of an untied submap; otherwise the first kept submap observing a
+        // cell settles it (the kept submaps of a campus are hundreds).
+        let full_count = depth > 1;
         let mut seen = vec![0usize; cover.len()];
         let covered = occupied
             .iter()
@@ -1426,6 +1429,9 @@ impl GlobalSlam {
                     if g.get(g.limits().cell_of(kept_from_new.transform(**p))) >= 0.0 {
                         *s += 1;
                         n += 1;
+                        if !full_count {
+                            break;
+                        }
                     }
                 }
                 n >= depth
