@@ -782,7 +782,7 @@ impl GlobalSlam {
                     }
                     self.kept.retain(|k| k != sid);
                 }
-                self.stats.submaps = self.stats.submaps.saturating_sub(1);
+                self.stats.submaps = self.kept.len();
                 self.trim(*sid, host);
                 return false;
             }
@@ -1151,8 +1151,8 @@ impl GlobalSlam {
         self.stats.submap_bytes += frozen.memory_bytes();
         record.frozen = Some(frozen);
         self.kept.push(sid);
+        self.stats.submaps = self.kept.len();
         self.evict_grids(sid);
-        self.stats.submaps += 1;
         if self.options.recheck_optimizations > 0 {
             self.probation
                 .push((sid, self.options.recheck_optimizations));
@@ -1600,7 +1600,6 @@ impl KeptSubmaps<'_> {
             .kept
             .iter()
             .filter_map(|k| self.submaps.get(*k)?.as_ref())
-            .filter(|record| !record.trimmed)
             .filter_map(|record| {
                 let frozen = record.frozen.as_ref()?;
                 let world_from_grid = record.world_from_grid(self.graph)?;
