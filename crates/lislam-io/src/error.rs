@@ -5,8 +5,9 @@ use std::path::PathBuf;
 /// A problem with a log that stops reading it.
 #[derive(Debug, thiserror::Error)]
 pub enum ReadError {
-    /// The file could not be opened or read.
-    #[error("{path}: {source}")]
+    /// The file could not be opened or read. The message names the file; the cause is
+    /// the error's source (a report of the chain, as the CLI prints, says it once).
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -44,8 +45,9 @@ pub enum ReadError {
 /// A problem writing an output file.
 #[derive(Debug, thiserror::Error)]
 pub enum WriteError {
-    /// The file could not be written.
-    #[error("{path}: {source}")]
+    /// The file could not be written (the cause is the source, as for
+    /// [`ReadError::Io`]).
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,
