@@ -73,9 +73,17 @@ pub fn degeneracy_aware_information(
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LoopClosureOptions {
-    /// Run global SLAM; false maps with the frontend's single map, as the paper does.
-    /// Default false: measured on the benchmark logs (`lislam bench datasets`), global
-    /// SLAM does not yet beat the single map on every log (see the README).
+    /// Run global SLAM; false maps with the frontend's single map, as the paper does
+    /// (`--no-loop-closure`). Default true, on what each does where users map: with
+    /// odometry, `lislam bench datasets` ATE summed over the 11 logs with a reference
+    /// 2.61 m against the single map's 7.68 m (better on 7, worse on Acapulco, 0.283
+    /// against 0.118 m); hand-held without odometry, the README's 10-lap walk of a
+    /// room and a featureless corridor 0.46 m against 3.38 m. Without odometry on the
+    /// sparse benchmark logs (a scan a metre apart) both are poor and swing with the
+    /// matcher's settings (`--odometry none`: 146 m against 153 m summed); on a short
+    /// hand-held walk the single map tracks closer (the simulated 22 s walk: RMSE
+    /// 0.045 m against 0.022 m), a 30-scan submap being a narrower view to track
+    /// against than everything seen.
     pub enabled: bool,
     /// Nodes per submap. Default 30, with `search_known_points` and
     /// `trim_after_trimmed`: `lislam bench datasets` (the corrected logs with
@@ -333,7 +341,7 @@ pub struct LoopClosureOptions {
 impl Default for LoopClosureOptions {
     fn default() -> Self {
         Self {
-            enabled: false,
+            enabled: true,
             submap_nodes: 30,
             max_distance: 15.0,
             linear_window: 4.0,

@@ -100,11 +100,12 @@ pub struct LiveArgs {
     /// No status line.
     #[arg(long, short)]
     pub quiet: bool,
-    /// Global SLAM: submaps, loop closure and a pose graph optimised in the
-    /// background; the map and path shift when an optimisation lands.
+    /// Global SLAM (the default): submaps, loop closure and a pose graph optimised in
+    /// the background; the map and path shift when an optimisation lands. Given, it
+    /// overrides a `--config` that turns loop closure off.
     #[arg(long, conflicts_with = "no_loop_closure")]
     pub loop_closure: bool,
-    /// The frontend only, even where `--config` turns loop closure on.
+    /// The frontend only: the paper's system, one lateral-inhibition map.
     #[arg(long)]
     pub no_loop_closure: bool,
     /// Where the sensor sits on the robot: "x,y,theta" (m, m, deg; x forward, theta
@@ -401,10 +402,10 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
                 let lost = (dropped + missed) as usize + slam.stats().rejected;
                 if slam.optimizations() != seen_optimizations {
                     seen_optimizations = slam.optimizations();
-                    let (map, t) = slam.snapshot(&trajectory)?;
-                    v.replace(&map, t.iter().map(|(_, p)| *p));
+                    let (map, t) = slam.view_redrawn(&trajectory)?;
+                    v.replace(map, t.iter().map(|(_, p)| *p));
                 }
-                let (map, changed, points) = slam.view_parts();
+                let (map, changed, points) = slam.view_scan(&scan, &o);
                 v.scan(map, changed, points, &o, lost);
                 if v.command() == Some(lislam_viewer::Command::Save) {
                     save(&a.output, &slam, &trajectory, &config)?;

@@ -6,9 +6,10 @@ use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use lislam_core::global::{GlobalSlam, LoopStats};
-use lislam_core::update::Reading;
+use lislam_core::update::{MapUpdater, Reading};
 use lislam_core::{
-    LaserScan, Pose2, ProbabilityGrid, ScanOutcome, ScanStatus, Slam, SlamStats, Stamp, UpdaterKind,
+    CellIndex, LaserScan, Point2, Pose2, ProbabilityGrid, ScanOutcome, ScanStatus, Slam,
+    SlamOptions, SlamStats, Stamp, UpdaterKind,
 };
 use lislam_io::export::{
     html_report, png_rgb_bytes, write_atomic, write_map, write_tum, MapRaster,
@@ -104,13 +105,13 @@ pub struct MapArgs {
     /// Field of view of CARMEN FLASER scans in degrees (default 180).
     #[arg(long)]
     pub fov: Option<f64>,
-    /// Global SLAM: submaps, branch-and-bound loop closure and a pose graph; the map is
-    /// redrawn from the optimised poses. Without it, the paper's system maps with one
-    /// lateral-inhibition map (see the README for when each does better).
+    /// Global SLAM (the default): submaps, branch-and-bound loop closure and a pose
+    /// graph; the map is redrawn from the optimised poses. Given, it overrides a
+    /// `--config` that turns loop closure off.
     #[arg(long, conflicts_with = "no_loop_closure")]
     pub loop_closure: bool,
-    /// The frontend only (the paper's system), even where `--config` turns loop closure
-    /// on.
+    /// The frontend only: the paper's system, one lateral-inhibition map (see the
+    /// README for when each does better).
     #[arg(long)]
     pub no_loop_closure: bool,
     /// Watch the map grow in the browser (default address 127.0.0.1:8080; another
@@ -300,16 +301,67 @@ pub fn read_log_reference(log: &Path, options: &ReaderOptions) -> Result<LogRefe
 /// The frontend alone or global SLAM over it.
 pub(crate) enum Mapper {
     Frontend(Box<Slam>),
-    Global(Box<GlobalSlam>),
+    Global(Box<GlobalSlam>, Box<GlobalView>),
+}
+
+/// What a viewer shows of global SLAM: the map last redrawn from the optimised poses,
+/// with every scan since drawn into it at its pose in the graph's frame. The
+/// frontend's own map is in the frontend's frame, which each optimisation leaves
+/// behind, and redrawing the whole map for every scan would cost a final map each
+/// time: so the view grows scan by scan between optimisations and is replaced when one
+/// lands. Filled only while a viewer asks for it.
+pub(crate) struct GlobalView {
+    grid: ProbabilityGrid,
+    updater: MapUpdater,
+    hits: Vec<Point2>,
+    changed: Vec<CellIndex>,
+}
+
+impl GlobalView {
+    fn new(options: &SlamOptions) -> Result<Self> {
+        Ok(Self {
+            grid: ProbabilityGrid::new(&options.grid).context("invalid grid options")?,
+            updater: MapUpdater::new(&options.updater),
+            hits: Vec::new(),
+            changed: Vec::new(),
+        })
+    }
+
+    /// Draws the scan whose points (robot frame) and outcome are given, if it was
+    /// merged, at the pose the outcome gives it.
+    fn draw(&mut self, scan: &LaserScan, points: &[Point2], outcome: &ScanOutcome) {
+        self.changed.clear();
+        if !matches!(outcome.status, ScanStatus::First | ScanStatus::Inserted) {
+            return;
+        }
+        let pose = outcome.pose;
+        self.hits.clear();
+        self.hits.extend(points.iter().map(|p| pose.transform(*p)));
+        let origin = pose.transform(scan.geometry.robot_from_sensor.translation());
+        self.updater.insert(&mut self.grid, origin, &self.hits);
+        self.grid.take_changed(&mut self.changed);
+    }
+
+    /// Starts again from a map redrawn from the optimised poses.
+    fn replace(&mut self, grid: ProbabilityGrid) {
+        self.grid = grid;
+        // The redrawing's own changes are the whole map, which the viewer is sent
+        // anyway.
+        self.grid.take_changed(&mut self.changed);
+        self.changed.clear();
+    }
 }
 
 impl Mapper {
     pub(crate) fn new(config: &RunConfig) -> Result<Self> {
         Ok(if config.loop_closure.enabled {
-            Mapper::Global(Box::new(
-                GlobalSlam::new(config.slam, config.loop_closure)
-                    .context("invalid SLAM configuration")?,
-            ))
+            Mapper::Global(
+                Box::new(
+                    GlobalSlam::new(config.slam, config.loop_closure)
+                        .context("invalid SLAM configuration")?,
+                ),
+                Box::new(GlobalView::new(&config.slam)?),
+            )
         } else {
             Mapper::Frontend(Box::new(
                 Slam::new(config.slam).context("invalid SLAM configuration")?,
@@ -320,30 +372,57 @@ impl Mapper {
     pub(crate) fn process(&mut self, scan: &LaserScan) -> Result<ScanOutcome> {
         match self {
             Mapper::Frontend(s) => Ok(s.process(scan)),
-            Mapper::Global(g) => g.process(scan).context("pose graph failure"),
+            Mapper::Global(g, _) => g.process(scan).context("pose graph failure"),
         }
     }
 
-    /// What a viewer shows after a scan: the map, the cells that changed (in
-    /// frontend mode) and the scan's points.
-    pub(crate) fn view_parts(
-        &self,
-    ) -> (
-        &ProbabilityGrid,
-        &[lislam_core::CellIndex],
-        &[lislam_core::Point2],
-    ) {
+    /// What a viewer shows after `scan`, processed with `outcome`: the map, the cells
+    /// the scan changed and its points (robot frame). With global SLAM the map is
+    /// [`GlobalView`]'s, drawn in the graph's frame, where the outcome's pose is.
+    pub(crate) fn view_scan(
+        &mut self,
+        scan: &LaserScan,
+        outcome: &ScanOutcome,
+    ) -> (&ProbabilityGrid, &[CellIndex], &[Point2]) {
         match self {
             Mapper::Frontend(s) => (s.map(), s.last_changed(), s.last_points()),
-            Mapper::Global(g) => (g.frontend().map(), &[], g.frontend().last_points()),
+            Mapper::Global(g, view) => {
+                let points = g.frontend().last_points();
+                view.draw(scan, points, outcome);
+                (&view.grid, &view.changed, points)
+            }
         }
+    }
+
+    /// The map a viewer shows now (see [`Self::view_scan`]).
+    pub(crate) fn view_map(&self) -> &ProbabilityGrid {
+        match self {
+            Mapper::Frontend(s) => s.map(),
+            Mapper::Global(_, view) => &view.grid,
+        }
+    }
+
+    /// After an optimisation landed: the map redrawn from the optimised poses and the
+    /// optimised trajectory, for the viewer, whose map then grows from this one.
+    pub(crate) fn view_redrawn(
+        &mut self,
+        trajectory: &[(Stamp, Pose2)],
+    ) -> Result<(&ProbabilityGrid, Vec<(Stamp, Pose2)>)> {
+        let (map, t) = self.snapshot(trajectory)?;
+        Ok(match self {
+            Mapper::Frontend(s) => (s.map(), t),
+            Mapper::Global(_, view) => {
+                view.replace(map);
+                (&view.grid, t)
+            }
+        })
     }
 
     /// Backend totals, with loop closure.
     pub(crate) fn loop_stats(&self) -> Option<LoopStats> {
         match self {
             Mapper::Frontend(_) => None,
-            Mapper::Global(g) => Some(*g.stats()),
+            Mapper::Global(g, _) => Some(*g.stats()),
         }
     }
 
@@ -351,7 +430,7 @@ impl Mapper {
     pub(crate) fn optimizations(&self) -> usize {
         match self {
             Mapper::Frontend(_) => 0,
-            Mapper::Global(g) => g.stats().optimizations,
+            Mapper::Global(g, _) => g.stats().optimizations,
         }
     }
 
@@ -362,14 +441,16 @@ impl Mapper {
     ) -> Result<(ProbabilityGrid, Vec<(Stamp, Pose2)>)> {
         match self {
             Mapper::Frontend(s) => Ok((s.map().clone(), trajectory.to_vec())),
-            Mapper::Global(g) => Ok((g.render().context("cannot redraw the map")?, g.trajectory())),
+            Mapper::Global(g, _) => {
+                Ok((g.render().context("cannot redraw the map")?, g.trajectory()))
+            }
         }
     }
 
     pub(crate) fn stats(&self) -> &SlamStats {
         match self {
             Mapper::Frontend(s) => s.stats(),
-            Mapper::Global(g) => g.frontend().stats(),
+            Mapper::Global(g, _) => g.frontend().stats(),
         }
     }
 
@@ -378,7 +459,7 @@ impl Mapper {
         &mut self,
         trajectory: Vec<(Stamp, Pose2)>,
     ) -> Result<(ProbabilityGrid, Vec<(Stamp, Pose2)>)> {
-        if let Mapper::Global(g) = self {
+        if let Mapper::Global(g, _) = self {
             g.finish().context("final pose graph optimisation failed")?;
         }
         self.snapshot(&trajectory)
@@ -479,7 +560,7 @@ pub fn map_log(
                     }
                     Some(Command::TogglePause) => {
                         paused = !paused;
-                        view.set_paused(slam.view_parts().0, paused);
+                        view.set_paused(slam.view_map(), paused);
                         if !paused {
                             // Resume at the log's pace from here.
                             pacing = None;
@@ -547,11 +628,12 @@ pub fn map_log(
             let optimizations = slam.optimizations();
             if optimizations != seen_optimizations {
                 seen_optimizations = optimizations;
-                let (map, t) = slam.snapshot(&trajectory)?;
-                view.replace(&map, t.iter().map(|(_, p)| *p));
+                let (map, t) = slam.view_redrawn(&trajectory)?;
+                view.replace(map, t.iter().map(|(_, p)| *p));
             }
-            let (map, changed, points) = slam.view_parts();
-            view.scan(map, changed, points, &outcome, slam.stats().rejected);
+            let rejected = slam.stats().rejected;
+            let (map, changed, points) = slam.view_scan(&record.scan, &outcome);
+            view.scan(map, changed, points, &outcome, rejected);
         }
         log_seconds += log_time_between(last_stamp, outcome.stamp);
         last_stamp = Some(outcome.stamp);
@@ -614,7 +696,7 @@ pub fn map_log(
         )));
     }
     let loop_edges = match &slam {
-        Mapper::Global(g) => {
+        Mapper::Global(g, _) => {
             let nodes: Vec<(usize, Stamp)> = g.node_scans().zip(g.node_stamps()).collect();
             g.loop_edges()
                 .iter()
@@ -633,7 +715,7 @@ pub fn map_log(
         loop_edges,
         result: final_map,
         loops: match &slam {
-            Mapper::Global(g) => Some(*g.stats()),
+            Mapper::Global(g, _) => Some(*g.stats()),
             Mapper::Frontend(_) => None,
         },
         scans,
@@ -808,6 +890,90 @@ mod tests {
         map: MapArgs,
     }
 
+    /// Occupied cells (probability at least 0.65, map_server's threshold) of `grid`.
+    fn occupied(grid: &ProbabilityGrid) -> Vec<CellIndex> {
+        let mut out = Vec::new();
+        for (t, cells) in grid.cells().tiles() {
+            let o = lislam_core::grid::TiledGrid::<f32>::tile_origin(t);
+            let side = lislam_core::grid::TILE_SIZE;
+            for (k, v) in cells.iter().enumerate() {
+                if *v >= 0.65 {
+                    let k = k as i32;
+                    out.push(CellIndex::new(o.x + k % side, o.y + k / side));
+                }
+            }
+        }
+        out
+    }
+
+    /// With global SLAM, the viewer's map grows with every merged scan, drawn at the
+    /// scan's pose in the graph's frame, and restarts from the map redrawn after an
+    /// optimisation: the frontend's own map, which the viewer showed before, holds no
+    /// list of changed cells there and lies in the frontend's frame.
+    #[test]
+    fn the_view_of_global_slam_grows_scan_by_scan_in_the_graphs_frame() {
+        let config = RunConfig::default();
+        assert!(config.loop_closure.enabled, "loop closure is the default");
+        let mut mapper = Mapper::new(&config).unwrap();
+        // A lap of the README's walk: the room, the corridor both ways, back through
+        // the room (the loop closes there).
+        let mut walk = lislam_sim::scenario::experiment_walk();
+        walk.motion = crate::sim_cmd::path_script(
+            &walk.world,
+            "1.2,0;4,0;4,4;4,-4;4,0;1.2,0;-1.5,0;1.2,0",
+            0.5,
+            1.0,
+        )
+        .unwrap();
+        let sim = lislam_sim::Simulator::new(walk, 1, None);
+        let mut trajectory = Vec::new();
+        let mut redrawn = 0;
+        let mut last_optimizations = 0;
+        for s in sim {
+            let o = mapper.process(&s.scan).unwrap();
+            trajectory.push((o.stamp, o.pose));
+            if mapper.optimizations() != last_optimizations {
+                last_optimizations = mapper.optimizations();
+                let (map, t) = mapper.view_redrawn(&trajectory).unwrap();
+                assert!(!occupied(map).is_empty() && t.len() == trajectory.len());
+                redrawn += 1;
+            }
+            let (map, changed, points) = mapper.view_scan(&s.scan, &o);
+            assert!(!points.is_empty());
+            if o.status == ScanStatus::Inserted {
+                assert!(
+                    !changed.is_empty(),
+                    "scan {} changed nothing",
+                    trajectory.len()
+                );
+                // Where the scan's points land, at its pose in the graph's frame, the
+                // view has seen something.
+                let seen = points
+                    .iter()
+                    .filter(|p| map.get(map.limits().cell_of(o.pose.transform(**p))) >= 0.0)
+                    .count();
+                assert!(seen * 10 >= points.len() * 9, "{seen} of {}", points.len());
+            }
+        }
+        assert!(redrawn >= 1, "the walk is optimised at least once");
+        // The view, drawn scan by scan, and the map redrawn from the final poses
+        // agree: their occupied cells coincide within a cell.
+        let (final_map, _) = mapper.finish(trajectory).unwrap();
+        let view: std::collections::HashSet<(i32, i32)> = occupied(mapper.view_map())
+            .iter()
+            .map(|c| (c.x, c.y))
+            .collect();
+        let walls = occupied(&final_map);
+        let near = walls
+            .iter()
+            .filter(|c| (-1..=1).any(|dx| (-1..=1).any(|dy| view.contains(&(c.x + dx, c.y + dy)))))
+            .count();
+        // Measured: 919 of 947 (11 redraws); 807 of 947 when the view is never
+        // replaced by the redrawn map, its early scans left where the graph had them
+        // before it was optimised.
+        assert!(near * 10 >= walls.len() * 9, "{near} of {}", walls.len());
+    }
+
     /// A corrected log's odometry is its robot or laser pose; raw odometry, or none, is
     /// not.
     #[test]
@@ -895,6 +1061,13 @@ mod tests {
         assert!(config(&[]).unwrap().loop_closure.enabled);
         assert!(!config(&["--no-loop-closure"]).unwrap().loop_closure.enabled);
         assert!(config(&["--loop-closure", "--no-loop-closure"]).is_err());
+        // Loop closure is the default, and `--loop-closure` overrides a configuration
+        // that turns it off.
+        let bare = Cli::try_parse_from(["lislam", "log"]).map(|c| c.map.config().unwrap());
+        assert!(bare.unwrap().loop_closure.enabled);
+        std::fs::write(&path, "[loop_closure]\nenabled = false\n").unwrap();
+        assert!(!config(&[]).unwrap().loop_closure.enabled);
+        assert!(config(&["--loop-closure"]).unwrap().loop_closure.enabled);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -86,7 +86,12 @@ pub fn builtin_scenario(s: ScenarioArg, minutes: f64, wind: f64, seed: u64) -> S
     }
 }
 
-fn path_script(world: &World, path: &str, speed: f64, rate: f64) -> Result<MotionScript> {
+pub(crate) fn path_script(
+    world: &World,
+    path: &str,
+    speed: f64,
+    rate: f64,
+) -> Result<MotionScript> {
     let mut pts = Vec::new();
     for (i, p) in path.split(';').filter(|s| !s.trim().is_empty()).enumerate() {
         let (x, y) = p

@@ -36,12 +36,16 @@ fn bags_written_by_rosbags_map_like_the_carmen_log() {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/checkers/carmen_to_bag.py");
     let log = d.join("scans.log");
     let reference = d.join("from-log");
+    // The frontend alone (the paper's system), whose figure on this walk is the one
+    // checked below; loop closure, the default, tracks this short walk less closely
+    // (RMSE 0.045 m), and is tested elsewhere.
     let (ok, s, err) = lislam(&[
         "map",
         log.to_str().unwrap(),
         "-o",
         reference.to_str().unwrap(),
         "-q",
+        "--no-loop-closure",
     ]);
     assert!(ok && s.contains("223 scans"), "{s}{err}");
     let mut trajectories = Vec::new();
@@ -68,6 +72,7 @@ fn bags_written_by_rosbags_map_like_the_carmen_log() {
             "-o",
             m.to_str().unwrap(),
             "-q",
+            "--no-loop-closure",
         ]);
         assert!(
             ok && s.contains("223 scans") && s.contains("rejected 0"),

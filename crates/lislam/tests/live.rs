@@ -249,7 +249,9 @@ fn live_walk(name: &str, scans: usize, extra: &[&str]) -> (String, f64) {
 
 #[test]
 fn live_mapping_of_the_simulated_walk_tracks_the_truth() {
-    let (s, rmse) = live_walk("live-sim", 150, &[]);
+    // The frontend alone (the paper's system); global SLAM, the default, is the test
+    // after the next.
+    let (s, rmse) = live_walk("live-sim", 150, &["--no-loop-closure"]);
     assert!(s.contains("rejected 0"), "{s}");
     // Measured: RMSE 0.023 m over the first 150 scans, as mapping the walk from its log.
     assert!(rmse < 0.035, "{rmse}");
@@ -274,7 +276,8 @@ fn polled_and_two_character_acquisition() {
 
 #[test]
 fn live_global_slam_optimises_in_the_background() {
-    let (s, rmse) = live_walk("live-lc", 200, &["--loop-closure"]);
+    // Global SLAM is the default.
+    let (s, rmse) = live_walk("live-lc", 200, &[]);
     assert!(s.contains("loop closure:"), "{s}");
     // Measured: RMSE 0.0449 m, as mapping the same 200 scans offline with loop
     // closure (`lislam map --loop-closure --max-scans 200`; the background optimiser
@@ -320,10 +323,13 @@ fn live_mapping_equals_offline_mapping_of_the_served_log() {
     let d = temp_dir("live-equal");
     let log = exp1_in_milliseconds(&exp1, &d);
     let offline = d.join("offline");
+    // The frontend alone: live, global SLAM optimises in the background, and its
+    // results land a few scans later than an offline run's, which optimises in line.
     let (ok, s, err) = lislam(&[
         "map",
         log.to_str().unwrap(),
         "--no-odometry",
+        "--no-loop-closure",
         "-o",
         offline.to_str().unwrap(),
         "-q",
@@ -336,7 +342,13 @@ fn live_mapping_equals_offline_mapping_of_the_served_log() {
     let (mut emu, addr) = emulator(&log, &["--connections", "1", "--speed", "10"]);
     let online = d.join("live");
     // The mount is where exp1.dat's robot carries its URG (the .dat reader's default).
-    let extra = ["--clock", "sensor", "--mount", "0.145,0,0"];
+    let extra = [
+        "--clock",
+        "sensor",
+        "--mount",
+        "0.145,0,0",
+        "--no-loop-closure",
+    ];
     let (ok, s, err) = live(&addr, &online, scans, &extra);
     let _ = emu.wait();
     assert!(ok, "{err}");

@@ -94,8 +94,9 @@ fn exp1_without_odometry_agrees_with_odometry_run() {
     let log = d.join("breezyslam-mines/exp1.dat");
     let a = temp_dir("exp1-odom");
     let b = temp_dir("exp1-noodom");
-    map(&log, &a, &[]);
-    let s = map(&log, &b, &["--no-odometry"]);
+    // The frontend alone, both times (loop closure is the default).
+    map(&log, &a, &["--no-loop-closure"]);
+    let s = map(&log, &b, &["--no-odometry", "--no-loop-closure"]);
     assert_eq!(number_after(&s, "rejected"), 0.0, "{s}");
     let (ok, rep, err) = lislam(&[
         "eval",
@@ -115,12 +116,14 @@ fn exp1_without_odometry_agrees_with_odometry_run() {
 #[test]
 fn radish_logs_without_odometry_track_the_corrected_poses() {
     let Some(d) = data_dir() else { return };
-    // Measured RPE (consecutive scans, about 1 m apart): edmonton 0.059 m,
-    // fhw 0.070 m, belgioioso 0.050 m (its stamps are unusable: paired by index).
+    // The frontend alone. Measured RPE (consecutive scans, about 1 m apart): edmonton
+    // 0.059 m, fhw 0.070 m, belgioioso 0.050 m (its stamps are unusable: paired by
+    // index). With loop closure (`lislam bench datasets --odometry none`): 0.050,
+    // 0.068 and 0.031 m.
     for (name, max_rpe) in [("edmonton", 0.07), ("fhw", 0.085), ("belgioioso", 0.06)] {
         let log = d.join(format!("radish-corrected/{name}-corrected.log.gz"));
         let out = temp_dir(name);
-        map(&log, &out, &["--no-odometry"]);
+        map(&log, &out, &["--no-odometry", "--no-loop-closure"]);
         let (ok, rep, err) = lislam(&[
             "eval",
             "reference",
@@ -324,7 +327,7 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
     );
     let front = dir.join("frontend");
     let global = dir.join("global");
-    map(&log, &front, &["--synthetic-odometry"]);
+    map(&log, &front, &["--synthetic-odometry", "--no-loop-closure"]);
     let summary = map(&log, &global, &["--synthetic-odometry", "--loop-closure"]);
     assert!(summary.contains("loop closure:"), "{summary}");
     let (t0, r0) = intel_relations(&front.join("trajectory.tum"), &d);
@@ -363,7 +366,15 @@ fn intel_without_odometry_scores_below_the_corrected_poses() {
     let Some(d) = data_dir() else { return };
     let log = d.join("intel/intel.gfs.log");
     let out = temp_dir("intel-no-odometry");
-    let summary = map(&log, &out, &["--no-odometry"]);
+    // The frontend alone. With loop closure this sparse log (a scan per metre or half
+    // radian, seconds apart) without odometry scores 0.794 m / 6.37 deg: scan 761,
+    // after two half-radian turns, is matched wrong on both the submap and the whole
+    // map, and the young submap then takes the scans after it at that place. The
+    // single map matches scan 761 wrong too, but rejects the next three and is
+    // found again; how such a run ends swings with the search itself (32 search
+    // candidates instead of 16: the frontend 0.039 m, loop closure 1.34 m; 64: 0.705
+    // and 6.58 m).
+    let summary = map(&log, &out, &["--no-odometry", "--no-loop-closure"]);
     // Measured 0.0512 m / 1.106 deg; the corrected poses score 0.0557 m / 1.132 deg
     // (the figure for them, 0.10 m / 1.9 deg, counts 28 relations whose stamps
     // fall on one scan). 0.351 m / 2.31 deg before scans matched poorly were searched

@@ -59,7 +59,9 @@ fn simulated_logs_are_seeded_and_mappable() {
     let read = |d: &PathBuf| std::fs::read(d.join("scans.log")).unwrap();
     assert_eq!(read(&a), read(&b), "same seed, same log");
     assert_ne!(read(&a), read(&c), "another seed, another log");
-    // The log maps, and the metrics commands read the outputs.
+    // The log maps, and the metrics commands read the outputs. The frontend alone,
+    // whose figure is checked: loop closure, the default, tracks this 22 s walk less
+    // closely (RMSE 0.045 m for seed 1; see `live_global_slam_optimises_in_the_background`).
     let m = a.join("map");
     let (ok, s, err) = lislam(&[
         "map",
@@ -67,6 +69,7 @@ fn simulated_logs_are_seeded_and_mappable() {
         "-o",
         m.to_str().unwrap(),
         "-q",
+        "--no-loop-closure",
     ]);
     assert!(ok && s.contains("rejected 0"), "{s}{err}");
     let (ok, p, err) = lislam(&[
