@@ -421,7 +421,8 @@ pub struct LoopStats {
     /// [`LoopClosureOptions::relocalization_submaps`]).
     pub relocalization_searches: usize,
     /// Bytes the kept finished submaps hold (their grids, matching pyramids and
-    /// max-grids): what grows with the area mapped, and what trimming bounds.
+    /// max-grids): what grows with the area mapped, and what trimming bounds. After
+    /// [`GlobalSlam::finish`], which drops them, what they held when mapping ended.
     pub submap_bytes: usize,
     /// Max-grids built again after being dropped (see
     /// [`LoopClosureOptions::max_search_grids`]).
@@ -810,10 +811,11 @@ impl GlobalSlam {
         Ok(())
     }
 
-    /// Ends the run: closes loops into the submaps still active, optimises, and
-    /// refines every node against the map of the whole run (see
+    /// Ends the run: closes loops into the submaps still active, optimises, drops the
+    /// submaps' grids, and refines every node against the map of the whole run (see
     /// [`LoopClosureOptions::final_passes`]). The refined poses are not the
-    /// graph's optimum, so nothing is to be processed or optimised after it.
+    /// graph's optimum, and nothing is left to search, so nothing is to be processed
+    /// or optimised after it; [`Self::render`] and [`Self::trajectory`] still work.
     pub fn finish(&mut self) -> Result<(), GlobalError> {
         if let Some((handle, vertices)) = self.job.take() {
             self.apply_job(handle, vertices)?;
@@ -824,6 +826,14 @@ impl GlobalSlam {
             self.freeze(s)?;
         }
         self.optimize()?;
+        // Nothing is searched from here on: the submaps' grids, pyramids and
+        // max-grids go before the map of the whole run is drawn for the refinement,
+        // so that the end of a run does not hold both (the Freiburg campus with loop
+        // closure: 1.27 -> 1.17 GB peak). `LoopStats::submap_bytes` keeps what they
+        // held when mapping ended.
+        for record in self.submaps.iter_mut().flatten() {
+            record.frozen = None;
+        }
         for _ in 0..self.options.final_passes {
             if self.refine_final()? == 0 {
                 break;
@@ -1879,12 +1889,7 @@ mod tests {
             options,
             None,
         );
-        let finished = slam
-            .submaps
-            .iter()
-            .flatten()
-            .filter(|r| r.frozen.is_some())
-            .count();
+        let finished = slam.stats().submaps;
         (slam, finished)
     }
 
@@ -2065,19 +2070,8 @@ mod tests {
             "{:?} {b:?}",
             all.stats()
         );
-        // The bytes reported are those the kept submaps hold, and trimming is what
-        // keeps them down.
-        let held = |s: &GlobalSlam| -> usize {
-            s.submaps
-                .iter()
-                .flatten()
-                .filter_map(|r| r.frozen.as_ref())
-                .map(Frozen::memory_bytes)
-                .sum()
-        };
-        for s in [&two, &four, &all] {
-            assert_eq!(s.stats().submap_bytes, held(s));
-        }
+        // The bytes reported are those the kept submaps hold (checked by `run_noisy`
+        // before it finishes), and trimming is what keeps them down.
         assert!(
             b.submap_bytes > 0 && all.stats().submap_bytes > 2 * b.submap_bytes,
             "{} against {}",
@@ -2130,7 +2124,19 @@ mod tests {
                 per_scan.push(*p);
             }
         }
+        // The bytes reported are those the kept submaps hold, until the end of the
+        // run drops them.
+        let held = |s: &GlobalSlam| -> usize {
+            s.submaps
+                .iter()
+                .flatten()
+                .filter_map(|r| r.frozen.as_ref())
+                .map(Frozen::memory_bytes)
+                .sum()
+        };
+        assert_eq!(slam.stats().submap_bytes, held(&slam));
         slam.finish().unwrap();
+        assert_eq!(held(&slam), 0);
         (slam, per_scan)
     }
 
@@ -2302,12 +2308,12 @@ mod tests {
 
     /// Round most of a floor with a 6 m sensor, then carried (ten seconds with no
     /// scans) back to the start and turned round, a place only a finished submap
-    /// holds: the errors of the scans from there on (m, against the truth) and the
-    /// run.
+    /// holds: the errors of the scans from there on (m, against the truth), the
+    /// run, and the kept submaps with max-grids built when mapping ended.
     fn carried_to_the_start(
         frontend: SlamOptions,
         options: LoopClosureOptions,
-    ) -> (GlobalSlam, Vec<f64>) {
+    ) -> (GlobalSlam, Vec<f64>, usize) {
         let before = path(
             &[(1.0, 1.5), (9.5, 1.5), (9.5, 5.0), (8.5, 6.0), (5.0, 6.0)],
             0.4,
@@ -2334,8 +2340,19 @@ mod tests {
                 }
             }
         }
+        let built = built_max_grids(&slam);
         slam.finish().unwrap();
-        (slam, errors)
+        (slam, errors, built)
+    }
+
+    /// Kept submaps with their max-grids built (before the end of the run drops them).
+    fn built_max_grids(slam: &GlobalSlam) -> usize {
+        slam.submaps
+            .iter()
+            .flatten()
+            .filter_map(|r| r.frozen.as_ref())
+            .filter(|f| f.grids.is_some())
+            .count()
     }
 
     /// The frontend without its whole-map fallback, which holds the start too: its
@@ -2362,7 +2379,7 @@ mod tests {
     /// the loop edges of the scans after it agree.
     #[test]
     fn a_lost_sensor_is_found_again_in_a_finished_submap() {
-        let (slam, errors) = carried_to_the_start(submaps_only(), relocalization_options());
+        let (slam, errors, _) = carried_to_the_start(submaps_only(), relocalization_options());
         assert!(errors.iter().all(|e| *e < 0.05), "{errors:.2?}");
         let (front, back) = (slam.frontend().stats(), slam.stats());
         assert_eq!(front.relocalized, 1, "{front:?}");
@@ -2377,12 +2394,12 @@ mod tests {
     /// pose, in less memory.
     #[test]
     fn dropped_max_grids_are_built_again_with_the_same_result() {
-        let (all, errors_all) = carried_to_the_start(submaps_only(), relocalization_options());
+        let (all, errors_all, _) = carried_to_the_start(submaps_only(), relocalization_options());
         let one = LoopClosureOptions {
             max_search_grids: 1,
             ..relocalization_options()
         };
-        let (few, errors_few) = carried_to_the_start(submaps_only(), one);
+        let (few, errors_few, built) = carried_to_the_start(submaps_only(), one);
         assert_eq!(errors_all, errors_few);
         assert_eq!(all.trajectory(), few.trajectory());
         let (a, b) = (all.stats(), few.stats());
@@ -2392,13 +2409,6 @@ mod tests {
             "{b:?}"
         );
         assert!(b.submap_bytes < a.submap_bytes, "{b:?} {a:?}");
-        let built = few
-            .submaps
-            .iter()
-            .flatten()
-            .filter_map(|r| r.frozen.as_ref())
-            .filter(|f| f.grids.is_some())
-            .count();
         assert_eq!(built, 1);
     }
 
@@ -2409,7 +2419,7 @@ mod tests {
             relocalization_submaps: 0,
             ..relocalization_options()
         };
-        let (slam, errors) = carried_to_the_start(submaps_only(), options);
+        let (slam, errors, _) = carried_to_the_start(submaps_only(), options);
         assert!(errors.iter().all(|e| *e > 1.0), "{errors:.2?}");
         assert_eq!(slam.frontend().stats().relocalized, 0);
     }
@@ -2422,7 +2432,7 @@ mod tests {
             relocalization_submaps: 0,
             ..relocalization_options()
         };
-        let (slam, errors) = carried_to_the_start(SlamOptions::default(), options);
+        let (slam, errors, _) = carried_to_the_start(SlamOptions::default(), options);
         assert!(errors.iter().all(|e| *e < 0.05), "{errors:.2?}");
         assert_eq!(slam.frontend().stats().relocalized, 1);
     }

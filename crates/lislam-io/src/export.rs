@@ -29,9 +29,10 @@ impl Default for ExportOptions {
     }
 }
 
-/// A rendered raster of the map: row 0 is the top (largest y), as in image files.
-#[derive(Debug, Clone, PartialEq)]
-pub struct MapRaster {
+/// Where a map lies in an image: its observed part with a margin of unknown cells, row
+/// 0 at the top (largest y), as in image files.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MapFrame {
     /// Width in cells.
     pub width: usize,
     /// Height in cells.
@@ -40,6 +41,43 @@ pub struct MapRaster {
     pub origin: (f64, f64),
     /// Cell size (m).
     pub resolution: f64,
+    /// The map cell of the image's lower-left pixel.
+    lo: CellIndex,
+}
+
+impl MapFrame {
+    /// The frame of the observed part of `grid`, with `margin` unknown cells around it.
+    pub fn of(grid: &ProbabilityGrid, margin: i32) -> Result<Self, WriteError> {
+        let (lo, hi) = grid
+            .known_bounds()
+            .ok_or_else(|| WriteError::Empty("the map is empty: no scan was inserted".into()))?;
+        let lo = CellIndex::new(lo.x - margin, lo.y - margin);
+        let hi = CellIndex::new(hi.x + margin, hi.y + margin);
+        let corner = grid.limits().cell_corner(lo);
+        Ok(Self {
+            width: (hi.x - lo.x + 1) as usize,
+            height: (hi.y - lo.y + 1) as usize,
+            origin: (corner.x, corner.y),
+            resolution: grid.limits().resolution(),
+            lo,
+        })
+    }
+
+    /// The probabilities of image row `row` (0 at the top; negative = unknown) into
+    /// `out`.
+    pub fn row(&self, grid: &ProbabilityGrid, row: usize, out: &mut Vec<f32>) {
+        out.clear();
+        let y = self.lo.y + (self.height - 1 - row.min(self.height - 1)) as i32;
+        out.extend((0..self.width).map(|col| grid.get(CellIndex::new(self.lo.x + col as i32, y))));
+    }
+}
+
+/// A rendered raster of the map (see [`MapFrame`]), for small maps composed into
+/// figures; the map files themselves are written a row at a time by [`write_map`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapRaster {
+    /// Where it lies.
+    pub frame: MapFrame,
     /// Probability per cell, row-major from the top; negative = unknown.
     pub cells: Vec<f32>,
 }
@@ -47,61 +85,48 @@ pub struct MapRaster {
 impl MapRaster {
     /// Renders the observed part of the map, with `margin` unknown cells around it.
     pub fn from_grid(grid: &ProbabilityGrid, margin: i32) -> Result<Self, WriteError> {
-        let (lo, hi) = grid
-            .known_bounds()
-            .ok_or_else(|| WriteError::Empty("the map is empty: no scan was inserted".into()))?;
-        let lo = CellIndex::new(lo.x - margin, lo.y - margin);
-        let hi = CellIndex::new(hi.x + margin, hi.y + margin);
-        let width = (hi.x - lo.x + 1) as usize;
-        let height = (hi.y - lo.y + 1) as usize;
-        let mut cells = Vec::with_capacity(width * height);
-        for row in 0..height {
-            let y = hi.y - row as i32;
-            for col in 0..width {
-                cells.push(grid.get(CellIndex::new(lo.x + col as i32, y)));
-            }
+        let frame = MapFrame::of(grid, margin)?;
+        let mut cells = Vec::with_capacity(frame.width * frame.height);
+        let mut row = Vec::with_capacity(frame.width);
+        for r in 0..frame.height {
+            frame.row(grid, r, &mut row);
+            cells.extend_from_slice(&row);
         }
-        let corner = grid.limits().cell_corner(lo);
-        Ok(Self {
-            width,
-            height,
-            origin: (corner.x, corner.y),
-            resolution: grid.limits().resolution(),
-            cells,
-        })
+        Ok(Self { frame, cells })
     }
 
     /// map_server trinary pixels: 0 occupied, 254 free, 205 unknown.
     pub fn trinary(&self, o: &ExportOptions) -> Vec<u8> {
-        self.cells
-            .iter()
-            .map(|&p| {
-                if p < 0.0 {
-                    205
-                } else if p >= o.occupied_threshold {
-                    0
-                } else if p <= o.free_threshold {
-                    254
-                } else {
-                    205
-                }
-            })
-            .collect()
+        self.cells.iter().map(|&p| trinary(p, o)).collect()
     }
 
     /// RGB pixels: observed cells grey by probability (obstacles dark), unknown cells
     /// pale blue so they cannot be mistaken for any probability.
     pub fn rgb(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(self.cells.len() * 3);
-        for &p in &self.cells {
-            if p < 0.0 {
-                out.extend_from_slice(&UNKNOWN_RGB);
-            } else {
-                let g = (255.0 * (1.0 - p.clamp(0.0, 1.0))).round() as u8;
-                out.extend_from_slice(&[g, g, g]);
-            }
-        }
-        out
+        self.cells.iter().flat_map(|&p| rgb(p)).collect()
+    }
+}
+
+/// A map_server trinary pixel: 0 occupied, 254 free, 205 unknown (or neither).
+fn trinary(p: f32, o: &ExportOptions) -> u8 {
+    if p < 0.0 {
+        205
+    } else if p >= o.occupied_threshold {
+        0
+    } else if p <= o.free_threshold {
+        254
+    } else {
+        205
+    }
+}
+
+/// The `map.png` colour of a probability (negative = unknown).
+fn rgb(p: f32) -> [u8; 3] {
+    if p < 0.0 {
+        UNKNOWN_RGB
+    } else {
+        let g = (255.0 * (1.0 - p.clamp(0.0, 1.0))).round() as u8;
+        [g, g, g]
     }
 }
 
@@ -118,31 +143,42 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> WriteError + '_ {
 /// Writes `bytes` to `path` atomically: to a temporary file beside it, then renamed, so
 /// a crash never leaves a half-written file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
+    write_atomic_with(path, |w| w.write_all(bytes))
+}
+
+/// As [`write_atomic`], the content written by `write` through a buffer: for files too
+/// large to build in memory first.
+pub fn write_atomic_with(
+    path: &Path,
+    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<(), WriteError> {
     let tmp = path.with_extension(format!(
         "{}.tmp",
         path.extension().and_then(|e| e.to_str()).unwrap_or("")
     ));
-    let mut f = std::fs::File::create(&tmp).map_err(io_err(&tmp))?;
-    f.write_all(bytes).map_err(io_err(&tmp))?;
+    let f = std::fs::File::create(&tmp).map_err(io_err(&tmp))?;
+    let mut w = std::io::BufWriter::new(f);
+    write(&mut w).map_err(io_err(&tmp))?;
+    let f = w.into_inner().map_err(|e| io_err(&tmp)(e.into_error()))?;
     f.sync_all().map_err(io_err(&tmp))?;
     drop(f);
     std::fs::rename(&tmp, path).map_err(io_err(path))
 }
 
-/// Binary PGM (P5) bytes.
+/// Binary PGM (P5) bytes (what [`write_map`] writes a row at a time).
 pub fn pgm_bytes(width: usize, height: usize, pixels: &[u8]) -> Vec<u8> {
     let mut out = format!("P5\n# lislam map\n{width} {height}\n255\n").into_bytes();
     out.extend_from_slice(pixels);
     out
 }
 
-/// The map_server YAML for an image written with [`MapRaster::trinary`].
-pub fn map_yaml(image: &str, raster: &MapRaster, o: &ExportOptions) -> String {
+/// The map_server YAML for a trinary image (see [`MapRaster::trinary`]) of `frame`.
+pub fn map_yaml(image: &str, frame: &MapFrame, o: &ExportOptions) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "image: {image}");
     let _ = writeln!(s, "mode: trinary");
-    let _ = writeln!(s, "resolution: {}", raster.resolution);
-    let _ = writeln!(s, "origin: [{}, {}, 0.0]", raster.origin.0, raster.origin.1);
+    let _ = writeln!(s, "resolution: {}", frame.resolution);
+    let _ = writeln!(s, "origin: [{}, {}, 0.0]", frame.origin.0, frame.origin.1);
     let _ = writeln!(s, "negate: 0");
     let _ = writeln!(s, "occupied_thresh: {}", o.occupied_threshold);
     let _ = writeln!(s, "free_thresh: {}", o.free_threshold);
@@ -164,28 +200,65 @@ pub fn png_rgb_bytes(width: usize, height: usize, rgb: &[u8]) -> Result<Vec<u8>,
     Ok(out)
 }
 
-/// Writes `map.pgm`, `map.yaml` and `map.png` into `dir`.
+/// PNG bytes of `grid` in `frame` (see [`MapRaster::rgb`]), encoded a row at a time: a
+/// large map's RGB image never exists in memory, only the compressed file.
+pub fn png_of_grid(grid: &ProbabilityGrid, frame: &MapFrame) -> Result<Vec<u8>, String> {
+    let mut out = Vec::new();
+    {
+        let w = u32::try_from(frame.width).map_err(|e| e.to_string())?;
+        let h = u32::try_from(frame.height).map_err(|e| e.to_string())?;
+        let mut enc = png::Encoder::new(&mut out, w, h);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut wr = enc.write_header().map_err(|e| e.to_string())?;
+        let mut stream = wr.stream_writer().map_err(|e| e.to_string())?;
+        let (mut row, mut pixels) = (Vec::new(), Vec::with_capacity(frame.width * 3));
+        for r in 0..frame.height {
+            frame.row(grid, r, &mut row);
+            pixels.clear();
+            pixels.extend(row.iter().flat_map(|&p| rgb(p)));
+            stream.write_all(&pixels).map_err(|e| e.to_string())?;
+        }
+        stream.finish().map_err(|e| e.to_string())?;
+    }
+    Ok(out)
+}
+
+/// Writes `map.pgm`, `map.yaml` and `map.png` into `dir`, a row at a time: the map's
+/// dense image is never held (the Freiburg campus at 4 cm is 75 M cells, 300 MB as
+/// probabilities and 225 MB as RGB, which was most of that run's peak memory).
 pub fn write_map(
     dir: &Path,
     grid: &ProbabilityGrid,
     o: &ExportOptions,
-) -> Result<MapRaster, WriteError> {
-    let raster = MapRaster::from_grid(grid, 2)?;
-    let pgm = pgm_bytes(raster.width, raster.height, &raster.trinary(o));
-    write_atomic(&dir.join("map.pgm"), &pgm)?;
+) -> Result<MapFrame, WriteError> {
+    let frame = MapFrame::of(grid, 2)?;
+    write_atomic_with(&dir.join("map.pgm"), |w| {
+        write!(
+            w,
+            "P5\n# lislam map\n{} {}\n255\n",
+            frame.width, frame.height
+        )?;
+        let (mut row, mut pixels) = (Vec::new(), Vec::with_capacity(frame.width));
+        for r in 0..frame.height {
+            frame.row(grid, r, &mut row);
+            pixels.clear();
+            pixels.extend(row.iter().map(|&p| trinary(p, o)));
+            w.write_all(&pixels)?;
+        }
+        Ok(())
+    })?;
     write_atomic(
         &dir.join("map.yaml"),
-        map_yaml("map.pgm", &raster, o).as_bytes(),
+        map_yaml("map.pgm", &frame, o).as_bytes(),
     )?;
     let png_path = dir.join("map.png");
-    let png = png_rgb_bytes(raster.width, raster.height, &raster.rgb()).map_err(|message| {
-        WriteError::Encode {
-            path: png_path.clone(),
-            message,
-        }
+    let png = png_of_grid(grid, &frame).map_err(|message| WriteError::Encode {
+        path: png_path.clone(),
+        message,
     })?;
     write_atomic(&png_path, &png)?;
-    Ok(raster)
+    Ok(frame)
 }
 
 /// One TUM line: `stamp x y z qx qy qz qw`.
@@ -225,8 +298,9 @@ mod tests {
     #[test]
     fn raster_puts_top_row_first_and_origin_lower_left() {
         let r = MapRaster::from_grid(&grid(), 0).unwrap();
-        assert_eq!((r.width, r.height), (8, 2));
-        assert!((r.origin.0 + 0.15).abs() < 1e-12 && (r.origin.1 - 0.05).abs() < 1e-12);
+        let f = r.frame;
+        assert_eq!((f.width, f.height), (8, 2));
+        assert!((f.origin.0 + 0.15).abs() < 1e-12 && (f.origin.1 - 0.05).abs() < 1e-12);
         assert_eq!(r.cells[0], 1.0); // (-3, 2) top-left
         assert_eq!(r.cells[8], 0.0); // (-3, 1) bottom-left
         let t = r.trinary(&ExportOptions::default());
@@ -234,6 +308,37 @@ mod tests {
         assert_eq!(t[7], 205); // 0.4 is neither occupied nor free
         assert_eq!(t[1], 205); // unknown
         assert_eq!(t[8], 254);
+    }
+
+    /// The files written a row at a time hold what the whole raster gives: the PGM
+    /// byte for byte, the PNG pixel for pixel.
+    #[test]
+    fn the_map_files_written_by_rows_match_the_raster() {
+        let mut g = grid();
+        // Rows of different content, and a probability of every shade.
+        for k in 0..40 {
+            g.set(CellIndex::new(k - 10, 5 + k % 7), k as f32 / 39.0);
+        }
+        let o = ExportOptions::default();
+        let dir = std::env::temp_dir().join(format!("lislam-export-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let frame = write_map(&dir, &g, &o).unwrap();
+        let r = MapRaster::from_grid(&g, 2).unwrap();
+        assert_eq!(frame, r.frame);
+        let pgm = std::fs::read(dir.join("map.pgm")).unwrap();
+        assert_eq!(pgm, pgm_bytes(frame.width, frame.height, &r.trinary(&o)));
+        let png = std::fs::read(dir.join("map.png")).unwrap();
+        let mut reader = png::Decoder::new(std::io::Cursor::new(png))
+            .read_info()
+            .unwrap();
+        let mut pixels = vec![0; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut pixels).unwrap();
+        assert_eq!(
+            (info.width as usize, info.height as usize),
+            (frame.width, frame.height)
+        );
+        assert_eq!(&pixels[..info.buffer_size()], r.rgb().as_slice());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
@@ -288,7 +393,7 @@ pub fn base64(bytes: &[u8]) -> String {
 /// and the run's summary lines, for sharing without a server.
 pub fn html_report(
     title: &str,
-    raster: &MapRaster,
+    raster: &MapFrame,
     png: &[u8],
     trajectory: &[(Stamp, Pose2)],
     summary: &[String],
@@ -358,12 +463,12 @@ mod report_tests {
 
     #[test]
     fn the_report_is_one_page_with_the_map_inline() {
-        let raster = MapRaster {
+        let raster = MapFrame {
             width: 10,
             height: 5,
             origin: (-1.0, -0.5),
             resolution: 0.1,
-            cells: vec![0.0; 50],
+            lo: CellIndex::new(-10, -5),
         };
         let t = vec![
             (Stamp(0), Pose2::new(0.0, 0.0, 0.0)),

@@ -11,9 +11,7 @@ use lislam_core::{
     CellIndex, LaserScan, Point2, Pose2, ProbabilityGrid, ScanOutcome, ScanStatus, Slam,
     SlamOptions, SlamStats, Stamp, UpdaterKind,
 };
-use lislam_io::export::{
-    html_report, png_rgb_bytes, write_atomic, write_map, write_tum, MapRaster,
-};
+use lislam_io::export::{html_report, png_of_grid, write_atomic, write_map, write_tum, MapFrame};
 use lislam_io::{LogFormat, LogReader, ReaderOptions};
 use lislam_sim::motion::Odometer;
 use lislam_viewer::Command;
@@ -841,10 +839,9 @@ pub fn run(args: &MapArgs) -> Result<()> {
         args.output.display()
     );
     if let (Some(path), Some((map, trajectory))) = (&args.html, &s.result) {
-        let raster =
-            MapRaster::from_grid(map, 2).context("cannot render the map for the report")?;
-        let png = png_rgb_bytes(raster.width, raster.height, &raster.rgb())
-            .map_err(|e| anyhow::anyhow!("cannot encode the map: {e}"))?;
+        let raster = MapFrame::of(map, 2).context("cannot render the map for the report")?;
+        let png =
+            png_of_grid(map, &raster).map_err(|e| anyhow::anyhow!("cannot encode the map: {e}"))?;
         let summary = vec![
             format!("log: {}", args.log.display()),
             format!("{} scans in {:.2} s ({:.0} scans/s)", s.scans, s.wall, rate),

@@ -255,15 +255,16 @@ pub fn run_sim(a: &SimArgs) -> Result<()> {
     )?;
     let e = ExportOptions::default();
     let r = MapRaster::from_grid(&g, 0)?;
+    let f = r.frame;
     write_atomic(
         &a.output.join("world.pgm"),
-        &pgm_bytes(r.width, r.height, &r.trinary(&e)),
+        &pgm_bytes(f.width, f.height, &r.trinary(&e)),
     )?;
     write_atomic(
         &a.output.join("world.yaml"),
-        map_yaml("world.pgm", &r, &e).as_bytes(),
+        map_yaml("world.pgm", &f, &e).as_bytes(),
     )?;
-    let png = png_rgb_bytes(r.width, r.height, &r.rgb()).map_err(anyhow::Error::msg)?;
+    let png = png_rgb_bytes(f.width, f.height, &r.rgb()).map_err(anyhow::Error::msg)?;
     write_atomic(&a.output.join("world.png"), &png)?;
     outln!(
         "{}: {} scans ({:.1} s at {} Hz), seed {}{}",
@@ -570,14 +571,14 @@ fn side_by_side(path: &Path, left: &ProbabilityGrid, right: &ProbabilityGrid) ->
     let a = MapRaster::from_grid(left, 2)?;
     let b = MapRaster::from_grid(right, 2)?;
     let gap = 8;
-    let w = a.width + gap + b.width;
-    let h = a.height.max(b.height);
+    let w = a.frame.width + gap + b.frame.width;
+    let h = a.frame.height.max(b.frame.height);
     let mut rgb = vec![255u8; w * h * 3];
-    for (img, x0) in [(&a, 0usize), (&b, a.width + gap)] {
+    for (img, x0) in [(&a, 0usize), (&b, a.frame.width + gap)] {
         let px = img.rgb();
-        for row in 0..img.height {
-            for col in 0..img.width {
-                let s = (row * img.width + col) * 3;
+        for row in 0..img.frame.height {
+            for col in 0..img.frame.width {
+                let s = (row * img.frame.width + col) * 3;
                 let d = (row * w + x0 + col) * 3;
                 rgb[d..d + 3].copy_from_slice(&px[s..s + 3]);
             }
