@@ -512,6 +512,15 @@ impl Frozen {
     }
 }
 
+/// How a finished submap found redundant (see [`GlobalSlam::redundant`]) is trimmed.
+#[derive(Debug, Clone, Copy)]
+struct Trim {
+    /// The kept submap to hang it from: named when no loop edge ties it to one (see
+    /// [`LoopClosureOptions::untied_trim_depth`]); `None`, the one its loop edges tie
+    /// it to most, if any.
+    host: Option<usize>,
+}
+
 #[derive(Debug)]
 struct SubmapRecord {
     /// The submap's vertex in the pose graph.
@@ -783,7 +792,7 @@ impl GlobalSlam {
                 .frozen
                 .as_ref()
                 .and_then(|f| self.redundant(*sid, &f.submap.grid));
-            if let Some(host) = verdict {
+            if let Some(verdict) = verdict {
                 if let Some(Some(record)) = self.submaps.get_mut(*sid) {
                     if let Some(f) = record.frozen.take() {
                         self.stats.submap_bytes =
@@ -792,7 +801,7 @@ impl GlobalSlam {
                     self.kept.retain(|k| k != sid);
                 }
                 self.stats.submaps = self.kept.len();
-                self.trim(*sid, host);
+                self.trim(*sid, verdict.host);
                 return false;
             }
             *left -= 1;
@@ -1149,8 +1158,8 @@ impl GlobalSlam {
             }
             None => record.origin_local.translation(),
         };
-        if let Some(host) = self.redundant(sid, &submap.grid) {
-            self.trim(sid, host);
+        if let Some(verdict) = self.redundant(sid, &submap.grid) {
+            self.trim(sid, verdict.host);
             return Ok(());
         }
         let Some(grids) = PrecomputedGrids::for_search(&submap.grid, &self.options.search) else {
@@ -1358,10 +1367,8 @@ impl GlobalSlam {
     }
 
     /// Whether a submap just finished maps nothing that a kept submap it is tied to by
-    /// loop edges does not map already: `Some` with the kept submap to hang it from
-    /// when no loop edge names one (see [`LoopClosureOptions::untied_trim_depth`]),
-    /// `None` to keep it.
-    fn redundant(&self, sid: usize, grid: &ProbabilityGrid) -> Option<Option<usize>> {
+    /// loop edges does not map already: how to trim it, or `None` to keep it.
+    fn redundant(&self, sid: usize, grid: &ProbabilityGrid) -> Option<Trim> {
         let o = &self.options;
         let record = self.submaps.get(sid)?.as_ref()?;
         if o.trim_coverage > 1.0 {
@@ -1459,7 +1466,7 @@ impl GlobalSlam {
             return None;
         }
         if tied {
-            return Some(None);
+            return Some(Trim { host: None });
         }
         let host = seen
             .iter()
@@ -1467,7 +1474,9 @@ impl GlobalSlam {
             .max_by_key(|(s, _)| **s)
             .map(|(_, (k, _, _, _))| *k);
         // After a trimmed submap it has no host, as before the depth rule.
-        Some(host.filter(|_| depth > 1))
+        Some(Trim {
+            host: host.filter(|_| depth > 1),
+        })
     }
 
     /// Trims submap `sid`: the scans of the nodes no kept or active submap holds are
