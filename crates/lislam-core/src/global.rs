@@ -304,7 +304,11 @@ pub struct LoopClosureOptions {
     /// max-grids built again), on the Freiburg campus 2.37 -> 1.63 GB (49), on
     /// Intel 166 -> 128 MB (90), where rebuilding took 3.7 % of the run's samples
     /// against 1.2 % for the first builds (`perf record`); at 24, Acapulco held 484 MB,
-    /// at 12, 381 MB with Intel rebuilding 417.
+    /// at 12, 381 MB with Intel rebuilding 417. The submap's matching pyramid, which
+    /// only a search's refinement reads and which is as much a function of its grid,
+    /// is dropped and built again with them: Acapulco 590 -> 518 MB peak (the kept
+    /// holding 379 -> 309 MB), the campus 1.17 -> 0.94 GB, Intel 123 -> 107 MB, the
+    /// same trajectories bit for bit.
     pub max_search_grids: usize,
     /// Passes of the final refinement at the end of the run (see
     /// [`GlobalSlam::finish`]). Each pass redraws the map from the optimised poses
@@ -494,6 +498,8 @@ struct Node {
 struct Frozen {
     submap: Submap,
     /// Its max-grids, while built (see [`LoopClosureOptions::max_search_grids`]).
+    /// The submap's matching pyramid, which only a search's refinement reads, is
+    /// built exactly while they are.
     grids: Option<PrecomputedGrids>,
     /// When its max-grids were last searched (a count of searches).
     used: u64,
@@ -501,6 +507,27 @@ struct Frozen {
 }
 
 impl Frozen {
+    /// Builds the max-grids and the pyramid if dropped: the bytes this added.
+    fn build_search(&mut self, options: &LoopSearchOptions) -> usize {
+        if self.grids.is_some() {
+            return 0;
+        }
+        let before = self.memory_bytes();
+        self.grids = PrecomputedGrids::for_search(&self.submap.grid, options);
+        self.submap.pyramid.rebuild(&self.submap.grid);
+        self.memory_bytes().saturating_sub(before)
+    }
+
+    /// Drops the max-grids and the pyramid, both a function of the grid alone: the
+    /// bytes this freed.
+    fn drop_search(&mut self) -> usize {
+        let before = self.memory_bytes();
+        self.grids = None;
+        self.submap.pyramid =
+            MatchPyramid::new(self.submap.grid.limits(), self.submap.pyramid.level_count());
+        before.saturating_sub(self.memory_bytes())
+    }
+
     /// Bytes held by its grids (see [`LoopStats::submap_bytes`]).
     fn memory_bytes(&self) -> usize {
         self.submap.grid.memory_bytes()
@@ -1101,9 +1128,8 @@ impl GlobalSlam {
         if frozen.grids.is_some() {
             return;
         }
-        frozen.grids = PrecomputedGrids::for_search(&frozen.submap.grid, &o);
-        if let Some(g) = &frozen.grids {
-            self.stats.submap_bytes += g.memory_bytes();
+        self.stats.submap_bytes += frozen.build_search(&o);
+        if frozen.grids.is_some() {
             self.stats.grid_rebuilds += 1;
         }
         self.evict_grids(sid);
@@ -1132,13 +1158,12 @@ impl GlobalSlam {
             else {
                 return;
             };
-            let dropped = self
+            let freed = self
                 .submaps
                 .get_mut(k)
-                .and_then(|r| r.as_mut()?.frozen.as_mut()?.grids.take());
-            if let Some(g) = dropped {
-                self.stats.submap_bytes = self.stats.submap_bytes.saturating_sub(g.memory_bytes());
-            }
+                .and_then(|r| r.as_mut()?.frozen.as_mut())
+                .map_or(0, Frozen::drop_search);
+            self.stats.submap_bytes = self.stats.submap_bytes.saturating_sub(freed);
         }
     }
 
@@ -1643,28 +1668,23 @@ impl KeptSubmaps<'_> {
         for (_, frozen, world_from_grid) in near.into_iter().take(self.cap) {
             *searches += 1;
             let around = world_from_grid.inverse() * world_guess;
-            // Dropped max-grids are built for this search only: relocalisation is rare.
-            let rebuilt;
-            let grids = match &frozen.grids {
-                Some(g) => g,
+            // Dropped max-grids and pyramid are built for this search only:
+            // relocalisation is rare.
+            let (rebuilt, pyramid);
+            let submap = &frozen.submap;
+            let (grids, map) = match &frozen.grids {
+                Some(g) => (g, (&submap.grid, &submap.pyramid)),
                 None => {
-                    rebuilt =
-                        PrecomputedGrids::for_search(&frozen.submap.grid, &self.search_options);
+                    rebuilt = PrecomputedGrids::for_search(&submap.grid, &self.search_options);
                     let Some(g) = &rebuilt else { continue };
-                    g
+                    let mut p =
+                        MatchPyramid::new(submap.grid.limits(), submap.pyramid.level_count());
+                    p.rebuild(&submap.grid);
+                    pyramid = p;
+                    (g, (&submap.grid, &pyramid))
                 }
             };
-            let submap = &frozen.submap;
-            let found = wide_search(
-                &r,
-                self.min_known,
-                bnb,
-                grids,
-                submap,
-                matcher,
-                points,
-                around,
-            );
+            let found = wide_search(&r, self.min_known, bnb, grids, map, matcher, points, around);
             if let Some((pose, quality, known)) = found {
                 if best.is_none_or(|b| quality > b.1) {
                     best = Some((frontend_from_world * world_from_grid * pose, quality, known));
@@ -1814,12 +1834,13 @@ mod tests {
         };
         let (off, w0) = kept(0);
         let (on, w1) = kept(3);
-        // Measured: 22 kept (15.1 MB) against 105 (40.5 MB), 197 trimmed against
-        // 114. The price: the worst scan 0.80 m off against 0.36 m, the corridor's
-        // nodes hanging where odometry 2 % long put them, with fewer submaps there
-        // to close loops on.
+        // Measured: 22 kept (14.2 MB) against 105 (26.7 MB; 15.1 against 40.5 MB
+        // while every kept submap held its matching pyramid, which is now dropped
+        // with its max-grids), 197 trimmed against 114. The price: the worst scan
+        // 0.80 m off against 0.36 m, the corridor's nodes hanging where odometry 2 %
+        // long put them, with fewer submaps there to close loops on.
         assert!(
-            on.submaps * 3 < off.submaps && 2 * on.submap_bytes < off.submap_bytes,
+            on.submaps * 3 < off.submaps && 3 * on.submap_bytes < 2 * off.submap_bytes,
             "{on:?} {off:?}"
         );
         assert!(w1 < 0.85 && w0 < 0.37, "worst {w1} m with, {w0} m without");

@@ -821,7 +821,8 @@ fn relocalize(
     )?;
     let bnb = relocalizer.get_or_insert_with(|| BranchAndBound::new(r.search));
     let min_known = options.matcher.min_known_points;
-    wide_search(&r, min_known, bnb, &grids, target, matcher, points, around)
+    let map = (&target.grid, &target.pyramid);
+    wide_search(&r, min_known, bnb, &grids, map, matcher, points, around)
 }
 
 /// The wide search itself: `points` (robot frame) by branch and bound over `grids`
@@ -835,7 +836,7 @@ pub fn wide_search(
     min_known: usize,
     bnb: &mut BranchAndBound,
     grids: &PrecomputedGrids,
-    submap: &Submap,
+    (grid, pyramid): (&ProbabilityGrid, &MatchPyramid),
     matcher: &mut ScanMatcher,
     points: &[Point2],
     around: Pose2,
@@ -852,8 +853,7 @@ pub fn wide_search(
     if found.runner_up.is_some() {
         return None;
     }
-    let (pose, quality, known) =
-        matcher.refine_only(&submap.grid, &submap.pyramid, points, found.pose);
+    let (pose, quality, known) = matcher.refine_only(grid, pyramid, points, found.pose);
     (quality >= r.min_quality && known >= min_known && pose.is_finite())
         .then_some((pose, quality, known))
 }
