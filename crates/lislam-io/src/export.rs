@@ -187,6 +187,34 @@ pub fn map_yaml(image: &str, frame: &MapFrame, o: &ExportOptions) -> String {
 
 /// PNG bytes of an RGB image.
 pub fn png_rgb_bytes(width: usize, height: usize, rgb: &[u8]) -> Result<Vec<u8>, String> {
+    if rgb.len() != width * height * 3 {
+        return Err(format!(
+            "{} bytes for a {width} x {height} RGB image",
+            rgb.len()
+        ));
+    }
+    png_by_rows(width, height, |r, pixels| {
+        pixels.extend_from_slice(rgb.get(r * width * 3..(r + 1) * width * 3).unwrap_or(&[]));
+    })
+}
+
+/// PNG bytes of `grid` in `frame` (see [`MapRaster::rgb`]), encoded a row at a time: a
+/// large map's RGB image never exists in memory, only the compressed file.
+pub fn png_of_grid(grid: &ProbabilityGrid, frame: &MapFrame) -> Result<Vec<u8>, String> {
+    let mut row = Vec::new();
+    png_by_rows(frame.width, frame.height, |r, pixels| {
+        frame.row(grid, r, &mut row);
+        pixels.extend(row.iter().flat_map(|&p| rgb(p)));
+    })
+}
+
+/// An 8-bit RGB PNG whose row `r` (from the top) `fill(r, pixels)` appends to the
+/// empty `pixels`.
+fn png_by_rows(
+    width: usize,
+    height: usize,
+    mut fill: impl FnMut(usize, &mut Vec<u8>),
+) -> Result<Vec<u8>, String> {
     let mut out = Vec::new();
     {
         let w = u32::try_from(width).map_err(|e| e.to_string())?;
@@ -195,28 +223,11 @@ pub fn png_rgb_bytes(width: usize, height: usize, rgb: &[u8]) -> Result<Vec<u8>,
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
         let mut wr = enc.write_header().map_err(|e| e.to_string())?;
-        wr.write_image_data(rgb).map_err(|e| e.to_string())?;
-    }
-    Ok(out)
-}
-
-/// PNG bytes of `grid` in `frame` (see [`MapRaster::rgb`]), encoded a row at a time: a
-/// large map's RGB image never exists in memory, only the compressed file.
-pub fn png_of_grid(grid: &ProbabilityGrid, frame: &MapFrame) -> Result<Vec<u8>, String> {
-    let mut out = Vec::new();
-    {
-        let w = u32::try_from(frame.width).map_err(|e| e.to_string())?;
-        let h = u32::try_from(frame.height).map_err(|e| e.to_string())?;
-        let mut enc = png::Encoder::new(&mut out, w, h);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut wr = enc.write_header().map_err(|e| e.to_string())?;
         let mut stream = wr.stream_writer().map_err(|e| e.to_string())?;
-        let (mut row, mut pixels) = (Vec::new(), Vec::with_capacity(frame.width * 3));
-        for r in 0..frame.height {
-            frame.row(grid, r, &mut row);
+        let mut pixels = Vec::with_capacity(width * 3);
+        for r in 0..height {
             pixels.clear();
-            pixels.extend(row.iter().flat_map(|&p| rgb(p)));
+            fill(r, &mut pixels);
             stream.write_all(&pixels).map_err(|e| e.to_string())?;
         }
         stream.finish().map_err(|e| e.to_string())?;
