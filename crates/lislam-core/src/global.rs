@@ -889,8 +889,7 @@ impl GlobalSlam {
         let grid = self.render_with(&hits_only)?;
         let options = self.frontend.options();
         let (levels, min_known) = (options.matcher.levels, options.matcher.min_known_points);
-        let mut pyramid = MatchPyramid::new(grid.limits(), levels);
-        pyramid.rebuild(&grid);
+        let pyramid = MatchPyramid::built(&grid, levels);
         let o = self.options;
         let mut found = Vec::new();
         for node in &self.nodes {
@@ -1592,11 +1591,17 @@ impl GlobalSlam {
             // it was trimmed): the edge bridging those hung from this run's last node
             // and leaves with it, so this one must reach past them too, or the graph
             // falls in two.
-            let Some(a) = self.nodes[k..].iter().position(|n| n.anchor.is_none()) else {
+            let Some(a) = self
+                .nodes
+                .get(k..)
+                .and_then(|rest| rest.iter().position(|n| n.anchor.is_none()))
+            else {
                 continue;
             };
             let a = a + k;
-            let (before, after) = (&self.nodes[b], &self.nodes[a]);
+            let (Some(before), Some(after)) = (self.nodes.get(b), self.nodes.get(a)) else {
+                continue;
+            };
             let (from, from_before) = before.anchor.unwrap_or((before.vertex, Pose2::IDENTITY));
             if self.graph.is_removed(from) {
                 continue;
@@ -1677,10 +1682,7 @@ impl KeptSubmaps<'_> {
                 None => {
                     rebuilt = PrecomputedGrids::for_search(&submap.grid, &self.search_options);
                     let Some(g) = &rebuilt else { continue };
-                    let mut p =
-                        MatchPyramid::new(submap.grid.limits(), submap.pyramid.level_count());
-                    p.rebuild(&submap.grid);
-                    pyramid = p;
+                    pyramid = MatchPyramid::built(&submap.grid, submap.pyramid.level_count());
                     (g, (&submap.grid, &pyramid))
                 }
             };
@@ -1901,9 +1903,8 @@ mod tests {
     }
 
     /// `laps` laps of the inner block in 10-node submaps with no loop edge and no
-    /// trimming of its own, for the trims a test makes by hand; and how many of its
-    /// submaps are finished.
-    fn untrimmed_laps(laps: usize) -> (GlobalSlam, usize) {
+    /// trimming of its own, for the trims a test makes by hand.
+    fn untrimmed_laps(laps: usize) -> GlobalSlam {
         let options = LoopClosureOptions {
             submap_nodes: 10,
             min_score: 1.1,
@@ -1919,8 +1920,7 @@ mod tests {
             options,
             None,
         );
-        let finished = slam.stats().submaps;
-        (slam, finished)
+        slam
     }
 
     /// A submap kept when finished may be trimmed at a later check, after the two
@@ -1930,7 +1930,8 @@ mod tests {
     /// graph falls in two, the later part held by loop edges alone.
     #[test]
     fn trimming_out_of_order_keeps_the_graph_in_one_piece() {
-        let (mut slam, finished) = untrimmed_laps(1);
+        let mut slam = untrimmed_laps(1);
+        let finished = slam.stats().submaps;
         assert!(finished >= 6, "{finished} finished submaps");
         assert!(connected(&slam.graph));
         // Submap 0 hosts; 3 and 4 go, then 2 (whose nodes shared with 3 leave now).
@@ -1948,7 +1949,8 @@ mod tests {
     /// it alone along a corridor, were moved 10 m).
     #[test]
     fn a_trimmed_stretch_is_bridged_from_its_host() {
-        let (mut slam, finished) = untrimmed_laps(2);
+        let mut slam = untrimmed_laps(2);
+        let finished = slam.stats().submaps;
         assert!(finished >= 10, "{finished} finished submaps");
         for sid in 3..=8 {
             slam.trim(sid, Some(0));

@@ -103,6 +103,14 @@ impl MatchPyramid {
         }
     }
 
+    /// The pyramid of a map drawn at once, `levels` levels in total (see
+    /// [`Self::rebuild`]).
+    pub fn built(grid: &ProbabilityGrid, levels: u32) -> Self {
+        let mut pyramid = Self::new(grid.limits(), levels);
+        pyramid.rebuild(grid);
+        pyramid
+    }
+
     /// Bytes held by the coarse levels' cells.
     pub fn memory_bytes(&self) -> usize {
         self.levels.iter().map(|(_, g)| g.memory_bytes()).sum()

@@ -236,8 +236,9 @@ fn png_by_rows(
 }
 
 /// Writes `map.pgm`, `map.yaml` and `map.png` into `dir`, a row at a time: the map's
-/// dense image is never held (the Freiburg campus at 4 cm is 75 M cells, 300 MB as
-/// probabilities and 225 MB as RGB, which was most of that run's peak memory).
+/// dense image is never held (the Freiburg campus at 4 cm is 6684 x 5764 cells, 154
+/// MB as probabilities and 116 MB as RGB, which with the trinary pixels and their
+/// copy was most of a frontend run's peak memory: 604 -> 278 MB).
 pub fn write_map(
     dir: &Path,
     grid: &ProbabilityGrid,
