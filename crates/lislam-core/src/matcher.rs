@@ -275,6 +275,14 @@ impl Prediction {
             prior_weight: 0.0,
         }
     }
+
+    /// The quality a match `to` must beat to replace one at `from` (see
+    /// [`Self::margin_per_m`]), beyond `from`'s quality: `margin_per_m` per metre and
+    /// per radian between them.
+    pub fn jump_margin(&self, from: Pose2, to: Pose2) -> f32 {
+        let d = from.between(to);
+        self.margin_per_m * (d.translation().norm() + d.theta.abs()) as f32
+    }
 }
 
 /// The scan matcher, with reusable buffers.
@@ -341,9 +349,7 @@ impl ScanMatcher {
                 let (q2, k2) = self.quality(grid, pyramid, points, candidate);
                 // Prefer the refinement from the prediction unless a candidate is
                 // clearly better: symmetric places score alike.
-                let d = refined.between(candidate);
-                let jump = (d.translation().norm() + d.theta.abs()) as f32;
-                if q2 > quality + 0.02 + prediction.margin_per_m * jump {
+                if q2 > quality + 0.02 + prediction.jump_margin(refined, candidate) {
                     pose = candidate;
                     quality = q2;
                     known = k2;

@@ -585,14 +585,22 @@ impl Slam {
                 .matcher
                 .match_scan(&t.grid, &t.pyramid, points, &prediction);
             // A submap match that failed or came out poor gets a second chance on the
-            // whole map (same frame: both are drawn at the frontend's poses).
+            // whole map (same frame: both are drawn at the frontend's poses). Away
+            // from an accepted submap match, the whole map's must be better by the
+            // margin odometry earns, as a search candidate must within one map. On
+            // Intel with a hit gain of 0.30001 instead of 0.3, scan 761's whole-map
+            // search found a place 1.2 m and 25 deg off the odometry at quality 0.70,
+            // against the submap's 0.59 at the odometry, and took it: ATE 1.83 m, and
+            // 0.090 m with the margin (`lislam map --synthetic-odometry`). Without
+            // odometry the margin is 0 and nothing changes.
             let fallback = self.options.submaps.whole_map_fallback_below;
             if let (false, Some(w)) = (always, self.whole.as_ref()) {
                 if !m.accepted || m.quality < fallback {
                     let m2 = self
                         .matcher
                         .match_scan(&w.grid, &w.pyramid, points, &prediction);
-                    if m2.accepted && (!m.accepted || m2.quality > m.quality) {
+                    let margin = prediction.jump_margin(m.pose, m2.pose);
+                    if m2.accepted && (!m.accepted || m2.quality > m.quality + margin) {
                         m = m2;
                         self.stats.fallbacks += 1;
                     }
