@@ -40,6 +40,12 @@ pub struct DatasetsArgs {
     /// the noise and seed of synthetic odometry).
     #[arg(long, value_enum, default_value_t = OdometryArg::Auto)]
     pub odometry: OdometryArg,
+    /// Map each log given synthetic odometry this many times, with the seeds from
+    /// `[synthetic_odometry] seed` (default 1) up, and report each run and, per log,
+    /// mode and seed, the mean and worst: a run's figures can swing with the noise
+    /// drawn (see the README), and one seed is one draw.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=100))]
+    pub seeds: u64,
 }
 
 /// Which odometry `lislam bench datasets` maps a log with.
@@ -172,6 +178,8 @@ struct Row {
     dataset: String,
     mode: &'static str,
     odometry: &'static str,
+    /// The synthetic odometry's seed, when more than one is run.
+    seed: Option<u64>,
     scans: usize,
     wall: f64,
     realtime: f64,
@@ -244,14 +252,34 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                 }
             }
         }
-        for (mode, enabled) in [("frontend", false), ("loop closure", true)] {
+        // The seeds to run: one run without synthetic odometry, whose noise is all
+        // the seed draws.
+        let seeds: Vec<Option<u64>> = match log_config.synthetic_odometry {
+            Some(s) if args.seeds > 1 => (0..args.seeds)
+                .map(|k| Some(s.seed.wrapping_add(k)))
+                .collect(),
+            _ => vec![None],
+        };
+        let runs = seeds
+            .iter()
+            .flat_map(|seed| [("frontend", false), ("loop closure", true)].map(|m| (*seed, m)));
+        for (seed, (mode, enabled)) in runs {
             let mut config = log_config.clone();
             config.loop_closure.enabled = enabled;
-            let out =
-                args.output
-                    .join(&dataset)
-                    .join(if enabled { "loop-closure" } else { "frontend" });
-            eprintln!("{dataset}: {mode} ...");
+            let folder = if enabled { "loop-closure" } else { "frontend" };
+            let out = match seed {
+                Some(k) => {
+                    if let Some(s) = config.synthetic_odometry.as_mut() {
+                        s.seed = k;
+                    }
+                    args.output.join(&dataset).join(format!("{folder}-seed{k}"))
+                }
+                None => args.output.join(&dataset).join(folder),
+            };
+            match seed {
+                Some(k) => eprintln!("{dataset}: {mode}, seed {k} ..."),
+                None => eprintln!("{dataset}: {mode} ..."),
+            }
             let s = map_log(
                 log,
                 &out,
@@ -282,6 +310,7 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                 dataset: dataset.clone(),
                 mode,
                 odometry: odometry_label(&config),
+                seed,
                 scans: s.scans,
                 wall: s.wall,
                 realtime: if s.log_seconds > 0.0 {
@@ -370,7 +399,10 @@ fn table(rows: &[Row], synthetic: Option<&SyntheticOdometry>) -> String {
             "| {} | {} | {} | {} | {:.2} | {:.0} | {} | {} | {} | {} | {} | {} |",
             r.dataset,
             r.mode,
-            r.odometry,
+            match r.seed {
+                Some(k) => format!("{}, seed {k}", r.odometry),
+                None => r.odometry.to_string(),
+            },
             r.scans,
             r.wall,
             r.scans as f64 / r.wall.max(1e-9),
@@ -390,19 +422,92 @@ fn table(rows: &[Row], synthetic: Option<&SyntheticOdometry>) -> String {
         );
     }
     if let Some(noise) = synthetic {
+        let seeds = match (
+            rows.iter().filter_map(|r| r.seed).min(),
+            rows.iter().filter_map(|r| r.seed).max(),
+        ) {
+            (Some(a), Some(b)) if a < b => format!("{}, seeds {a}-{b}", noise.describe_noise()),
+            _ => noise.describe(),
+        };
         let _ = writeln!(
             t,
-            "\nOdometry \"synthetic\": integrated from the reference poses with seeded noise ({}).",
-            noise.describe()
+            "\nOdometry \"synthetic\": integrated from the reference poses with seeded noise ({seeds})."
         );
+    }
+    t.push_str(&over_seeds(rows));
+    let published: Vec<_> = PUBLISHED
+        .iter()
+        .filter(|(name, _)| rows.iter().any(|r| r.dataset.starts_with(name)))
+        .collect();
+    if !published.is_empty() {
+        let _ = writeln!(
+            t,
+            "\nPublished relations-metric figures (translational error, m):"
+        );
+        for (name, text) in published {
+            let _ = writeln!(t, "- {name}: {text}");
+        }
+    }
+    t
+}
+
+/// With more than one seed: per mode and seed, the ATE summed over the logs run with
+/// every seed; and per log and mode, the mean and worst ATE over the seeds. Empty with
+/// one seed.
+fn over_seeds(rows: &[Row]) -> String {
+    let mut seeds: Vec<u64> = rows.iter().filter_map(|r| r.seed).collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    if seeds.len() < 2 {
+        return String::new();
+    }
+    let mut t = String::new();
+    // The logs with an ATE for every seed in both modes, in table order.
+    let mut logs: Vec<&str> = Vec::new();
+    for r in rows {
+        if !logs.contains(&r.dataset.as_str()) {
+            logs.push(&r.dataset);
+        }
+    }
+    let ate = |log: &str, mode: &str, seed: u64| {
+        rows.iter()
+            .find(|r| r.dataset == log && r.mode == mode && r.seed == Some(seed))
+            .and_then(|r| r.ate)
+    };
+    let modes = ["frontend", "loop closure"];
+    logs.retain(|log| {
+        modes
+            .iter()
+            .all(|m| seeds.iter().all(|k| ate(log, m, *k).is_some()))
+    });
+    if logs.is_empty() {
+        return t;
     }
     let _ = writeln!(
         t,
-        "\nPublished relations-metric figures (translational error, m):"
+        "\nATE vs reference summed over the {} log{} run with seeds {}-{} (m):",
+        logs.len(),
+        if logs.len() == 1 { "" } else { "s" },
+        seeds[0],
+        seeds[seeds.len() - 1]
     );
-    for (name, text) in PUBLISHED {
-        if rows.iter().any(|r| r.dataset.starts_with(name)) {
-            let _ = writeln!(t, "- {name}: {text}");
+    for mode in modes {
+        let sums: Vec<f64> = seeds
+            .iter()
+            .map(|k| logs.iter().filter_map(|l| ate(l, mode, *k)).sum())
+            .collect();
+        let mean = sums.iter().sum::<f64>() / sums.len() as f64;
+        let each: Vec<String> = sums.iter().map(|v| format!("{v:.3}")).collect();
+        let _ = writeln!(t, "- {mode}: {} (mean {mean:.3})", each.join(", "));
+    }
+    let _ = writeln!(t, "\n| dataset | mode | ATE mean m | ATE worst m |");
+    let _ = writeln!(t, "|---|---|---:|---:|");
+    for log in &logs {
+        for mode in modes {
+            let v: Vec<f64> = seeds.iter().filter_map(|k| ate(log, mode, *k)).collect();
+            let mean = v.iter().sum::<f64>() / v.len() as f64;
+            let worst = v.iter().copied().fold(0.0, f64::max);
+            let _ = writeln!(t, "| {log} | {mode} | {mean:.3} | {worst:.3} |");
         }
     }
     t
@@ -412,6 +517,55 @@ fn table(rows: &[Row], synthetic: Option<&SyntheticOdometry>) -> String {
 mod tests {
     use super::*;
     use lislam_core::{Pose2, Stamp};
+
+    fn row(dataset: &str, mode: &'static str, seed: Option<u64>, ate: Option<f64>) -> Row {
+        Row {
+            dataset: dataset.into(),
+            mode,
+            odometry: "synthetic",
+            seed,
+            scans: 10,
+            wall: 1.0,
+            realtime: 0.0,
+            relations: None,
+            rpe: None,
+            ate,
+            loops: None,
+            precision: None,
+        }
+    }
+
+    #[test]
+    fn the_seeds_are_summed_per_mode_and_summarised_per_log() {
+        let mut rows = Vec::new();
+        for (seed, a, b) in [(1, 0.1, 2.0), (2, 0.3, 4.0)] {
+            for (mode, scale) in [("frontend", 10.0), ("loop closure", 1.0)] {
+                rows.push(row("a", mode, Some(seed), Some(a * scale)));
+                rows.push(row("b", mode, Some(seed), Some(b * scale)));
+            }
+        }
+        // A log without a reference is left out of the sums.
+        rows.push(row("c", "frontend", None, None));
+        let t = over_seeds(&rows);
+        assert!(
+            t.contains("summed over the 2 logs run with seeds 1-2"),
+            "{t}"
+        );
+        assert!(
+            t.contains("- frontend: 21.000, 43.000 (mean 32.000)"),
+            "{t}"
+        );
+        assert!(
+            t.contains("- loop closure: 2.100, 4.300 (mean 3.200)"),
+            "{t}"
+        );
+        assert!(t.contains("| a | loop closure | 0.200 | 0.300 |"), "{t}");
+        assert!(t.contains("| b | frontend | 30.000 | 40.000 |"), "{t}");
+        assert!(!t.contains("| c |"), "{t}");
+        // One seed: nothing to add to the table.
+        let one: Vec<Row> = rows.into_iter().filter(|r| r.seed != Some(2)).collect();
+        assert!(over_seeds(&one).is_empty());
+    }
 
     #[test]
     fn the_time_offset_of_relative_stamps_is_found() {

@@ -57,13 +57,17 @@ impl Default for SyntheticOdometry {
 impl SyntheticOdometry {
     /// The noise in words, for reports.
     pub fn describe(&self) -> String {
+        format!("{}, seed {}", self.describe_noise(), self.seed)
+    }
+
+    /// The noise of [`Self::describe`] without the seed.
+    pub fn describe_noise(&self) -> String {
         let n = &self.noise;
         format!(
-            "{} % per step in translation, {} % in rotation, {:.2} deg/m of heading drift, seed {}",
+            "{} % per step in translation, {} % in rotation, {:.2} deg/m of heading drift",
             n.linear * 100.0,
             n.angular * 100.0,
             n.drift.to_degrees(),
-            self.seed
         )
     }
 }
