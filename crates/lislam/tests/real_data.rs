@@ -391,6 +391,97 @@ fn intel_without_odometry_scores_below_the_corrected_poses() {
     assert!(summary.contains("scans found again by them: "), "{summary}");
 }
 
+/// `--seeds 2`: each mode twice with the synthetic odometry drawn again, and the
+/// runs summed per seed and summarised per log.
+#[test]
+fn bench_datasets_maps_each_seed_and_summarises_them() {
+    let Some(d) = data_dir() else { return };
+    let dir = temp_dir("bench-seeds");
+    let (ok, out, err) = lislam(&[
+        "bench",
+        "datasets",
+        "--data",
+        d.to_str().unwrap(),
+        "--only",
+        "seattle",
+        "--seeds",
+        "2",
+        "-o",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let ate = |mode: &str, seed: u64| -> f64 {
+        let row = out
+            .lines()
+            .find(|l| {
+                l.starts_with("| seattle")
+                    && l.contains(&format!("| {mode} | synthetic, seed {seed} |"))
+            })
+            .unwrap_or_else(|| panic!("no {mode} row of seed {seed}: {out}"));
+        let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+        cells[cells.len() - 2].parse().unwrap()
+    };
+    // Measured: frontend 0.042 and 0.050 m, loop closure 0.045 and 0.040 m. The
+    // second seed's odometry is another draw: every run differs.
+    let (f1, f2, l1, l2) = (
+        ate("frontend", 1),
+        ate("frontend", 2),
+        ate("loop closure", 1),
+        ate("loop closure", 2),
+    );
+    assert!(f1 != f2 && l1 != l2, "{out}");
+    assert!([f1, f2, l1, l2].iter().all(|a| *a < 0.07), "{out}");
+    // The summaries, from the unrounded figures: within rounding of the rows'.
+    let close = |a: f64, b: f64| (a - b).abs() <= 0.0011;
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("- loop closure: "))
+        .unwrap_or_else(|| panic!("no sums: {out}"));
+    let sums: Vec<f64> = line
+        .trim_start_matches("- loop closure: ")
+        .split([',', '(', ')'])
+        .filter_map(|v| v.trim().trim_start_matches("mean ").parse().ok())
+        .collect();
+    assert!(
+        sums.len() == 3
+            && close(sums[0], l1)
+            && close(sums[1], l2)
+            && close(sums[2], (l1 + l2) / 2.0),
+        "{line}"
+    );
+    assert!(
+        out.contains("summed over the 1 log run with seeds 1-2"),
+        "{out}"
+    );
+    let summary = out
+        .lines()
+        .find(|l| l.starts_with("| seattle-corrected | frontend | ") && !l.contains("seed"))
+        .unwrap_or_else(|| panic!("no summary row: {out}"));
+    let cells: Vec<f64> = summary
+        .split('|')
+        .filter_map(|c| c.trim().parse().ok())
+        .collect();
+    assert!(
+        cells.len() == 2 && close(cells[0], (f1 + f2) / 2.0) && close(cells[1], f1.max(f2)),
+        "{summary}"
+    );
+    for run in [
+        "frontend-seed1",
+        "frontend-seed2",
+        "loop-closure-seed1",
+        "loop-closure-seed2",
+    ] {
+        let folder = dir.join("seattle-corrected").join(run);
+        assert!(folder.join("map.png").is_file(), "{run}");
+        let config = std::fs::read_to_string(folder.join("config.toml")).unwrap();
+        let seed = run.chars().last().unwrap();
+        assert!(
+            config.contains(&format!("seed = {seed}")),
+            "{run}: {config}"
+        );
+    }
+}
+
 #[test]
 fn bench_datasets_prints_both_modes_and_writes_the_maps() {
     let Some(d) = data_dir() else { return };
