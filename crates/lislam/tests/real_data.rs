@@ -361,6 +361,41 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
     );
 }
 
+/// The whole map's second chance must beat the submap's match by the margin odometry
+/// earns. With a hit gain of 0.30001 instead of 0.3 (a run's figures swing on less),
+/// scan 761 once took a whole-map match 1.2 m and 25 deg off the odometry, at quality
+/// 0.70 against the submap's 0.59 at the odometry, and the run ended at ATE 1.83 m.
+#[test]
+fn intel_keeps_to_the_odometry_where_the_whole_map_is_only_a_little_better() {
+    let Some(d) = data_dir() else { return };
+    let log = d.join("intel/intel.gfs.log");
+    let dir = temp_dir("intel-hit-gain");
+    let config = dir.join("gain.toml");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        &config,
+        "[slam.updater.lateral_inhibition]\nhit_gain = 0.30001\n",
+    )
+    .unwrap();
+    let out = dir.join("run");
+    map(
+        &log,
+        &out,
+        &["--synthetic-odometry", "--config", config.to_str().unwrap()],
+    );
+    let (ok, rep, err) = lislam(&[
+        "eval",
+        "reference",
+        "--trajectory",
+        out.join("trajectory.tum").to_str().unwrap(),
+        "--reference",
+        log.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    // Measured: ATE 0.090 m (0.086 m at the default hit gain).
+    assert!(number_after(&rep, "RMSE") < 0.12, "{rep}");
+}
+
 #[test]
 fn intel_without_odometry_scores_below_the_corrected_poses() {
     let Some(d) = data_dir() else { return };
