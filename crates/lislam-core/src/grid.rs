@@ -340,8 +340,20 @@ impl<T: Copy> TiledGrid<T> {
     /// row-major from the bottom row, unwritten cells as the fill value: a tile's row
     /// at a time, for scans that read a window many times over (the matcher's search).
     pub fn copy_window(&self, lo: CellIndex, width: usize, height: usize, out: &mut Vec<T>) {
+        self.copy_window_with(lo, width, height, out, |v| v);
+    }
+
+    /// As [`Self::copy_window`], each value passed through `f` (the fill value too).
+    pub fn copy_window_with<U: Copy>(
+        &self,
+        lo: CellIndex,
+        width: usize,
+        height: usize,
+        out: &mut Vec<U>,
+        f: impl Fn(T) -> U,
+    ) {
         out.clear();
-        out.resize(width * height, self.fill);
+        out.resize(width * height, f(self.fill));
         if width == 0 {
             return;
         }
@@ -358,12 +370,32 @@ impl<T: Copy> TiledGrid<T> {
                     if let (Some(src), Some(d)) =
                         (tile.get(i..i + run), dst.get_mut(done..done + run))
                     {
-                        d.copy_from_slice(src);
+                        for (d, s) in d.iter_mut().zip(src) {
+                            *d = f(*s);
+                        }
                     }
                 }
                 done += run;
                 x = x.saturating_add(run as i32);
             }
+        }
+    }
+
+    /// The same grid, tile for tile, with every value (and the fill) passed through
+    /// `f`.
+    pub fn map<U: Copy>(&self, f: impl Fn(T) -> U) -> TiledGrid<U> {
+        TiledGrid {
+            fill: f(self.fill),
+            tiles: self
+                .tiles
+                .iter()
+                .map(|t| t.as_ref().map(|t| t.iter().map(|v| f(*v)).collect()))
+                .collect(),
+            tx0: self.tx0,
+            ty0: self.ty0,
+            tw: self.tw,
+            th: self.th,
+            allocated: self.allocated,
         }
     }
 
@@ -409,6 +441,42 @@ impl<T: Copy> TiledGrid<T> {
 /// Value of a cell never observed.
 pub const UNKNOWN: f32 = -1.0;
 
+/// The stored code of a cell never observed in a frozen map (see
+/// [`encode_probability`]).
+pub const UNKNOWN_CODE: u16 = 0;
+
+/// Probability per code step: codes 1..=65535 stand for 0..=1.
+const CODE_STEP: f32 = 1.0 / 65534.0;
+
+/// A probability as a frozen map stores it (see [`ProbabilityGrid::freeze`]): 16
+/// bits, code 0 for unknown and 1 + p * 65534 (rounded) for p in [0, 1], as
+/// Cartographer keeps its grids in small integers. Half the bytes of an f32, for a
+/// rounding of at most 7.6e-6, far below what one scan changes (a hit's blob peaks at
+/// 0.3, a miss takes 0.02). Codes order as their probabilities do, unknown below 0.
+#[inline]
+pub fn encode_probability(p: f32) -> u16 {
+    let p = if p.is_nan() { 0.0 } else { p.clamp(0.0, 1.0) };
+    // In [1, 65535] after the clamp.
+    1 + (p * 65534.0).round() as u16
+}
+
+/// The probability of a stored code, [`UNKNOWN`] for [`UNKNOWN_CODE`].
+#[inline]
+pub fn decode_probability(code: u16) -> f32 {
+    if code == UNKNOWN_CODE {
+        UNKNOWN
+    } else {
+        f32::from(code - 1) * CODE_STEP
+    }
+}
+
+/// The probability of a stored code with unknown read as 0 (no evidence of an
+/// obstacle), as matching reads the map; without a branch.
+#[inline]
+pub fn decode_or_zero(code: u16) -> f32 {
+    f32::from(code.max(1) - 1) * CODE_STEP
+}
+
 /// Options of the map grid.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -432,8 +500,52 @@ impl Default for GridOptions {
 #[derive(Debug, Clone)]
 pub struct ProbabilityGrid {
     limits: MapLimits,
-    cells: TiledGrid<f32>,
+    cells: Cells,
     changed: Vec<CellIndex>,
+}
+
+/// A map's storage: exact while it is drawn, 16-bit codes once frozen.
+#[derive(Debug, Clone)]
+enum Cells {
+    /// Probabilities, [`UNKNOWN`] where unobserved.
+    Exact(TiledGrid<f32>),
+    /// Codes (see [`encode_probability`]).
+    Coded(TiledGrid<u16>),
+}
+
+/// One tile of a map, as [`ProbabilityGrid::tiles`] yields it: read with
+/// [`TileCells::get`].
+#[derive(Debug, Clone, Copy)]
+pub enum TileCells<'a> {
+    /// An exact map's tile.
+    Exact(&'a [f32]),
+    /// A frozen map's tile.
+    Coded(&'a [u16]),
+}
+
+impl TileCells<'_> {
+    /// Cells in the tile (row-major, `TILE_SIZE` per row).
+    pub fn len(&self) -> usize {
+        match self {
+            TileCells::Exact(v) => v.len(),
+            TileCells::Coded(v) => v.len(),
+        }
+    }
+
+    /// Whether the tile holds no cells (never, for a tile of a map).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The probability of cell `i` of the tile, [`UNKNOWN`] if unobserved or beyond
+    /// the tile.
+    #[inline]
+    pub fn get(&self, i: usize) -> f32 {
+        match self {
+            TileCells::Exact(v) => v.get(i).copied().unwrap_or(UNKNOWN),
+            TileCells::Coded(v) => v.get(i).map_or(UNKNOWN, |c| decode_probability(*c)),
+        }
+    }
 }
 
 impl ProbabilityGrid {
@@ -441,7 +553,7 @@ impl ProbabilityGrid {
     pub fn new(options: &GridOptions) -> Result<Self, GridError> {
         Ok(Self {
             limits: MapLimits::new(options.resolution)?,
-            cells: TiledGrid::new(UNKNOWN),
+            cells: Cells::Exact(TiledGrid::new(UNKNOWN)),
             changed: Vec::new(),
         })
     }
@@ -451,30 +563,99 @@ impl ProbabilityGrid {
         &self.limits
     }
 
-    /// The underlying storage.
-    pub fn cells(&self) -> &TiledGrid<f32> {
-        &self.cells
+    /// Stores the map in 16-bit codes from now on (see [`encode_probability`]): half
+    /// the bytes, for a map that is only read from here (a finished submap). Writes
+    /// still work, to the code's precision.
+    pub fn freeze(&mut self) {
+        if let Cells::Exact(g) = &self.cells {
+            // Negative is unknown here (`set` clamps), the fill of unwritten cells too.
+            let code = |v: f32| {
+                if v < 0.0 {
+                    UNKNOWN_CODE
+                } else {
+                    encode_probability(v)
+                }
+            };
+            self.cells = Cells::Coded(g.map(code));
+        }
+    }
+
+    /// Whether [`Self::freeze`] has run.
+    pub fn is_frozen(&self) -> bool {
+        matches!(self.cells, Cells::Coded(_))
+    }
+
+    /// The allocated tiles with their index, in row-major order.
+    pub fn tiles(&self) -> Box<dyn Iterator<Item = (TileIndex, TileCells<'_>)> + '_> {
+        match &self.cells {
+            Cells::Exact(g) => Box::new(g.tiles().map(|(t, v)| (t, TileCells::Exact(v)))),
+            Cells::Coded(g) => Box::new(g.tiles().map(|(t, v)| (t, TileCells::Coded(v)))),
+        }
     }
 
     /// The probability of a cell, [`UNKNOWN`] if never observed.
     #[inline]
     pub fn get(&self, c: CellIndex) -> f32 {
-        self.cells.get(c)
+        match &self.cells {
+            Cells::Exact(g) => g.get(c),
+            Cells::Coded(g) => decode_probability(g.get(c)),
+        }
     }
 
     /// The probability of a cell with unknown read as 0 (no evidence of an obstacle).
     #[inline]
     pub fn get_or_zero(&self, c: CellIndex) -> f32 {
-        self.cells.get(c).max(0.0)
+        match &self.cells {
+            Cells::Exact(g) => g.get(c).max(0.0),
+            Cells::Coded(g) => decode_or_zero(g.get(c)),
+        }
+    }
+
+    /// The 2 x 2 block with lower-left cell `c` (see [`TiledGrid::get_quad`]),
+    /// unknown read as 0.
+    #[inline]
+    pub fn get_quad_or_zero(&self, c: CellIndex) -> [f32; 4] {
+        match &self.cells {
+            Cells::Exact(g) => g.get_quad(c).map(|v| v.max(0.0)),
+            Cells::Coded(g) => g.get_quad(c).map(decode_or_zero),
+        }
+    }
+
+    /// The `width` x `height` cells from `lo` (see [`TiledGrid::copy_window`]),
+    /// unknown read as 0.
+    pub fn copy_window_or_zero(
+        &self,
+        lo: CellIndex,
+        width: usize,
+        height: usize,
+        out: &mut Vec<f32>,
+    ) {
+        match &self.cells {
+            Cells::Exact(g) => g.copy_window_with(lo, width, height, out, |v| v.max(0.0)),
+            Cells::Coded(g) => g.copy_window_with(lo, width, height, out, decode_or_zero),
+        }
     }
 
     /// Sets a cell's probability (clamped to [0, 1]), recording it as changed.
     #[inline]
     pub fn set(&mut self, c: CellIndex, p: f32) {
-        let p = p.clamp(0.0, 1.0);
-        let cell = self.cells.get_mut(c);
-        if *cell != p {
-            *cell = p;
+        let changed = match &mut self.cells {
+            Cells::Exact(g) => {
+                let p = p.clamp(0.0, 1.0);
+                let cell = g.get_mut(c);
+                let changed = *cell != p;
+                *cell = p;
+                changed
+            }
+            Cells::Coded(g) => {
+                let code = encode_probability(p);
+                let cell = g.get_mut(c);
+                let changed = *cell != code;
+                *cell = code;
+                changed
+            }
+        };
+        if changed {
             self.changed.push(c);
         }
     }
@@ -487,12 +668,18 @@ impl ProbabilityGrid {
 
     /// Inclusive cell bounds of the observed part of the map.
     pub fn known_bounds(&self) -> Option<(CellIndex, CellIndex)> {
-        self.cells.bounds_where(|v| v >= 0.0)
+        match &self.cells {
+            Cells::Exact(g) => g.bounds_where(|v| v >= 0.0),
+            Cells::Coded(g) => g.bounds_where(|v| v != UNKNOWN_CODE),
+        }
     }
 
     /// Bytes of cell storage.
     pub fn memory_bytes(&self) -> usize {
-        self.cells.memory_bytes()
+        match &self.cells {
+            Cells::Exact(g) => g.memory_bytes(),
+            Cells::Coded(g) => g.memory_bytes(),
+        }
     }
 }
 
@@ -500,6 +687,17 @@ impl ProbabilityGrid {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn the_ends_of_the_code_range_are_exact() {
+        assert_eq!(decode_probability(UNKNOWN_CODE), UNKNOWN);
+        assert_eq!(decode_or_zero(UNKNOWN_CODE), 0.0);
+        assert_eq!(decode_probability(encode_probability(0.0)), 0.0);
+        assert_eq!(decode_probability(encode_probability(1.0)), 1.0);
+        assert_eq!(encode_probability(f32::NAN), encode_probability(0.0));
+        assert_eq!(encode_probability(-3.0), encode_probability(0.0));
+        assert_eq!(encode_probability(f32::INFINITY), u16::MAX);
+    }
 
     #[test]
     fn rejects_bad_resolution() {
@@ -627,6 +825,59 @@ mod tests {
             prop_assert_eq!(floor_i32(v), v.floor() as i32);
             prop_assert_eq!(floor_i32(small), small.floor() as i32);
             prop_assert_eq!(floor_i32(small.round()), small.round() as i32);
+        }
+
+        #[test]
+        fn a_probability_survives_its_code(p in 0.0..=1.0f32, q in 0.0..=1.0f32) {
+            // Within half a code step, in order, and the max of two codes is the
+            // code of the max.
+            let (a, b) = (encode_probability(p), encode_probability(q));
+            prop_assert!(a != UNKNOWN_CODE);
+            prop_assert!((decode_probability(a) - p).abs() <= 0.5 / 65534.0 + 1e-7);
+            prop_assert_eq!(decode_or_zero(a), decode_probability(a));
+            prop_assert_eq!(encode_probability(decode_probability(a)), a);
+            prop_assert!(p >= q || a <= b);
+            prop_assert_eq!(a.max(b), encode_probability(p.max(q)));
+        }
+
+        #[test]
+        fn a_frozen_map_reads_as_it_did(
+            writes in proptest::collection::vec((-150i32..150, -150i32..150, -0.5..1.5f32), 1..60),
+            probe in proptest::collection::vec((-200i32..200, -200i32..200), 1..40),
+        ) {
+            let mut g = ProbabilityGrid::new(&GridOptions::default()).unwrap_or_else(|_| unreachable!());
+            for (x, y, p) in &writes {
+                g.set(CellIndex::new(*x, *y), *p);
+            }
+            let mut frozen = g.clone();
+            frozen.freeze();
+            prop_assert!(frozen.is_frozen() && !g.is_frozen());
+            prop_assert_eq!(frozen.known_bounds(), g.known_bounds());
+            prop_assert_eq!(frozen.tiles().count(), g.tiles().count());
+            // Two bytes a cell instead of four; the tile directory is the same.
+            prop_assert_eq!(
+                g.memory_bytes() - frozen.memory_bytes(),
+                g.tiles().count() * TILE_CELLS * 2
+            );
+            let cells = writes.iter().map(|(x, y, _)| (*x, *y)).chain(probe);
+            let near = |a: f32, b: f32| (a - b).abs() <= 0.5 / 65534.0 + 1e-7;
+            for (x, y) in cells {
+                let c = CellIndex::new(x, y);
+                let (a, b) = (g.get(c), frozen.get(c));
+                // Unknown stays unknown, exactly.
+                prop_assert!((a == UNKNOWN) == (b == UNKNOWN), "{:?}: {} {}", c, a, b);
+                prop_assert!(near(a, b), "{:?}: {} {}", c, a, b);
+                prop_assert!(near(g.get_or_zero(c), frozen.get_or_zero(c)));
+                let (qa, qb) = (g.get_quad_or_zero(c), frozen.get_quad_or_zero(c));
+                prop_assert!(qa.iter().zip(&qb).all(|(a, b)| near(*a, *b)));
+            }
+            let (mut wa, mut wb) = (Vec::new(), Vec::new());
+            g.copy_window_or_zero(CellIndex::new(-100, -20), 90, 30, &mut wa);
+            frozen.copy_window_or_zero(CellIndex::new(-100, -20), 90, 30, &mut wb);
+            prop_assert!(wa.iter().zip(&wb).all(|(a, b)| near(*a, *b)));
+            // A frozen map still takes writes, to the code's precision.
+            frozen.set(CellIndex::new(0, 0), 0.25);
+            prop_assert!(near(frozen.get(CellIndex::new(0, 0)), 0.25));
         }
 
         #[test]

@@ -183,10 +183,11 @@ impl PrecomputedGrids {
         // the quantised max); reading the tiles is several times faster than a
         // lookup per cell, and this runs once per finished submap.
         let mut base = vec![0u8; w * h];
-        for (t, cells) in grid.cells().tiles() {
+        for (t, cells) in grid.tiles() {
             let first = TiledGrid::<f32>::tile_origin(t);
-            for (k, v) in cells.iter().enumerate() {
-                if *v <= 0.0 {
+            for k in 0..cells.len() {
+                let v = cells.get(k);
+                if v <= 0.0 {
                     continue;
                 }
                 let (dx, dy) = (k as i32 % TILE_SIZE, k as i32 / TILE_SIZE);

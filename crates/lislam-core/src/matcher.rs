@@ -126,7 +126,7 @@ impl MatchPyramid {
     /// it needs no more than one tile's worth of scratch.
     pub fn rebuild(&mut self, grid: &ProbabilityGrid) {
         let mut cells = Vec::new();
-        for (t, _) in grid.cells().tiles() {
+        for (t, _) in grid.tiles() {
             let o = TiledGrid::<f32>::tile_origin(t);
             cells.clear();
             // One cell per 2x2 block: `refresh` recomputes the block's parent.
@@ -151,8 +151,7 @@ impl MatchPyramid {
                 let p = CellIndex::from_key(k);
                 let c0 = CellIndex::new(p.x * 2, p.y * 2);
                 let q = if level == 0 {
-                    let q = grid.cells().get_quad(c0);
-                    [q[0].max(0.0), q[1].max(0.0), q[2].max(0.0), q[3].max(0.0)]
+                    grid.get_quad_or_zero(c0)
                 } else {
                     self.levels[level - 1].1.get_quad(c0)
                 };
@@ -188,10 +187,7 @@ impl Level<'_> {
     #[inline]
     fn quad(&self, c: CellIndex) -> [f32; 4] {
         match self {
-            Level::Fine(_, g) => {
-                let q = g.cells().get_quad(c);
-                [q[0].max(0.0), q[1].max(0.0), q[2].max(0.0), q[3].max(0.0)]
-            }
+            Level::Fine(_, g) => g.get_quad_or_zero(c),
             Level::Coarse(_, g) => g.get_quad(c),
         }
     }
@@ -215,12 +211,7 @@ impl Level<'_> {
     /// [`TiledGrid::copy_window`]), unknown cells as 0 as everywhere in matching.
     fn copy_window(&self, lo: CellIndex, width: usize, height: usize, out: &mut Vec<f32>) {
         match self {
-            Level::Fine(_, g) => {
-                g.cells().copy_window(lo, width, height, out);
-                for v in out.iter_mut() {
-                    *v = v.max(0.0);
-                }
-            }
+            Level::Fine(_, g) => g.copy_window_or_zero(lo, width, height, out),
             Level::Coarse(_, g) => g.copy_window(lo, width, height, out),
         }
     }

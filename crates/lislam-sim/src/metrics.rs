@@ -89,10 +89,10 @@ impl MapQuality {
         let mut occupied = 0usize;
         let mut near = 0usize;
         let mut spurious = 0usize;
-        for (t, cells) in grid.cells().tiles() {
+        for (t, cells) in grid.tiles() {
             let o = lislam_core::grid::TiledGrid::<f32>::tile_origin(t);
-            for (i, v) in cells.iter().enumerate() {
-                if *v < threshold {
+            for i in 0..cells.len() {
+                if cells.get(i) < threshold {
                     continue;
                 }
                 let size = lislam_core::grid::TILE_SIZE;

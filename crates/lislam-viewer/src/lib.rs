@@ -202,7 +202,6 @@ impl Viewer {
     /// Replaces the whole map (after loop closure moved the past).
     pub fn replace_map(&mut self, grid: &ProbabilityGrid) {
         let keys: Vec<TileKey> = grid
-            .cells()
             .tiles()
             .map(|(t, _)| {
                 let o = lislam_core::grid::TiledGrid::<f32>::tile_origin(t);

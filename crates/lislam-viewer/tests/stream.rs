@@ -67,8 +67,7 @@ async fn read_until(
 }
 
 fn server_tiles(grid: &ProbabilityGrid) -> HashMap<TileKey, Vec<u8>> {
-    grid.cells()
-        .tiles()
+    grid.tiles()
         .map(|(t, _)| {
             let k = tile_of(lislam_core::grid::TiledGrid::<f32>::tile_origin(t));
             (k, encode_tile(grid, k))

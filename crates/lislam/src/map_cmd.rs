@@ -890,11 +890,11 @@ mod tests {
     /// Occupied cells (probability at least 0.65, map_server's threshold) of `grid`.
     fn occupied(grid: &ProbabilityGrid) -> Vec<CellIndex> {
         let mut out = Vec::new();
-        for (t, cells) in grid.cells().tiles() {
+        for (t, cells) in grid.tiles() {
             let o = lislam_core::grid::TiledGrid::<f32>::tile_origin(t);
             let side = lislam_core::grid::TILE_SIZE;
-            for (k, v) in cells.iter().enumerate() {
-                if *v >= 0.65 {
+            for k in 0..cells.len() {
+                if cells.get(k) >= 0.65 {
                     let k = k as i32;
                     out.push(CellIndex::new(o.x + k % side, o.y + k / side));
                 }
