@@ -594,7 +594,7 @@ impl ProbabilityGrid {
     }
 
     /// The probability of a cell, [`UNKNOWN`] if never observed.
-    #[inline]
+    #[inline(always)]
     pub fn get(&self, c: CellIndex) -> f32 {
         match &self.cells {
             Cells::Exact(g) => g.get(c),
@@ -603,7 +603,7 @@ impl ProbabilityGrid {
     }
 
     /// The probability of a cell with unknown read as 0 (no evidence of an obstacle).
-    #[inline]
+    #[inline(always)]
     pub fn get_or_zero(&self, c: CellIndex) -> f32 {
         match &self.cells {
             Cells::Exact(g) => g.get(c).max(0.0),
@@ -613,7 +613,7 @@ impl ProbabilityGrid {
 
     /// The 2 x 2 block with lower-left cell `c` (see [`TiledGrid::get_quad`]),
     /// unknown read as 0.
-    #[inline]
+    #[inline(always)]
     pub fn get_quad_or_zero(&self, c: CellIndex) -> [f32; 4] {
         match &self.cells {
             Cells::Exact(g) => g.get_quad(c).map(|v| v.max(0.0)),
@@ -637,7 +637,7 @@ impl ProbabilityGrid {
     }
 
     /// Sets a cell's probability (clamped to [0, 1]), recording it as changed.
-    #[inline]
+    #[inline(always)]
     pub fn set(&mut self, c: CellIndex, p: f32) {
         let changed = match &mut self.cells {
             Cells::Exact(g) => {
