@@ -45,6 +45,38 @@ fn map(log: &Path, out: &Path, extra: &[&str]) -> String {
     stdout
 }
 
+/// `lislam eval reference` of a trajectory against a reference (log or TUM): its report.
+fn eval_reference(trajectory: &Path, reference: &Path) -> String {
+    let (ok, rep, err) = lislam(&[
+        "eval",
+        "reference",
+        "--trajectory",
+        trajectory.to_str().unwrap(),
+        "--reference",
+        reference.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    rep
+}
+
+/// `lislam bench datasets` on Seattle alone into `dir`, with `extra` arguments: stdout.
+fn bench_seattle(d: &Path, dir: &Path, extra: &[&str]) -> String {
+    let mut args = vec![
+        "bench",
+        "datasets",
+        "--data",
+        d.to_str().unwrap(),
+        "--only",
+        "seattle",
+        "-o",
+        dir.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let (ok, out, err) = lislam(&args);
+    assert!(ok, "{err}");
+    out
+}
+
 #[test]
 fn maps_exp1_with_odometry_and_writes_every_output() {
     let Some(d) = data_dir() else { return };
@@ -98,15 +130,7 @@ fn exp1_without_odometry_agrees_with_odometry_run() {
     map(&log, &a, &["--no-loop-closure"]);
     let s = map(&log, &b, &["--no-odometry", "--no-loop-closure"]);
     assert_eq!(number_after(&s, "rejected"), 0.0, "{s}");
-    let (ok, rep, err) = lislam(&[
-        "eval",
-        "reference",
-        "--trajectory",
-        b.join("trajectory.tum").to_str().unwrap(),
-        "--reference",
-        a.join("trajectory.tum").to_str().unwrap(),
-    ]);
-    assert!(ok, "{err}");
+    let rep = eval_reference(&b.join("trajectory.tum"), &a.join("trajectory.tum"));
     // Measured: RPE 0.0068 m, ATE RMSE 0.096 m (the two runs differ mostly in a slow
     // heading drift, there being no loop closure).
     assert!(number_after(&rep, "pairs):") < 0.01, "{rep}");
@@ -124,15 +148,7 @@ fn radish_logs_without_odometry_track_the_corrected_poses() {
         let log = d.join(format!("radish-corrected/{name}-corrected.log.gz"));
         let out = temp_dir(name);
         map(&log, &out, &["--no-odometry", "--no-loop-closure"]);
-        let (ok, rep, err) = lislam(&[
-            "eval",
-            "reference",
-            "--trajectory",
-            out.join("trajectory.tum").to_str().unwrap(),
-            "--reference",
-            log.to_str().unwrap(),
-        ]);
-        assert!(ok, "{err}");
+        let rep = eval_reference(&out.join("trajectory.tum"), &log);
         let rpe = number_after(&rep, "pairs):");
         assert!(rpe < max_rpe, "{name}: {rep}");
     }
@@ -383,15 +399,7 @@ fn intel_keeps_to_the_odometry_where_the_whole_map_is_only_a_little_better() {
         &out,
         &["--synthetic-odometry", "--config", config.to_str().unwrap()],
     );
-    let (ok, rep, err) = lislam(&[
-        "eval",
-        "reference",
-        "--trajectory",
-        out.join("trajectory.tum").to_str().unwrap(),
-        "--reference",
-        log.to_str().unwrap(),
-    ]);
-    assert!(ok, "{err}");
+    let rep = eval_reference(&out.join("trajectory.tum"), &log);
     // Measured: ATE 0.090 m (0.086 m at the default hit gain).
     assert!(number_after(&rep, "RMSE") < 0.12, "{rep}");
 }
@@ -432,19 +440,7 @@ fn intel_without_odometry_scores_below_the_corrected_poses() {
 fn bench_datasets_maps_each_seed_and_summarises_them() {
     let Some(d) = data_dir() else { return };
     let dir = temp_dir("bench-seeds");
-    let (ok, out, err) = lislam(&[
-        "bench",
-        "datasets",
-        "--data",
-        d.to_str().unwrap(),
-        "--only",
-        "seattle",
-        "--seeds",
-        "2",
-        "-o",
-        dir.to_str().unwrap(),
-    ]);
-    assert!(ok, "{err}");
+    let out = bench_seattle(&d, &dir, &["--seeds", "2"]);
     let ate = |mode: &str, seed: u64| -> f64 {
         let row = out
             .lines()
@@ -521,17 +517,7 @@ fn bench_datasets_maps_each_seed_and_summarises_them() {
 fn bench_datasets_prints_both_modes_and_writes_the_maps() {
     let Some(d) = data_dir() else { return };
     let dir = temp_dir("bench");
-    let (ok, out, err) = lislam(&[
-        "bench",
-        "datasets",
-        "--data",
-        d.to_str().unwrap(),
-        "--only",
-        "seattle",
-        "-o",
-        dir.to_str().unwrap(),
-    ]);
-    assert!(ok, "{err}");
+    let out = bench_seattle(&d, &dir, &[]);
     let rows: Vec<&str> = out.lines().filter(|l| l.starts_with("| seattle")).collect();
     assert_eq!(rows.len(), 2, "{out}");
     assert!(
