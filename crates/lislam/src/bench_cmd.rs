@@ -252,8 +252,8 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                 }
             }
         }
-        // The seeds to run: one run without synthetic odometry, whose noise is all
-        // the seed draws.
+        // The seeds to run: `--seeds` of them with synthetic odometry; a log mapped
+        // with its own odometry or none is run once, there being no noise to draw.
         let seeds: Vec<Option<u64>> = match log_config.synthetic_odometry {
             Some(s) if args.seeds > 1 => (0..args.seeds)
                 .map(|k| Some(s.seed.wrapping_add(k)))
@@ -267,19 +267,17 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             let mut config = log_config.clone();
             config.loop_closure.enabled = enabled;
             let folder = if enabled { "loop-closure" } else { "frontend" };
-            let out = match seed {
+            let (folder, label) = match seed {
                 Some(k) => {
                     if let Some(s) = config.synthetic_odometry.as_mut() {
                         s.seed = k;
                     }
-                    args.output.join(&dataset).join(format!("{folder}-seed{k}"))
+                    (format!("{folder}-seed{k}"), format!("{mode}, seed {k}"))
                 }
-                None => args.output.join(&dataset).join(folder),
+                None => (folder.to_string(), mode.to_string()),
             };
-            match seed {
-                Some(k) => eprintln!("{dataset}: {mode}, seed {k} ..."),
-                None => eprintln!("{dataset}: {mode} ..."),
-            }
+            let out = args.output.join(&dataset).join(folder);
+            eprintln!("{dataset}: {label} ...");
             let s = map_log(
                 log,
                 &out,
