@@ -254,16 +254,26 @@ pub struct Prediction {
     /// without it: they are the alternatives to the prediction, and pulled back they
     /// would merge into it. 0: none.
     pub prior_weight: f64,
+    /// When the refinement from the prediction fits (its quality reaches
+    /// `fits_at`), a search candidate replaces it only if its quality reaches this
+    /// too: where the predicted pose fits, a jump away from it must fit well, not
+    /// just better than a middling fit. Where the predicted pose fits poorly, the
+    /// search is free. 0: no floor.
+    pub jump_floor: f32,
+    /// See `jump_floor`.
+    pub fits_at: f32,
 }
 
 impl Prediction {
-    /// A prediction that is only a starting point: no margin, no pull.
+    /// A prediction that is only a starting point: no margin, no pull, no floor.
     pub fn starting_at(pose: Pose2, interval: Option<f64>) -> Self {
         Self {
             pose,
             interval,
             margin_per_m: 0.0,
             prior_weight: 0.0,
+            jump_floor: 0.0,
+            fits_at: 0.0,
         }
     }
 
@@ -333,6 +343,11 @@ impl ScanMatcher {
         let mut searched = false;
         if quality < o.search_below_quality {
             searched = true;
+            let floor = if quality >= prediction.fits_at {
+                prediction.jump_floor
+            } else {
+                0.0
+            };
             self.search(grid, pyramid, points, guess, prediction.interval);
             let seeds = std::mem::take(&mut self.candidates);
             for (_, seed) in &seeds {
@@ -340,7 +355,7 @@ impl ScanMatcher {
                 let (q2, k2) = self.quality(grid, pyramid, points, candidate);
                 // Prefer the refinement from the prediction unless a candidate is
                 // clearly better: symmetric places score alike.
-                if q2 > quality + 0.02 + prediction.jump_margin(refined, candidate) {
+                if q2 >= floor && q2 > quality + 0.02 + prediction.jump_margin(refined, candidate) {
                     pose = candidate;
                     quality = q2;
                     known = k2;
@@ -810,6 +825,60 @@ mod tests {
             r.pose.translation().distance(truth.translation()) < 0.03,
             "{r:?}"
         );
+    }
+
+    /// A scan that fits two poses in part, `at_prediction` tenths of its points seen
+    /// from the prediction (the identity) and the rest from a pose turned 0.45 rad.
+    fn split_scan(at_prediction: usize) -> (Vec<Point2>, Pose2) {
+        let turned = Pose2::new(0.2, -0.1, 0.45);
+        let (a, b) = (room_points(Pose2::IDENTITY), room_points(turned));
+        let pts = (0..a.len().min(b.len()))
+            .map(|i| if i % 10 < at_prediction { a[i] } else { b[i] })
+            .collect();
+        (pts, turned)
+    }
+
+    /// Where the predicted pose fits, the search's better but middling candidate must
+    /// reach the floor to replace it; where it fits poorly, the floor does not hold
+    /// the search back; and a zero floor (no odometry) changes nothing.
+    #[test]
+    fn a_poor_jump_needs_the_floor_only_where_the_prediction_fits() {
+        let (grid, pyr) = build_map();
+        // Two levels: refinement alone stays near the prediction (see the fast-turn test).
+        let options = MatcherOptions {
+            levels: 2,
+            ..Default::default()
+        };
+        let mut m = ScanMatcher::new(options, 0.05);
+        let at = |floor: f32| Prediction {
+            jump_floor: floor,
+            fits_at: 0.6,
+            ..Prediction::starting_at(Pose2::IDENTITY, Some(0.1))
+        };
+        let near = |r: &MatchResult, p: Pose2| {
+            r.pose.translation().distance(p.translation()) < 0.05
+                && (r.pose.theta - p.theta).abs() < 0.02
+        };
+        // Four tenths at the prediction: its refinement is accepted (measured: quality
+        // 0.68), and the turned pose, which explains more points (0.81), is the jump
+        // a zero floor takes and a floor of 0.85 refuses.
+        let (pts, turned) = split_scan(4);
+        let free = m.match_scan(&grid, &pyr, &pts, &at(0.0));
+        let held = m.match_scan(&grid, &pyr, &pts, &at(0.85));
+        assert!(
+            free.searched && near(&free, turned) && free.quality < 0.85,
+            "{free:?}"
+        );
+        assert!(
+            held.accepted && near(&held, Pose2::IDENTITY) && held.quality >= 0.6,
+            "{held:?}"
+        );
+        // Three tenths at the prediction: its refinement is accepted but does not
+        // fit (measured: quality 0.51 against 0.6), and even a floor above the
+        // turned pose's quality (0.92) lets the search go there.
+        let (pts, turned) = split_scan(2);
+        let r = m.match_scan(&grid, &pyr, &pts, &at(0.99));
+        assert!(r.accepted && near(&r, turned) && r.quality < 0.99, "{r:?}");
     }
 
     #[test]

@@ -50,6 +50,32 @@ pub struct MotionOptions {
     /// default since; 30-node submaps, loop `min_score` 0.4), frontend / loop-closure
     /// ATE summed: 7.68 / 2.63 m with 0.5, 14.1 / 7.11 m with 0.
     pub odometry_prior_weight: f64,
+    /// When odometry predicts the pose and the refinement from it fits (quality at
+    /// least `odometry_fits_at`), a search candidate replaces that refinement only
+    /// if its quality reaches this (see [`crate::matcher::Prediction::jump_floor`]);
+    /// 0: no floor. A constant-velocity guess gets none. Where odometry's pose fits,
+    /// a scan that fits no better than middling anywhere (new ground, people, glass,
+    /// a turn on the spot) is better left there than moved to the least poor place
+    /// the search finds: on Orebro (synthetic odometry, seed 2), scan 213's search
+    /// found candidates at quality 0.63 in the submap and 0.72 in the whole map, 5
+    /// and 9 deg off the odometry, and the run ended 10.8 deg turned there. Mapped
+    /// without loop closure (seed 1), 10 of the 11 candidates on the Freiburg campus
+    /// that the floor refuses and that jump more than 5 cm or 0.5 deg were farther
+    /// from the corrected poses than the refinement they would have replaced.
+    ///
+    /// Default 0.85, measured with `lislam bench datasets --seeds 3` and again with
+    /// seeds 4-6 (`[synthetic_odometry] seed = 4`), ATE summed over the 11 logs with
+    /// a reference, mean over the three seeds, loop closure / frontend: without the
+    /// floor 4.96 / 8.15 m and 4.70 / 13.24 m; with 0.85 and `odometry_fits_at` 0.6,
+    /// 2.91 / 7.91 m and 3.11 / 6.33 m (the infinite corridor 2.72 -> 1.10 m and 2.47
+    /// -> 0.97 m, Orebro 0.452 -> 0.105 m on seeds 1-3). FLOOR_SWEEP
+    pub odometry_jump_floor: f32,
+    /// See `odometry_jump_floor`. Default 0.6: with the floor held wherever the
+    /// refinement was accepted (0.45), seeds 1-3 gave 3.13 / 7.20 m but seeds 4-6
+    /// 5.66 / 6.43 m, fhw failing with 5.02 m in one (seed 5: in a turn on the spot
+    /// the refinement fitted at 0.49 and a candidate 35 deg off at 0.75 was refused,
+    /// where the log turned); FITS_SWEEP
+    pub odometry_fits_at: f32,
     /// When odometry predicts the pose and too few of a scan's matched points fall on
     /// observed cells for a match (see
     /// [`crate::matcher::MatcherOptions::min_known_points`]), merge it at the
@@ -71,6 +97,8 @@ impl Default for MotionOptions {
             max_gap: 1.0,
             odometry_margin_per_m: 0.1,
             odometry_prior_weight: 0.5,
+            odometry_jump_floor: 0.85,
+            odometry_fits_at: 0.6,
             map_new_ground_by_odometry: true,
             new_ground_below: 0.25,
         }
@@ -562,18 +590,19 @@ impl Slam {
             let odometry_predicts =
                 odometry.is_some() && self.last.is_some_and(|l| l.odometry.is_some());
             let mo = self.options.motion;
-            // Only odometry earns the margin and the pull: a constant-velocity guess
-            // is a starting point.
-            let (margin_per_m, prior_weight) = if odometry_predicts {
-                (mo.odometry_margin_per_m, mo.odometry_prior_weight)
+            // Only odometry earns the margin, the pull and the floor: a
+            // constant-velocity guess is a starting point.
+            let prediction = if odometry_predicts {
+                Prediction {
+                    pose: guess,
+                    interval,
+                    margin_per_m: mo.odometry_margin_per_m,
+                    prior_weight: mo.odometry_prior_weight,
+                    jump_floor: mo.odometry_jump_floor,
+                    fits_at: mo.odometry_fits_at,
+                }
             } else {
-                (0.0, 0.0)
-            };
-            let prediction = Prediction {
-                pose: guess,
-                interval,
-                margin_per_m,
-                prior_weight,
+                Prediction::starting_at(guess, interval)
             };
             let always = self.options.submaps.match_whole_map;
             let t = if always {
