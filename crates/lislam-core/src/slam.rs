@@ -58,23 +58,29 @@ pub struct MotionOptions {
     /// a turn on the spot) is better left there than moved to the least poor place
     /// the search finds: on Orebro (synthetic odometry, seed 2), scan 213's search
     /// found candidates at quality 0.63 in the submap and 0.72 in the whole map, 5
-    /// and 9 deg off the odometry, and the run ended 10.8 deg turned there. Mapped
-    /// without loop closure (seed 1), 10 of the 11 candidates on the Freiburg campus
-    /// that the floor refuses and that jump more than 5 cm or 0.5 deg were farther
-    /// from the corrected poses than the refinement they would have replaced.
+    /// and 9 deg off the odometry, and the run ended 10.8 deg turned there (ATE
+    /// 0.637 m; 0.098 m with a floor of 0.85). Mapped without loop closure (seed 1),
+    /// 10 of the 11 candidates on the Freiburg campus that a floor of 0.85 refuses
+    /// and that jump more than 5 cm or 0.5 deg were farther from the corrected poses
+    /// than the refinement they would have replaced.
     ///
-    /// Default 0.85, measured with `lislam bench datasets --seeds 3` and again with
-    /// seeds 4-6 (`[synthetic_odometry] seed = 4`), ATE summed over the 11 logs with
-    /// a reference, mean over the three seeds, loop closure / frontend: without the
-    /// floor 4.96 / 8.15 m and 4.70 / 13.24 m; with 0.85 and `odometry_fits_at` 0.6,
-    /// 2.91 / 7.91 m and 3.11 / 6.33 m (the infinite corridor 2.72 -> 1.10 m and 2.47
-    /// -> 0.97 m, Orebro 0.452 -> 0.105 m on seeds 1-3). FLOOR_SWEEP
+    /// Default 0 (off). Measured with `lislam bench datasets --seeds 3` from seeds
+    /// 1, 4 and 7 (`[synthetic_odometry] seed`), ATE summed over the 11 logs with a
+    /// reference, mean over each three seeds, loop closure / frontend: without the
+    /// floor 4.96 / 8.15, 4.70 / 13.24 and 5.05 / 10.87 m; with 0.85 (and
+    /// `odometry_fits_at` 0.6) 2.91 / 7.91, 3.11 / 6.33 and 10.43 / 8.67 m. The
+    /// frontend alone is better with it (mean of the nine seeds 10.75 -> 7.63 m,
+    /// better on seven of them), loop closure is not (4.90 -> 5.48 m: on seeds 7-9
+    /// the infinite corridor, the campus and Orebro came out at 7.33, 1.21 and 0.50
+    /// m against 2.93, 0.46 and 0.28). Around 0.85 on seeds 1-3 loop closure swings
+    /// on the logs that fail: 5.32 m at 0.8, 6.54 m at 0.9.
     pub odometry_jump_floor: f32,
-    /// See `odometry_jump_floor`. Default 0.6: with the floor held wherever the
-    /// refinement was accepted (0.45), seeds 1-3 gave 3.13 / 7.20 m but seeds 4-6
-    /// 5.66 / 6.43 m, fhw failing with 5.02 m in one (seed 5: in a turn on the spot
-    /// the refinement fitted at 0.49 and a candidate 35 deg off at 0.75 was refused,
-    /// where the log turned); FITS_SWEEP
+    /// See `odometry_jump_floor`. Default 0.6. With the floor held wherever the
+    /// refinement was accepted (0.45), seeds 1-3 gave 3.13 / 7.20 m and seeds 4-6
+    /// 5.66 / 6.43 m, fhw failing at 5.02 m in one (seed 5: in a turn on the spot,
+    /// scans 55 to 63 fitted at 0.39 to 0.75 wherever they were put and two
+    /// candidates at 0.75 were refused where the refinement fitted at 0.49 and
+    /// 0.55); with 0.7, 3.02 / 7.67 and 3.42 / 8.15 m.
     pub odometry_fits_at: f32,
     /// When odometry predicts the pose and too few of a scan's matched points fall on
     /// observed cells for a match (see
@@ -97,7 +103,7 @@ impl Default for MotionOptions {
             max_gap: 1.0,
             odometry_margin_per_m: 0.1,
             odometry_prior_weight: 0.5,
-            odometry_jump_floor: 0.85,
+            odometry_jump_floor: 0.0,
             odometry_fits_at: 0.6,
             map_new_ground_by_odometry: true,
             new_ground_below: 0.25,

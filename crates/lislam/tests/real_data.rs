@@ -404,27 +404,38 @@ fn intel_keeps_to_the_odometry_where_the_whole_map_is_only_a_little_better() {
     assert!(number_after(&rep, "RMSE") < 0.12, "{rep}");
 }
 
-/// Where odometry's pose fits, a scan that fits no better than middling anywhere stays
-/// there. On Orebro with synthetic odometry seed 2, scan 213's search found places at
-/// quality 0.63 (submap) and 0.72 (whole map) 5 and 9 deg off the odometry, took one,
-/// and the run ended 10.8 deg turned there, at ATE 0.637 m.
+/// With `odometry_jump_floor`, where odometry's pose fits, a scan that fits no better
+/// than middling anywhere stays there. On Orebro with synthetic odometry seed 2, scan
+/// 213's search found places at quality 0.63 (submap) and 0.72 (whole map) 5 and 9
+/// deg off the odometry, took one, and the run ended 10.8 deg turned there, at ATE
+/// 0.637 m (the default, no floor).
 #[test]
-fn orebro_keeps_a_scan_that_fits_nowhere_well_at_the_odometry() {
+fn orebro_keeps_a_scan_that_fits_nowhere_well_at_the_odometry_with_the_jump_floor() {
     let Some(d) = data_dir() else { return };
     let log = d.join("radish-corrected/orebro-corrected.log.gz");
     let dir = temp_dir("orebro-floor");
-    let config = dir.join("seed2.toml");
     std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(&config, "[synthetic_odometry]\nseed = 2\n").unwrap();
-    let out = dir.join("run");
-    map(
-        &log,
-        &out,
-        &["--synthetic-odometry", "--config", config.to_str().unwrap()],
-    );
-    let rep = eval_reference(&out.join("trajectory.tum"), &log);
-    // Measured: ATE 0.098 m (0.637 m without the floor, `odometry_jump_floor = 0`).
-    assert!(number_after(&rep, "RMSE") < 0.2, "{rep}");
+    let mut ate = Vec::new();
+    for floor in [0.0, 0.85] {
+        let config = dir.join(format!("floor{floor}.toml"));
+        std::fs::write(
+            &config,
+            format!(
+                "[synthetic_odometry]\nseed = 2\n[slam.motion]\nodometry_jump_floor = {floor}\n"
+            ),
+        )
+        .unwrap();
+        let out = dir.join(format!("run{floor}"));
+        map(
+            &log,
+            &out,
+            &["--synthetic-odometry", "--config", config.to_str().unwrap()],
+        );
+        let rep = eval_reference(&out.join("trajectory.tum"), &log);
+        ate.push(number_after(&rep, "RMSE"));
+    }
+    // Measured: ATE 0.637 m without the floor, 0.098 m with it.
+    assert!(ate[1] < 0.2 && ate[1] < ate[0], "{ate:?}");
 }
 
 #[test]
