@@ -62,7 +62,8 @@ pub struct MotionOptions {
     /// 0.637 m; 0.098 m with a floor of 0.85). Mapped without loop closure (seed 1),
     /// 10 of the 11 candidates on the Freiburg campus that a floor of 0.85 refuses
     /// and that jump more than 5 cm or 0.5 deg were farther from the corrected poses
-    /// than the refinement they would have replaced.
+    /// than the refinement they would have replaced (candidates and qualities
+    /// printed by a build that had them, not kept).
     ///
     /// Default 0 (off). Measured with `lislam bench datasets --seeds 3` from seeds
     /// 1, 4 and 7 (`[synthetic_odometry] seed`), ATE summed over the 11 logs with a
