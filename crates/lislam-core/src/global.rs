@@ -118,12 +118,20 @@ pub struct LoopClosureOptions {
     /// Half-width of the search window in heading (rad). Default 0.3 (17 deg).
     pub angular_window: f64,
     /// Least branch-and-bound score (mean dilated map value under the points) for a
-    /// candidate. Default 0.45, with `min_quality` 0.95 behind it. Measured with
-    /// `lislam bench datasets --config C` (`[loop_closure] min_score`, synthetic
-    /// odometry), loop-closure ATE summed over the 11 logs with a reference: 4.11 m at
-    /// 0.45, 4.00 m at 0.4 with the other defaults, but at 0.4 the laps unit test of
-    /// this module keeps 33 of 192 new nodes in the graph (trimming bounds it at 0.45);
-    /// with 30-node submaps 0.45 -> 0.4 was 3.97 -> 2.85 m (Acapulco finds no loop at
+    /// candidate. Default 0.4, with `min_quality` 0.95 behind it: over nine seeds of
+    /// synthetic odometry (`lislam bench datasets --seeds 3 --config C` with
+    /// `[synthetic_odometry] seed` 1, 4 and 7), loop-closure ATE summed over the 11
+    /// logs with a reference 4.96 / 4.70 / 5.05 m (mean of each three) at 0.45 and
+    /// 4.80 / 4.14 / 4.81 m at 0.4, lower on seven of the nine seeds; Acapulco, whose
+    /// searches in a hall of 30-scan submaps seldom reach 0.45 (6 loop edges from
+    /// 2,746 searches, seed 1), 0.521 -> 0.303 m on average (worst 0.828 -> 0.497
+    /// m), the infinite corridor 2.71 -> 2.60 m, every other log within 3 cm on
+    /// average, the Intel relations 0.0448 -> 0.0452 m on average; the 10-lap walk
+    /// without odometry 0.465 -> 0.486 m, with the same 15 submaps kept (7.1 MB).
+    /// Measured before, with one seed: 4.11 m at 0.45, 4.00 m at 0.4 with the other
+    /// defaults, but at 0.4 the laps unit test of this module kept 33 of 192 new
+    /// nodes in the graph (it passes at 0.4 since the wider trimming of
+    /// `recheck_optimizations`); with 30-node submaps 0.45 -> 0.4 was 3.97 -> 2.85 m (Acapulco finds no loop at
     /// 0.45). At 0.45 with `min_quality` 0.9 the two-lap test of this module took a
     /// loop edge 2 m off, to the parallel side of its block (score 0.46, refined
     /// quality 0.91).
@@ -350,7 +358,7 @@ impl Default for LoopClosureOptions {
             max_distance: 15.0,
             linear_window: 4.0,
             angular_window: 0.3,
-            min_score: 0.45,
+            min_score: 0.4,
             min_quality: 0.95,
             max_ambiguity: 0.9,
             max_drift: 0.1,

@@ -67,8 +67,9 @@ pub struct MotionOptions {
     ///
     /// Default 0 (off). Measured with `lislam bench datasets --seeds 3` from seeds
     /// 1, 4 and 7 (`[synthetic_odometry] seed`), ATE summed over the 11 logs with a
-    /// reference, mean over each three seeds, loop closure / frontend: without the
-    /// floor 4.96 / 8.15, 4.70 / 13.24 and 5.05 / 10.87 m; with 0.85 (and
+    /// reference, mean over each three seeds, loop closure (with loop `min_score`
+    /// 0.45, the default then) / frontend: without the floor 4.96 / 8.15, 4.70 /
+    /// 13.24 and 5.05 / 10.87 m; with 0.85 (and
     /// `odometry_fits_at` 0.6) 2.91 / 7.91, 3.11 / 6.33 and 10.43 / 8.67 m. The
     /// frontend alone is better with it (mean of the nine seeds 10.75 -> 7.63 m,
     /// better on seven of them), loop closure is not (4.90 -> 5.48 m: on seeds 7-9
