@@ -131,10 +131,11 @@ pub struct LoopClosureOptions {
     /// Measured before, with one seed: 4.11 m at 0.45, 4.00 m at 0.4 with the other
     /// defaults, but at 0.4 the laps unit test of this module kept 33 of 192 new
     /// nodes in the graph (it passes at 0.4 since the wider trimming of
-    /// `recheck_optimizations`); with 30-node submaps 0.45 -> 0.4 was 3.97 -> 2.85 m (Acapulco finds no loop at
-    /// 0.45). At 0.45 with `min_quality` 0.9 the two-lap test of this module took a
-    /// loop edge 2 m off, to the parallel side of its block (score 0.46, refined
-    /// quality 0.91).
+    /// `recheck_optimizations`); with 30-node submaps 0.45 -> 0.4 was 3.97 -> 2.85 m
+    /// (Acapulco finds no loop at 0.45). At 0.45 with `min_quality` 0.9 the two-lap
+    /// test of this module took a loop edge 2 m off, to the parallel side of its
+    /// block (score 0.46, refined quality 0.91): `min_quality` 0.95 keeps such
+    /// edges out.
     pub min_score: f32,
     /// Least frontend match quality (inlier fraction) after refinement for a loop
     /// edge. Default 0.95: on the Intel log nine in ten right loop matches scored 0.97
