@@ -59,6 +59,21 @@ fn eval_reference(trajectory: &Path, reference: &Path) -> String {
     rep
 }
 
+/// `lislam map` of `log` with synthetic odometry and the configuration `toml`, written
+/// to `dir/NAME.toml`, into `dir/NAME`: that folder.
+fn map_synthetic_with(log: &Path, dir: &Path, name: &str, toml: &str) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let config = dir.join(format!("{name}.toml"));
+    std::fs::write(&config, toml).unwrap();
+    let out = dir.join(name);
+    map(
+        log,
+        &out,
+        &["--synthetic-odometry", "--config", config.to_str().unwrap()],
+    );
+    out
+}
+
 /// `lislam bench datasets` on Seattle alone into `dir`, with `extra` arguments: stdout.
 fn bench_seattle(d: &Path, dir: &Path, extra: &[&str]) -> String {
     let mut args = vec![
@@ -385,19 +400,11 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
 fn intel_keeps_to_the_odometry_where_the_whole_map_is_only_a_little_better() {
     let Some(d) = data_dir() else { return };
     let log = d.join("intel/intel.gfs.log");
-    let dir = temp_dir("intel-hit-gain");
-    let config = dir.join("gain.toml");
-    std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(
-        &config,
-        "[slam.updater.lateral_inhibition]\nhit_gain = 0.30001\n",
-    )
-    .unwrap();
-    let out = dir.join("run");
-    map(
+    let out = map_synthetic_with(
         &log,
-        &out,
-        &["--synthetic-odometry", "--config", config.to_str().unwrap()],
+        &temp_dir("intel-hit-gain"),
+        "gain",
+        "[slam.updater.lateral_inhibition]\nhit_gain = 0.30001\n",
     );
     let rep = eval_reference(&out.join("trajectory.tum"), &log);
     // Measured: ATE 0.090 m (0.086 m at the default hit gain).
@@ -414,23 +421,12 @@ fn orebro_keeps_a_scan_that_fits_nowhere_well_at_the_odometry_with_the_jump_floo
     let Some(d) = data_dir() else { return };
     let log = d.join("radish-corrected/orebro-corrected.log.gz");
     let dir = temp_dir("orebro-floor");
-    std::fs::create_dir_all(&dir).unwrap();
     let mut ate = Vec::new();
     for floor in [0.0, 0.85] {
-        let config = dir.join(format!("floor{floor}.toml"));
-        std::fs::write(
-            &config,
-            format!(
-                "[synthetic_odometry]\nseed = 2\n[slam.motion]\nodometry_jump_floor = {floor}\n"
-            ),
-        )
-        .unwrap();
-        let out = dir.join(format!("run{floor}"));
-        map(
-            &log,
-            &out,
-            &["--synthetic-odometry", "--config", config.to_str().unwrap()],
+        let toml = format!(
+            "[synthetic_odometry]\nseed = 2\n[slam.motion]\nodometry_jump_floor = {floor}\n"
         );
+        let out = map_synthetic_with(&log, &dir, &format!("floor{floor}"), &toml);
         let rep = eval_reference(&out.join("trajectory.tum"), &log);
         ate.push(number_after(&rep, "RMSE"));
     }
