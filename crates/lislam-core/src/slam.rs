@@ -82,7 +82,8 @@ pub struct MotionOptions {
     /// 5.66 / 6.43 m, fhw failing at 5.02 m in one (seed 5: in a turn on the spot,
     /// scans 55 to 63 fitted at 0.39 to 0.75 wherever they were put and two
     /// candidates at 0.75 were refused where the refinement fitted at 0.49 and
-    /// 0.55); with 0.7, 3.02 / 7.67 and 3.42 / 8.15 m.
+    /// 0.55, as printed by a build that had them, not kept); with 0.7, 3.02 / 7.67
+    /// and 3.42 / 8.15 m.
     pub odometry_fits_at: f32,
     /// When odometry predicts the pose and too few of a scan's matched points fall on
     /// observed cells for a match (see
