@@ -80,10 +80,10 @@ pub struct LoopClosureOptions {
     /// against 0.118 m); hand-held without odometry, the README's 10-lap walk of a
     /// room and a featureless corridor 0.46 m against 3.38 m. Without odometry on the
     /// sparse benchmark logs (a scan a metre apart) both are poor and swing with the
-    /// matcher's settings (`--odometry none`: 146 m against 153 m summed); on a short
-    /// hand-held walk the single map tracks closer (the simulated 22 s walk: RMSE
-    /// 0.045 m against 0.022 m), a 30-scan submap being a narrower view to track
-    /// against than everything seen.
+    /// matcher's settings (`--odometry none`: 146 m against 153 m summed). On the
+    /// simulated 22 s walk (`lislam sim`, then `lislam map` and `lislam eval
+    /// reference`) loop closure tracks closer too: RMSE 0.014 m against 0.020 m
+    /// (0.045 against 0.022 m some versions ago).
     pub enabled: bool,
     /// Nodes per submap. Default 30, with `search_known_points` and
     /// `trim_after_trimmed`: `lislam bench datasets` (the corrected logs with

@@ -59,6 +59,24 @@ pub struct MatcherOptions {
     /// At least this many points must land in observed cells for the quality to mean
     /// anything; fewer and the scan is rejected. Default 20.
     pub min_known_points: usize,
+    /// A scan predicted within this distance of the last scan drawn into the map (m,
+    /// plus the turn in rad as if at 1 m) is refined with the map gradient at each
+    /// sparse point (its neighbours in the scan three cells or more away) taken
+    /// across the point's surface only, as point-to-line ICP does; 0: never. Where a
+    /// wall is seen at a glancing angle its hits lie a beam's spacing apart and are
+    /// drawn as separate blobs; a scan from nearly the same pose lands each beam next
+    /// to its own blob, and the whole gradient pulls the pose back to where the last
+    /// scan was drawn. Walking down a corridor with a sensor that scans every
+    /// centimetre, little but that pull says how far it went. Scans a metre apart
+    /// (the benchmark logs) land nowhere near their own blobs and are refined as
+    /// before. Default 0.3, about the coarsest level's cell. Measured on a simulated
+    /// 60 m corridor with a door every 8 m (UTM-30LX at 40 Hz, 0.5 m/s, wheel
+    /// odometry; the test `a_fast_scanner_walks_the_length_of_a_corridor`): 56.9 m
+    /// of the 57 m walked (ATE 5.5 mm) against 20.3 m (ATE 12.1 m) with 0. Over nine
+    /// seeds of `lislam bench datasets --seeds 3` (seeds 1, 4, 7), loop-closure ATE
+    /// summed over the 11 logs 4.52 m against 4.58 m on average (the frontend 9.67
+    /// against 10.75 m, lower on all nine), the Intel relations 0.0443 against 0.0452 m.
+    pub across_surfaces_within: f64,
 }
 
 impl Default for MatcherOptions {
@@ -77,6 +95,7 @@ impl Default for MatcherOptions {
             search_candidates: 16,
             min_quality: 0.45,
             min_known_points: 20,
+            across_surfaces_within: 0.3,
         }
     }
 }
@@ -262,6 +281,10 @@ pub struct Prediction {
     pub jump_floor: f32,
     /// See `jump_floor`.
     pub fits_at: f32,
+    /// Refine with the gradient at sparse points across their surfaces only: the scan
+    /// is predicted near where the last scan was drawn (see
+    /// [`MatcherOptions::across_surfaces_within`]).
+    pub across_surfaces: bool,
 }
 
 impl Prediction {
@@ -274,6 +297,7 @@ impl Prediction {
             prior_weight: 0.0,
             jump_floor: 0.0,
             fits_at: 0.0,
+            across_surfaces: false,
         }
     }
 
@@ -299,6 +323,9 @@ pub struct ScanMatcher {
     search_cells: Vec<CellIndex>,
     patch: Vec<f32>,
     scores: Vec<f32>,
+    /// The surface direction at each point of the scan being matched, or empty (see
+    /// [`Prediction::across_surfaces`]).
+    tangents: Vec<Point2>,
 }
 
 impl ScanMatcher {
@@ -315,6 +342,7 @@ impl ScanMatcher {
             search_cells: Vec::new(),
             patch: Vec::new(),
             scores: Vec::new(),
+            tangents: Vec::new(),
         }
     }
 
@@ -337,6 +365,11 @@ impl ScanMatcher {
         let levels = pyramid.level_count().min(o.levels.max(1));
         let prior = (prediction.prior_weight > 0.0)
             .then_some((guess, prediction.prior_weight * points.len() as f64));
+        self.tangents.clear();
+        if prediction.across_surfaces {
+            let sparse = SPARSE_CELLS * grid.limits().resolution();
+            surface_tangents(points, sparse, &mut self.tangents);
+        }
         let refined = self.refine(grid, pyramid, points, guess, levels, prior);
         let (mut quality, mut known) = self.quality(grid, pyramid, points, refined);
         let mut pose = refined;
@@ -395,6 +428,7 @@ impl ScanMatcher {
         start: Pose2,
     ) -> (Pose2, f32, usize) {
         let levels = pyramid.level_count().min(self.options.levels.max(1));
+        self.tangents.clear();
         let pose = self.refine(grid, pyramid, points, start, levels, None);
         let (q, k) = self.quality(grid, pyramid, points, pose);
         (pose, q, k)
@@ -409,7 +443,7 @@ impl ScanMatcher {
         points: &[Point2],
         pose: Pose2,
     ) -> Matrix3<f64> {
-        normal_equations(Level::Fine(*grid.limits(), grid), points, pose).1
+        normal_equations(Level::Fine(*grid.limits(), grid), points, &[], pose).1
     }
 
     /// Multi-resolution Gauss-Newton/LM from `start`, coarsest level first, pulled
@@ -424,9 +458,15 @@ impl ScanMatcher {
         prior: Option<(Pose2, f64)>,
     ) -> Pose2 {
         let mut pose = start;
+        // The tangents of these points, if the match set them (see `match_scan`).
+        let tangents = if self.tangents.len() == points.len() {
+            &self.tangents[..]
+        } else {
+            &[]
+        };
         for k in (0..levels).rev() {
             let level = pyramid.level(grid, k);
-            pose = self.refine_level(level, points, pose, prior);
+            pose = self.refine_level(level, points, tangents, pose, prior);
         }
         pose
     }
@@ -437,6 +477,7 @@ impl ScanMatcher {
         &self,
         level: Level<'_>,
         points: &[Point2],
+        tangents: &[Point2],
         start: Pose2,
         prior: Option<(Pose2, f64)>,
     ) -> Pose2 {
@@ -444,7 +485,7 @@ impl ScanMatcher {
         let mut pose = start;
         // The points' normal equations plus the prior's (identity Jacobian).
         let linearise = |pose: Pose2| {
-            let (mut c, mut h, mut g) = normal_equations(level, points, pose);
+            let (mut c, mut h, mut g) = normal_equations(level, points, tangents, pose);
             if let Some((a, w)) = prior {
                 let d = [
                     a.x - pose.x,
@@ -646,23 +687,136 @@ impl ScanMatcher {
     }
 }
 
+/// The direction of the surface at each sparse point of a scan (robot frame, unit
+/// length), zero elsewhere: a point whose neighbours in the scan are all `sparse` or
+/// farther away gets the principal direction of itself and its neighbours on the
+/// same surface (each step shorter than [`SAME_SURFACE`] times the range), out to
+/// [`TANGENT_SPAN`] (or [`SAME_SURFACE`] times its range) either side or
+/// [`TANGENT_NEIGHBOURS`] points, when they lie along a line (see
+/// [`principal_direction`]). A dense point keeps its whole gradient: its wall is
+/// drawn solid, with nothing along it to pull; so does a point alone, at a corner
+/// or in clutter.
+fn surface_tangents(points: &[Point2], sparse: f64, out: &mut Vec<Point2>) {
+    out.clear();
+    let same = |a: Point2, b: Point2| a.distance(b) <= SAME_SURFACE * a.x.hypot(a.y);
+    let none = Point2::new(0.0, 0.0);
+    for (i, p) in points.iter().enumerate() {
+        let before = i.checked_sub(1).and_then(|k| points.get(k));
+        let gap = [before, points.get(i + 1)]
+            .into_iter()
+            .flatten()
+            .map(|q| p.distance(*q))
+            .fold(f64::INFINITY, f64::min);
+        if gap < sparse {
+            out.push(none);
+            continue;
+        }
+        // Far off, a glancing wall's points are metres apart: the span grows with range.
+        let span = TANGENT_SPAN.max(SAME_SURFACE * p.x.hypot(p.y));
+        let reaches = |a: usize, b: usize| match (points.get(a), points.get(b)) {
+            (Some(a), Some(b)) => same(*a, *b) && p.distance(*b) <= span,
+            _ => false,
+        };
+        let mut lo = i;
+        while lo > 0 && i - lo < TANGENT_NEIGHBOURS && reaches(lo, lo - 1) {
+            lo -= 1;
+        }
+        let mut hi = i;
+        while hi - i < TANGENT_NEIGHBOURS && reaches(hi, hi + 1) {
+            hi += 1;
+        }
+        let window = points.get(lo..=hi).unwrap_or(&[]);
+        out.push(principal_direction(window).unwrap_or(none));
+    }
+}
+
+/// The direction along which `points` lie, if they do: end to end at least
+/// [`TANGENT_MIN_LENGTH`] apart, and spread across their principal direction by no
+/// more than [`TANGENT_THINNESS`] of their spread along it.
+fn principal_direction(points: &[Point2]) -> Option<Point2> {
+    let (first, last) = (points.first()?, points.last()?);
+    if first.distance(*last) < TANGENT_MIN_LENGTH {
+        return None;
+    }
+    let n = points.len() as f64;
+    let (mx, my) = points
+        .iter()
+        .fold((0.0, 0.0), |(x, y), p| (x + p.x / n, y + p.y / n));
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in points {
+        let (dx, dy) = (p.x - mx, p.y - my);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    // The eigenvalues of the scatter matrix [[sxx, sxy], [sxy, syy]].
+    let half_trace = 0.5 * (sxx + syy);
+    let root = (0.25 * (sxx - syy) * (sxx - syy) + sxy * sxy).sqrt();
+    let (major, minor) = (half_trace + root, (half_trace - root).max(0.0));
+    if minor > TANGENT_THINNESS * TANGENT_THINNESS * major {
+        return None;
+    }
+    let (vx, vy) = if sxy.abs() > 1e-12 {
+        (major - syy, sxy)
+    } else if sxx >= syy {
+        (1.0, 0.0)
+    } else {
+        (0.0, 1.0)
+    };
+    let norm = vx.hypot(vy);
+    (norm > 0.0).then(|| Point2::new(vx / norm, vy / norm))
+}
+
+/// A point is sparse (see [`surface_tangents`]) when its neighbours in the scan are
+/// at least this many cells away. 3, measured with 1.5 too: on a simulated 104 m
+/// corridor with doors 6-14 m apart (UTM-30LX, 40 Hz), 83.9 m of the 97 m walked
+/// with 3 and 94.1 m with 1.5 (9.9 m with neither), on the README's 22 s walk RMSE
+/// 0.020 / 0.014 m (frontend / loop closure) with 3 and 0.017 / 0.015 m with 1.5;
+/// but over six seeds of the benchmark logs, loop-closure ATE summed 4.79 and 4.01 m
+/// (mean of each three) with 3, 5.13 and 4.49 m with 1.5, against 4.80 and 4.14 m
+/// with neither.
+const SPARSE_CELLS: f64 = 3.0;
+/// Neighbouring points of a scan farther apart than this times their range are taken
+/// to lie on different surfaces. 0.25: a wall seen at 76 deg from its normal by a 1
+/// deg scanner (the benchmark logs' SICK) is still one surface.
+const SAME_SURFACE: f64 = 0.25;
+/// How far either side of a point its surface's direction is fitted (m), or
+/// [`SAME_SURFACE`] times its range if more.
+const TANGENT_SPAN: f64 = 0.3;
+/// ... over at most this many neighbours either side.
+const TANGENT_NEIGHBOURS: usize = 8;
+/// The least length of a fitted stretch, end to end (m).
+const TANGENT_MIN_LENGTH: f64 = 0.1;
+/// The most spread across a fitted line, as a fraction of the spread along it.
+const TANGENT_THINNESS: f64 = 0.15;
+
 /// Cost, Gauss-Newton Hessian approximation and gradient of the Hector objective at
-/// `pose` (Kohlbrecher et al. 2011, eqs. 7-13).
+/// `pose` (Kohlbrecher et al. 2011, eqs. 7-13). With `tangents` (one per point, see
+/// [`surface_tangents`]; empty for none) a point's map gradient keeps only its part
+/// across the point's surface.
 fn normal_equations(
     level: Level<'_>,
     points: &[Point2],
+    tangents: &[Point2],
     pose: Pose2,
 ) -> (f64, Matrix3<f64>, Vector3<f64>) {
     let (s, c) = pose.theta.sin_cos();
     let mut h = [0.0f64; 6];
     let mut g = [0.0f64; 3];
     let mut cost = 0.0f64;
-    for p in points {
+    for (i, p) in points.iter().enumerate() {
         let w = Point2::new(c * p.x - s * p.y + pose.x, s * p.x + c * p.y + pose.y);
         let (m, dx, dy) = level.sample(w);
         let r = f64::from(1.0 - m);
         cost += r * r;
-        let (dx, dy) = (f64::from(dx), f64::from(dy));
+        let (mut dx, mut dy) = (f64::from(dx), f64::from(dy));
+        if let Some(t) = tangents.get(i) {
+            // The tangent in the world frame; the gradient less its part along it.
+            let (tx, ty) = (c * t.x - s * t.y, s * t.x + c * t.y);
+            let along = dx * tx + dy * ty;
+            dx -= along * tx;
+            dy -= along * ty;
+        }
         if dx == 0.0 && dy == 0.0 {
             continue;
         }
@@ -710,9 +864,20 @@ mod tests {
 
     /// Range data of the segments seen from `pose` by a URG-04LX (682 beams, 5.6 m).
     fn points_of(segs: &[(Point2, Point2)], pose: Pose2) -> Vec<Point2> {
+        scan_of(segs, pose, (682, -2.09, 0.006136), 5.6)
+    }
+
+    /// Range data of the segments seen from `pose` by a sensor of `beams` (count, first
+    /// angle, step in rad) and range `range_max` (m).
+    fn scan_of(
+        segs: &[(Point2, Point2)],
+        pose: Pose2,
+        beams: (u32, f64, f64),
+        range_max: f64,
+    ) -> Vec<Point2> {
         let mut pts = Vec::new();
-        for i in 0..682 {
-            let a = -2.09 + f64::from(i) * 0.006136;
+        for i in 0..beams.0 {
+            let a = beams.1 + f64::from(i) * beams.2;
             let dir = Point2::new((pose.theta + a).cos(), (pose.theta + a).sin());
             let mut best = f64::INFINITY;
             for &(p, q) in segs {
@@ -729,7 +894,7 @@ mod tests {
                     best = t;
                 }
             }
-            if best < 5.6 {
+            if best < range_max {
                 pts.push(Point2::new(best * a.cos(), best * a.sin()));
             }
         }
@@ -978,6 +1143,105 @@ mod tests {
                 "{weight}: {r:?}"
             );
         }
+    }
+
+    /// A UTM-30LX (40 Hz) walked 1 m down a corridor at 0.5 m/s, each scan predicted
+    /// by exact odometry, matched, and drawn where it was matched. Far along the
+    /// corridor the walls are a row of blobs a beam's spacing apart; each scan lands
+    /// each far beam next to its own blob of the scan before, and with the whole
+    /// gradient the pose is pulled back to it, scan after scan.
+    #[test]
+    fn sparse_hits_drawn_as_blobs_do_not_hold_a_walking_scanner_back() {
+        // 3 m wide, a door 1 m wide and 0.5 m deep every 8 m, off the cell borders.
+        let (s, n) = (-1.51, 1.49);
+        let mut walls = Vec::new();
+        for side in [s, n] {
+            let out = if side < 0.0 { side - 0.5 } else { side + 0.5 };
+            let mut x = -20.0;
+            for k in 0..10 {
+                let door = -16.0 + 8.0 * f64::from(k) + if side < 0.0 { 4.0 } else { 0.0 };
+                walls.push((Point2::new(x, side), Point2::new(door, side)));
+                walls.push((Point2::new(door, side), Point2::new(door, out)));
+                walls.push((Point2::new(door, out), Point2::new(door + 1.0, out)));
+                walls.push((Point2::new(door + 1.0, out), Point2::new(door + 1.0, side)));
+                x = door + 1.0;
+            }
+            walls.push((Point2::new(x, side), Point2::new(80.0, side)));
+        }
+        let utm = (1081, -2.356_194, 0.004_363_3);
+        let step = 0.0125;
+        let walk = |within: f64| {
+            let mut grid = ProbabilityGrid::new(&GridOptions::default()).unwrap();
+            let mut pyr = MatchPyramid::new(grid.limits(), 4);
+            let mut li = LateralInhibition::new(LateralInhibitionOptions::default());
+            let mut m = ScanMatcher::new(MatcherOptions::default(), 0.05);
+            let mut changed = Vec::new();
+            let mut estimate = Pose2::IDENTITY;
+            for k in 0..=80 {
+                let truth = Pose2::new(step * f64::from(k), 0.0, 0.0);
+                let pts = scan_of(&walls, truth, utm, 30.0);
+                if k > 0 {
+                    let guess = estimate * Pose2::new(step, 0.0, 0.0);
+                    let prediction = Prediction {
+                        pose: guess,
+                        interval: Some(0.025),
+                        margin_per_m: 0.1,
+                        prior_weight: 0.5,
+                        jump_floor: 0.0,
+                        fits_at: 0.6,
+                        across_surfaces: step < within,
+                    };
+                    let r = m.match_scan(&grid, &pyr, &pts, &prediction);
+                    assert!(r.accepted, "{k}: {r:?}");
+                    estimate = r.pose;
+                }
+                let hits: Vec<Point2> = pts.iter().map(|p| estimate.transform(*p)).collect();
+                li.insert(&mut grid, estimate.translation(), &hits);
+                grid.take_changed(&mut changed);
+                pyr.refresh(&grid, &changed);
+            }
+            estimate.x
+        };
+        // Measured: 0.981 m of the metre across surfaces, 0.809 m with the whole
+        // gradient.
+        let (across, whole) = (walk(0.3), walk(0.0));
+        assert!(across > 0.96 && whole < 0.9, "{across} {whole}");
+    }
+
+    /// Points along a line a few cells apart get its direction; dense points, a
+    /// corner and a point alone get none.
+    #[test]
+    fn sparse_points_on_a_line_get_its_direction() {
+        let line: Vec<Point2> = (0..10)
+            .map(|k| Point2::new(2.0 + 0.2 * f64::from(k), 1.0 + 0.1 * f64::from(k)))
+            .collect();
+        let mut t = Vec::new();
+        surface_tangents(&line, 0.12, &mut t);
+        let along = Point2::new(2.0 / 5f64.sqrt(), 1.0 / 5f64.sqrt());
+        for d in &t {
+            let cross = d.x * along.y - d.y * along.x;
+            assert!(cross.abs() < 1e-9 && d.x.hypot(d.y) > 0.999, "{d:?}");
+        }
+        // The same line, points 2 cm apart: dense.
+        let dense: Vec<Point2> = (0..30)
+            .map(|k| Point2::new(2.0 + 0.02 * f64::from(k), 1.0 + 0.01 * f64::from(k)))
+            .collect();
+        surface_tangents(&dense, 0.12, &mut t);
+        assert!(t.iter().all(|d| d.x == 0.0 && d.y == 0.0));
+        // A corner: the points either side of it lie along no one line.
+        let corner = [
+            Point2::new(3.0, -0.6),
+            Point2::new(3.0, -0.4),
+            Point2::new(3.0, -0.2),
+            Point2::new(3.0, 0.0),
+            Point2::new(2.8, 0.0),
+            Point2::new(2.6, 0.0),
+            Point2::new(2.4, 0.0),
+        ];
+        surface_tangents(&corner, 0.12, &mut t);
+        assert_eq!(t.get(3), Some(&Point2::new(0.0, 0.0)), "{t:?}");
+        surface_tangents(&[Point2::new(4.0, 0.0)], 0.12, &mut t);
+        assert_eq!(t, vec![Point2::new(0.0, 0.0)]);
     }
 
     /// A pyramid built at once from a finished map is the one kept up to date while

@@ -396,6 +396,8 @@ pub struct Slam {
     next_id: usize,
     /// Pose of the last node.
     last_node: Option<Pose2>,
+    /// Pose of the last scan drawn into the map.
+    last_drawn: Option<Pose2>,
     /// The submaps the last inserted scan went into (id, origin).
     inserted_into: [Option<(usize, Pose2)>; 2],
     preprocessor: Preprocessor,
@@ -435,6 +437,7 @@ impl Slam {
             finished: Vec::new(),
             next_id: 1,
             last_node: None,
+            last_drawn: None,
             inserted_into: [None; 2],
             preprocessor: Preprocessor::new(options.preprocess),
             matcher: ScanMatcher::new(options.matcher, updater.evidence_threshold()),
@@ -601,7 +604,7 @@ impl Slam {
             let mo = self.options.motion;
             // Only odometry earns the margin, the pull and the floor: a
             // constant-velocity guess is a starting point.
-            let prediction = if odometry_predicts {
+            let mut prediction = if odometry_predicts {
                 Prediction {
                     pose: guess,
                     interval,
@@ -609,10 +612,18 @@ impl Slam {
                     prior_weight: mo.odometry_prior_weight,
                     jump_floor: mo.odometry_jump_floor,
                     fits_at: mo.odometry_fits_at,
+                    across_surfaces: false,
                 }
             } else {
                 Prediction::starting_at(guess, interval)
             };
+            // Near where the last scan was drawn, its blobs pull (see
+            // `MatcherOptions::across_surfaces_within`).
+            let within = self.options.matcher.across_surfaces_within;
+            prediction.across_surfaces = self.last_drawn.is_some_and(|at| {
+                let d = at.between(guess);
+                d.translation().norm() + d.theta.abs() < within
+            });
             let always = self.options.submaps.match_whole_map;
             let t = if always {
                 self.whole.as_ref().unwrap_or(&self.active[0])
@@ -717,6 +728,7 @@ impl Slam {
         if matches!(outcome.status, ScanStatus::First | ScanStatus::Inserted) {
             self.stats.inserted += 1;
             let pose = outcome.pose;
+            self.last_drawn = Some(pose);
             self.hits.clear();
             self.hits.extend(points.iter().map(|p| pose.transform(*p)));
             let origin = pose.transform(scan.geometry.robot_from_sensor.translation());

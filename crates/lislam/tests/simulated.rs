@@ -248,3 +248,109 @@ fn short_paper_experiments_favour_lateral_inhibition() {
         assert!(out.join(f).exists(), "{f}");
     }
 }
+
+/// A map_server floor plan of a corridor 3 m wide and `length` m long, a door 1 m wide
+/// and 0.5 m deep every 8 m on alternating sides, at 5 cm cells (written by hand: P5).
+fn corridor_world(dir: &std::path::Path, length: f64) -> PathBuf {
+    let res = 0.05;
+    let (w, h) = (((length + 6.0) / res) as usize, (10.0 / res) as usize);
+    let mut cells = vec![0u8; w * h];
+    let mut free = |x0: f64, y0: f64, x1: f64, y1: f64| {
+        for row in
+            ((h as f64 - y1 / res).round() as usize)..((h as f64 - y0 / res).round() as usize)
+        {
+            for col in ((x0 / res).round() as usize)..((x1 / res).round() as usize) {
+                if let Some(c) = cells.get_mut(row * w + col) {
+                    *c = 254;
+                }
+            }
+        }
+    };
+    free(1.0, 3.5, length + 1.0, 6.5);
+    let mut x = 5.0;
+    let mut north = true;
+    while x + 1.0 < length {
+        if north {
+            free(x, 6.5, x + 1.0, 7.0);
+        } else {
+            free(x, 3.0, x + 1.0, 3.5);
+        }
+        north = !north;
+        x += 8.0;
+    }
+    let mut pgm = format!("P5\n{w} {h}\n255\n").into_bytes();
+    pgm.extend_from_slice(&cells);
+    std::fs::write(dir.join("corridor.pgm"), pgm).unwrap();
+    let yaml = dir.join("corridor.yaml");
+    std::fs::write(
+        &yaml,
+        "image: corridor.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\n\
+         occupied_thresh: 0.65\nfree_thresh: 0.196\n",
+    )
+    .unwrap();
+    yaml
+}
+
+/// Walked at 0.5 m/s with a UTM-30LX at 40 Hz, a scan every 1.25 cm: far along the
+/// corridor the map's walls are blobs a beam's spacing apart, and each scan was pulled
+/// back to where the last was drawn. Before the gradient across surfaces
+/// (`[slam.matcher] across_surfaces_within`) the frontend went 20.3 m of the 57 m
+/// (ATE 12.1 m), with loop closure 19.2 m; measured since, 56.9 m both ways (ATE 5.5
+/// and 6.7 mm).
+#[test]
+fn a_fast_scanner_walks_the_length_of_a_corridor() {
+    let d = temp_dir("corridor");
+    let world = corridor_world(&d, 60.0);
+    let (ok, _, err) = lislam(&[
+        "sim",
+        "--world",
+        world.to_str().unwrap(),
+        "--path",
+        "3,5;60,5",
+        "--sensor",
+        "utm30lx",
+        "--odometry-drift",
+        "0.01",
+        "-o",
+        d.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let along = |p: PathBuf| -> f64 {
+        let text = std::fs::read_to_string(p).unwrap();
+        let x = |line: Option<&str>| -> f64 {
+            line.and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|v| v.parse().ok())
+                .unwrap()
+        };
+        x(text.lines().last()) - x(text.lines().next())
+    };
+    let truth = along(d.join("truth.tum"));
+    for mode in ["--no-loop-closure", "--loop-closure"] {
+        let m = d.join(mode.trim_start_matches('-'));
+        let (ok, s, err) = lislam(&[
+            "map",
+            d.join("scans.log").to_str().unwrap(),
+            mode,
+            "-o",
+            m.to_str().unwrap(),
+            "-q",
+        ]);
+        assert!(ok, "{s}{err}");
+        let walked = along(m.join("trajectory.tum"));
+        assert!(
+            (walked - truth).abs() < 0.01 * truth,
+            "{mode}: {walked} of {truth} m"
+        );
+        let (ok, s, err) = lislam(&[
+            "eval",
+            "reference",
+            "--trajectory",
+            m.join("trajectory.tum").to_str().unwrap(),
+            "--reference",
+            d.join("truth.tum").to_str().unwrap(),
+        ]);
+        assert!(ok, "{err}");
+        let ate = number_after(&s, "RMSE");
+        assert!(ate < 0.05, "{mode}: ATE {ate} m");
+    }
+}
