@@ -768,13 +768,14 @@ fn principal_direction(points: &[Point2]) -> Option<Point2> {
 }
 
 /// A point is sparse (see [`surface_tangents`]) when its neighbours in the scan are
-/// at least this many cells away. 3, measured with 1.5 too: on a simulated 104 m
-/// corridor with doors 6-14 m apart (UTM-30LX, 40 Hz), 83.9 m of the 97 m walked
-/// with 3 and 94.1 m with 1.5 (9.9 m with neither), on the README's 22 s walk RMSE
-/// 0.020 / 0.014 m (frontend / loop closure) with 3 and 0.017 / 0.015 m with 1.5;
-/// but over six seeds of the benchmark logs, loop-closure ATE summed 4.79 and 4.01 m
-/// (mean of each three) with 3, 5.13 and 4.49 m with 1.5, against 4.80 and 4.14 m
-/// with neither.
+/// at least this many cells away. 3, measured with 1.5 too (a build not kept): on
+/// the simulated 104 m corridor of the test
+/// `a_fast_scanner_walks_most_of_a_corridor_with_fewer_doors`, 83.1 m of the 97 m
+/// walked with 3 and 93.9 m with 1.5 (10.8 m with neither); on the README's 22 s
+/// walk RMSE 0.020 / 0.014 m (frontend / loop closure) with 3 and 0.017 / 0.015 m
+/// with 1.5; but over six seeds of the benchmark logs, loop-closure ATE summed 4.79
+/// and 4.01 m (mean of each three) with 3, 5.13 and 4.49 m with 1.5, against 4.80
+/// and 4.14 m with neither.
 const SPARSE_CELLS: f64 = 3.0;
 /// Neighbouring points of a scan farther apart than this times their range are taken
 /// to lie on different surfaces. 0.25: a wall seen at 76 deg from its normal by a 1

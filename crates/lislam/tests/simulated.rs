@@ -249,9 +249,10 @@ fn short_paper_experiments_favour_lateral_inhibition() {
     }
 }
 
-/// A map_server floor plan of a corridor 3 m wide and `length` m long, a door 1 m wide
-/// and 0.5 m deep every 8 m on alternating sides, at 5 cm cells (written by hand: P5).
-fn corridor_world(dir: &std::path::Path, length: f64) -> PathBuf {
+/// A map_server floor plan of a corridor 3 m wide and `length` m long from x = 1 m,
+/// with a door 1 m wide and 0.5 m deep at each of `doors` (north side?, x), at 5 cm
+/// cells (written by hand: P5).
+fn corridor_world(dir: &std::path::Path, length: f64, doors: &[(bool, f64)]) -> PathBuf {
     let res = 0.05;
     let (w, h) = (((length + 6.0) / res) as usize, (10.0 / res) as usize);
     let mut cells = vec![0u8; w * h];
@@ -267,16 +268,12 @@ fn corridor_world(dir: &std::path::Path, length: f64) -> PathBuf {
         }
     };
     free(1.0, 3.5, length + 1.0, 6.5);
-    let mut x = 5.0;
-    let mut north = true;
-    while x + 1.0 < length {
+    for &(north, x) in doors {
         if north {
             free(x, 6.5, x + 1.0, 7.0);
         } else {
             free(x, 3.0, x + 1.0, 3.5);
         }
-        north = !north;
-        x += 8.0;
     }
     let mut pgm = format!("P5\n{w} {h}\n255\n").into_bytes();
     pgm.extend_from_slice(&cells);
@@ -291,22 +288,24 @@ fn corridor_world(dir: &std::path::Path, length: f64) -> PathBuf {
     yaml
 }
 
-/// Walked at 0.5 m/s with a UTM-30LX at 40 Hz, a scan every 1.25 cm: far along the
-/// corridor the map's walls are blobs a beam's spacing apart, and each scan was pulled
-/// back to where the last was drawn. Before the gradient across surfaces
-/// (`[slam.matcher] across_surfaces_within`) the frontend went 20.3 m of the 57 m
-/// (ATE 12.1 m), with loop closure 19.2 m; measured since, 56.9 m both ways (ATE 5.5
-/// and 6.7 mm).
-#[test]
-fn a_fast_scanner_walks_the_length_of_a_corridor() {
-    let d = temp_dir("corridor");
-    let world = corridor_world(&d, 60.0);
+/// Simulates a UTM-30LX (40 Hz) walked at 0.5 m/s along y = 5 m from x = 3 m to `end`
+/// in the corridor, maps it both ways and returns, per mode, the distance walked as
+/// mapped, the distance walked and the ATE.
+fn walk_a_corridor(
+    name: &str,
+    length: f64,
+    end: f64,
+    doors: &[(bool, f64)],
+) -> Vec<(f64, f64, f64)> {
+    let d = temp_dir(name);
+    let world = corridor_world(&d, length, doors);
+    let path = format!("3,5;{end},5");
     let (ok, _, err) = lislam(&[
         "sim",
         "--world",
         world.to_str().unwrap(),
         "--path",
-        "3,5;60,5",
+        &path,
         "--sensor",
         "utm30lx",
         "--odometry-drift",
@@ -325,32 +324,77 @@ fn a_fast_scanner_walks_the_length_of_a_corridor() {
         x(text.lines().last()) - x(text.lines().next())
     };
     let truth = along(d.join("truth.tum"));
-    for mode in ["--no-loop-closure", "--loop-closure"] {
-        let m = d.join(mode.trim_start_matches('-'));
-        let (ok, s, err) = lislam(&[
-            "map",
-            d.join("scans.log").to_str().unwrap(),
-            mode,
-            "-o",
-            m.to_str().unwrap(),
-            "-q",
-        ]);
-        assert!(ok, "{s}{err}");
-        let walked = along(m.join("trajectory.tum"));
+    ["--no-loop-closure", "--loop-closure"]
+        .iter()
+        .map(|mode| {
+            let m = d.join(mode.trim_start_matches('-'));
+            let (ok, s, err) = lislam(&[
+                "map",
+                d.join("scans.log").to_str().unwrap(),
+                mode,
+                "-o",
+                m.to_str().unwrap(),
+                "-q",
+            ]);
+            assert!(ok, "{s}{err}");
+            let (ok, s, err) = lislam(&[
+                "eval",
+                "reference",
+                "--trajectory",
+                m.join("trajectory.tum").to_str().unwrap(),
+                "--reference",
+                d.join("truth.tum").to_str().unwrap(),
+            ]);
+            assert!(ok, "{err}");
+            (
+                along(m.join("trajectory.tum")),
+                truth,
+                number_after(&s, "RMSE"),
+            )
+        })
+        .collect()
+}
+
+/// A scan every 1.25 cm: far along a corridor the map's walls are blobs a beam's
+/// spacing apart, and each scan was pulled back to where the last was drawn. With a
+/// door every 8 m, before the gradient across surfaces (`[slam.matcher]
+/// across_surfaces_within`) the frontend went 20.3 m of the 57 m (ATE 12.1 m), with
+/// loop closure 19.2 m; measured since, 56.9 m both ways (ATE 5.5 and 7.1 mm).
+#[test]
+fn a_fast_scanner_walks_the_length_of_a_corridor() {
+    let doors: Vec<(bool, f64)> = (0..7)
+        .map(|k| (k % 2 == 0, 5.0 + 8.0 * f64::from(k)))
+        .collect();
+    for (walked, truth, ate) in walk_a_corridor("corridor", 60.0, 60.0, &doors) {
         assert!(
             (walked - truth).abs() < 0.01 * truth,
-            "{mode}: {walked} of {truth} m"
+            "{walked} of {truth} m"
         );
-        let (ok, s, err) = lislam(&[
-            "eval",
-            "reference",
-            "--trajectory",
-            m.join("trajectory.tum").to_str().unwrap(),
-            "--reference",
-            d.join("truth.tum").to_str().unwrap(),
-        ]);
-        assert!(ok, "{err}");
-        let ate = number_after(&s, "RMSE");
-        assert!(ate < 0.05, "{mode}: ATE {ate} m");
+        assert!(ate < 0.05, "ATE {ate} m");
+    }
+}
+
+/// Doors 6-14 m apart, and a longer walk. Before the gradient across surfaces the
+/// frontend went 10.8 m of the 97 m (ATE 26.6 m), loop closure 10.7 m; since, 83.1 m
+/// (ATE 3.75 m) and 84.2 m (3.40 m): much better, not yet right, and held there.
+#[test]
+fn a_fast_scanner_walks_most_of_a_corridor_with_fewer_doors() {
+    let doors = [
+        (true, 5.0),
+        (false, 17.779),
+        (true, 25.82),
+        (false, 35.416),
+        (true, 47.726),
+        (false, 53.953),
+        (false, 63.415),
+        (true, 69.432),
+        (true, 81.204),
+        (false, 94.766),
+    ];
+    for (walked, truth, ate) in walk_a_corridor("corridor-far", 104.0, 100.0, &doors) {
+        assert!(
+            walked > 0.8 * truth && ate < 5.0,
+            "{walked} of {truth} m, ATE {ate} m"
+        );
     }
 }
