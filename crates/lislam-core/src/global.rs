@@ -82,7 +82,7 @@ pub struct LoopClosureOptions {
     /// sparse benchmark logs (a scan a metre apart) both are poor and swing with the
     /// matcher's settings (`--odometry none`: 146 m against 153 m summed). On the
     /// simulated 22 s walk (`lislam sim`, then `lislam map` and `lislam eval
-    /// reference`) loop closure tracks closer too: RMSE 0.014 m against 0.020 m
+    /// reference`) loop closure tracks closer too: RMSE 0.016 m against 0.020 m
     /// (0.045 against 0.022 m some versions ago).
     pub enabled: bool,
     /// Nodes per submap. Default 30, with `search_known_points` and

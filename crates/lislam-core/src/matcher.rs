@@ -59,8 +59,8 @@ pub struct MatcherOptions {
     /// At least this many points must land in observed cells for the quality to mean
     /// anything; fewer and the scan is rejected. Default 20.
     pub min_known_points: usize,
-    /// A scan predicted within this distance of the last scan drawn into the map (m,
-    /// plus the turn in rad as if at 1 m) is refined with the map gradient at each
+    /// A scan predicted by odometry within this distance of the last scan drawn into
+    /// the map (m, plus the turn in rad as if at 1 m) is refined with the map gradient at each
     /// sparse point (its neighbours in the scan three cells or more away) taken
     /// across the point's surface only, as point-to-line ICP does; 0: never. Where a
     /// wall is seen at a glancing angle its hits lie a beam's spacing apart and are
@@ -76,6 +76,10 @@ pub struct MatcherOptions {
     /// seeds of `lislam bench datasets --seeds 3` (seeds 1, 4, 7), loop-closure ATE
     /// summed over the 11 logs 4.52 m against 4.58 m on average (the frontend 9.67
     /// against 10.75 m, lower on all nine), the Intel relations 0.0443 against 0.0452 m.
+    /// Without odometry nothing holds the pose along a wall once its gradient there is
+    /// gone: on Intel without odometry (the frontend alone, the test
+    /// `intel_without_odometry_scores_below_the_corrected_poses`) the relations went
+    /// from 0.051 to 0.852 m with it, so a constant-velocity guess is refined whole.
     pub across_surfaces_within: f64,
 }
 
@@ -771,9 +775,7 @@ fn principal_direction(points: &[Point2]) -> Option<Point2> {
 /// at least this many cells away. 3, measured with 1.5 too (a build not kept): on
 /// the simulated 104 m corridor of the test
 /// `a_fast_scanner_walks_most_of_a_corridor_with_fewer_doors`, 83.1 m of the 97 m
-/// walked with 3 and 93.9 m with 1.5 (10.8 m with neither); on the README's 22 s
-/// walk RMSE 0.020 / 0.014 m (frontend / loop closure) with 3 and 0.017 / 0.015 m
-/// with 1.5; but over six seeds of the benchmark logs, loop-closure ATE summed 4.79
+/// walked with 3 and 93.9 m with 1.5 (10.8 m with neither); but over six seeds of the benchmark logs, loop-closure ATE summed 4.79
 /// and 4.01 m (mean of each three) with 3, 5.13 and 4.49 m with 1.5, against 4.80
 /// and 4.14 m with neither.
 const SPARSE_CELLS: f64 = 3.0;

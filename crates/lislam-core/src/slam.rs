@@ -618,12 +618,14 @@ impl Slam {
                 Prediction::starting_at(guess, interval)
             };
             // Near where the last scan was drawn, its blobs pull (see
-            // `MatcherOptions::across_surfaces_within`).
+            // `MatcherOptions::across_surfaces_within`); only odometry says where the
+            // sensor went meanwhile.
             let within = self.options.matcher.across_surfaces_within;
-            prediction.across_surfaces = self.last_drawn.is_some_and(|at| {
-                let d = at.between(guess);
-                d.translation().norm() + d.theta.abs() < within
-            });
+            prediction.across_surfaces = odometry_predicts
+                && self.last_drawn.is_some_and(|at| {
+                    let d = at.between(guess);
+                    d.translation().norm() + d.theta.abs() < within
+                });
             let always = self.options.submaps.match_whole_map;
             let t = if always {
                 self.whole.as_ref().unwrap_or(&self.active[0])
