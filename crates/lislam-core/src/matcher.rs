@@ -60,16 +60,16 @@ pub struct MatcherOptions {
     /// anything; fewer and the scan is rejected. Default 20.
     pub min_known_points: usize,
     /// A scan predicted by odometry within this distance of the last scan drawn into
-    /// the map (m, plus the turn in rad as if at 1 m) is refined with the map gradient at each
-    /// sparse point (its neighbours in the scan three cells or more away) taken
-    /// across the point's surface only, as point-to-line ICP does; 0: never. Where a
-    /// wall is seen at a glancing angle its hits lie a beam's spacing apart and are
-    /// drawn as separate blobs; a scan from nearly the same pose lands each beam next
-    /// to its own blob, and the whole gradient pulls the pose back to where the last
-    /// scan was drawn. Walking down a corridor with a sensor that scans every
-    /// centimetre, little but that pull says how far it went. Scans a metre apart
-    /// (the benchmark logs) land nowhere near their own blobs and are refined as
-    /// before. Default 0.3, about the coarsest level's cell. Measured on a simulated
+    /// the map (m, plus the turn in rad as if at 1 m) is refined with the map
+    /// gradient at each sparse point (its neighbours in the scan three cells or more
+    /// away) taken across the point's surface only, as point-to-line ICP does; 0:
+    /// never. Where a wall is seen at a glancing angle its hits lie a beam's spacing
+    /// apart and are drawn as separate blobs; a scan from nearly the same pose lands
+    /// each beam next to its own blob, and the whole gradient pulls the pose back to
+    /// where the last scan was drawn. Walking down a corridor with a sensor that
+    /// scans every centimetre, little but that pull says how far it went. Scans a
+    /// metre apart (the benchmark logs) land nowhere near their own blobs and are
+    /// refined as before. Default 0.3, about the coarsest level's cell. Measured on a simulated
     /// 60 m corridor with a door every 8 m (UTM-30LX at 40 Hz, 0.5 m/s, wheel
     /// odometry; the test `a_fast_scanner_walks_the_length_of_a_corridor`): 56.9 m
     /// of the 57 m walked (ATE 5.5 mm) against 20.3 m (ATE 12.1 m) with 0. Over nine
@@ -775,9 +775,9 @@ fn principal_direction(points: &[Point2]) -> Option<Point2> {
 /// at least this many cells away. 3, measured with 1.5 too (a build not kept): on
 /// the simulated 104 m corridor of the test
 /// `a_fast_scanner_walks_most_of_a_corridor_with_fewer_doors`, 83.1 m of the 97 m
-/// walked with 3 and 93.9 m with 1.5 (10.8 m with neither); but over six seeds of the benchmark logs, loop-closure ATE summed 4.79
-/// and 4.01 m (mean of each three) with 3, 5.13 and 4.49 m with 1.5, against 4.80
-/// and 4.14 m with neither.
+/// walked with 3 and 93.9 m with 1.5 (10.8 m with neither); but over six seeds of
+/// the benchmark logs, loop-closure ATE summed 4.79 and 4.01 m (mean of each three)
+/// with 3, 5.13 and 4.49 m with 1.5, against 4.80 and 4.14 m with neither.
 const SPARSE_CELLS: f64 = 3.0;
 /// Neighbouring points of a scan farther apart than this times their range are taken
 /// to lie on different surfaces. 0.25: a wall seen at 76 deg from its normal by a 1
