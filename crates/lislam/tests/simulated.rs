@@ -5,6 +5,7 @@
 // Test code: a failed unwrap is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use lislam_io::Trajectory;
 use std::path::PathBuf;
 
 mod common;
@@ -314,14 +315,10 @@ fn walk_a_corridor(
         d.to_str().unwrap(),
     ]);
     assert!(ok, "{err}");
+    // How far along the corridor (x) a trajectory went, first pose to last.
     let along = |p: PathBuf| -> f64 {
-        let text = std::fs::read_to_string(p).unwrap();
-        let x = |line: Option<&str>| -> f64 {
-            line.and_then(|l| l.split_whitespace().nth(1))
-                .and_then(|v| v.parse().ok())
-                .unwrap()
-        };
-        x(text.lines().last()) - x(text.lines().next())
+        let t = Trajectory::parse_tum(&std::fs::read_to_string(&p).unwrap(), &p).unwrap();
+        t.poses.last().unwrap().x - t.poses.first().unwrap().x
     };
     let truth = along(d.join("truth.tum"));
     ["--no-loop-closure", "--loop-closure"]
