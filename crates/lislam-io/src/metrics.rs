@@ -203,6 +203,15 @@ pub struct RelativeErrors {
     /// scans can score it, and counting it would put a floor under the metric (0.058 m
     /// on the Intel subset) that says nothing about the trajectory.
     pub same_pose: usize,
+    /// Relations through a pose that stands for two different stamps of the relations
+    /// file (and not on one pose): left out by default. The trajectory holds one scan
+    /// where the relations name two, so such a relation may have been made from the
+    /// scan the trajectory lacks. On the Intel subset 28 poses each stand for a pair of
+    /// stamps 6 ms apart that the file puts 0.33 m apart; the 11 relations through
+    /// them are the largest errors of every trajectory scored, the corrected poses'
+    /// included (24 deg on one). Found from the stamps alone, before any pose is
+    /// compared, so every trajectory of a log loses the same relations.
+    pub shared_pose: usize,
     /// Absolute translational error (m).
     pub translation: MeanStd,
     /// Squared translational error (m^2).
@@ -225,6 +234,7 @@ impl RelativeErrors {
             used: errors.len(),
             unmatched,
             same_pose: 0,
+            shared_pose: 0,
             translation: MeanStd::of(&t),
             translation_sq: MeanStd::of(&sq(&t)),
             rotation_deg: MeanStd::of(&r),
@@ -239,7 +249,7 @@ impl RelativeErrors {
              Sqr translational error {:.5} +/- {:.5} m^2\n\
              Abs rotational error {:.5} +/- {:.5} deg\n\
              Sqr rotational error {:.5} +/- {:.5} deg^2\n\
-             Relations used: {} (without a pose within the tolerance: {}{})",
+             Relations used: {} (without a pose within the tolerance: {}{}{})",
             self.translation.mean,
             self.translation.std,
             self.translation_sq.mean,
@@ -254,27 +264,42 @@ impl RelativeErrors {
                 format!("; both stamps on one pose: {}", self.same_pose)
             } else {
                 String::new()
+            },
+            if self.shared_pose > 0 {
+                format!(
+                    "; through a pose standing for two stamps: {}",
+                    self.shared_pose
+                )
+            } else {
+                String::new()
             }
         )
     }
 }
 
-/// What the relations metric does with a relation whose two stamps resolve to the same
-/// pose (see [`RelativeErrors::same_pose`]).
+/// What the relations metric does with the relations it cannot tie to two poses of
+/// the trajectory one to one (see [`RelativeErrors::same_pose`] and
+/// [`RelativeErrors::shared_pose`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SamePose {
-    /// Count it, do not score it (the default).
+    /// Count both kinds, score neither (the default).
     LeaveOut,
-    /// Score it as a relation between a pose and itself: its error is the whole
-    /// relation, the same for every trajectory. This is how the issue's figure for the
-    /// Intel subset's corrected poses (0.10 m / 1.9 deg) was counted.
+    /// Score the relations through a pose standing for two stamps; count, do not
+    /// score, those on one pose. This was the default before shared poses were found
+    /// (the 118 Intel relations of the earlier figures).
+    ScoreShared,
+    /// Score both; a relation on one pose is scored as a pose's relation to itself, so
+    /// its error is the whole relation, the same for every trajectory. This is how the
+    /// issue's figure for the Intel subset's corrected poses (0.10 m / 1.9 deg) was
+    /// counted.
     Score,
 }
 
 /// The relations metric: for each relation with poses at both stamps (after adding
 /// `time_offset` seconds to the trajectory's stamps), the error
 /// `expected^-1 * (pose(t1)^-1 * pose(t2))`. A relation whose stamps both resolve to
-/// the same pose is counted in [`RelativeErrors::same_pose`], not scored.
+/// the same pose is counted in [`RelativeErrors::same_pose`], one through a pose that
+/// stands for two stamps in [`RelativeErrors::shared_pose`]; neither is scored.
 pub fn relations_metric(
     trajectory: &Trajectory,
     relations: &[Relation],
@@ -302,6 +327,7 @@ pub fn relations_metric_with(
     let errors: Vec<Pose2> = scored.errors.iter().map(|e| e.error).collect();
     RelativeErrors {
         same_pose: scored.same_pose,
+        shared_pose: scored.shared_pose,
         ..RelativeErrors::from_errors(&errors, scored.unmatched)
     }
 }
@@ -329,6 +355,9 @@ pub struct ScoredRelations {
     /// Relations whose two stamps fall on one pose (scored only with
     /// [`SamePose::Score`]).
     pub same_pose: usize,
+    /// Relations through a pose standing for two stamps (left out only with
+    /// [`SamePose::LeaveOut`]).
+    pub shared_pose: usize,
 }
 
 /// Scores each relation against the trajectory (see [`relations_metric_with`]).
@@ -340,11 +369,12 @@ pub fn relation_errors(
     on_one_pose: SamePose,
 ) -> ScoredRelations {
     let offset = Stamp((time_offset * 1e9).round() as i64);
+    let at = |t: Stamp| trajectory.lookup(Stamp(t.0 - offset.0), tolerance);
+    let shared = shared_poses(trajectory.len(), relations, |t| at(t).map(|(i, _)| i));
+    let is_shared = |i: usize| shared.get(i).copied().unwrap_or(false);
     let mut out = ScoredRelations::default();
     for (k, r) in relations.iter().enumerate() {
-        let a = trajectory.lookup(Stamp(r.t1.0 - offset.0), tolerance);
-        let b = trajectory.lookup(Stamp(r.t2.0 - offset.0), tolerance);
-        let (error, poses) = match (a, b) {
+        let (error, poses) = match (at(r.t1), at(r.t2)) {
             (Some((i, _)), Some((j, _))) if i == j => {
                 out.same_pose += 1;
                 if on_one_pose != SamePose::Score {
@@ -352,7 +382,15 @@ pub fn relation_errors(
                 }
                 (r.delta.inverse(), (i, j))
             }
-            (Some((i, p1)), Some((j, p2))) => (r.delta.inverse() * p1.between(p2), (i, j)),
+            (Some((i, p1)), Some((j, p2))) => {
+                if is_shared(i) || is_shared(j) {
+                    out.shared_pose += 1;
+                    if on_one_pose == SamePose::LeaveOut {
+                        continue;
+                    }
+                }
+                (r.delta.inverse() * p1.between(p2), (i, j))
+            }
             _ => {
                 out.unmatched += 1;
                 continue;
@@ -365,6 +403,28 @@ pub fn relation_errors(
         });
     }
     out
+}
+
+/// For each of `poses` poses, whether two different stamps of the relations resolve
+/// to it (`pose_at` gives the pose standing for a stamp).
+fn shared_poses(
+    poses: usize,
+    relations: &[Relation],
+    pose_at: impl Fn(Stamp) -> Option<usize>,
+) -> Vec<bool> {
+    let mut first: Vec<Option<Stamp>> = vec![None; poses];
+    let mut shared = vec![false; poses];
+    for t in relations.iter().flat_map(|r| [r.t1, r.t2]) {
+        let Some(i) = pose_at(t) else { continue };
+        if let (Some(seen), Some(flag)) = (first.get_mut(i), shared.get_mut(i)) {
+            match seen {
+                None => *seen = Some(t),
+                Some(s) if *s != t => *flag = true,
+                Some(_) => {}
+            }
+        }
+    }
+    shared
 }
 
 /// How the poses of two trajectories were paired.
@@ -633,6 +693,52 @@ mod tests {
         let scored = relations_metric_with(&t, &relations, 0.0, 0.01, SamePose::Score);
         assert_eq!((scored.used, scored.same_pose), (2, 1));
         assert!((scored.translation.mean - 0.15).abs() < 1e-12, "{scored:?}");
+    }
+
+    /// A pose that stands for two stamps of the file (the subset lacks one of their
+    /// scans) takes every relation through it out of the score, whatever the
+    /// trajectory; `ScoreShared` scores them, `Score` scores the one on one pose too.
+    #[test]
+    fn relations_through_a_pose_standing_for_two_stamps_are_not_scored() {
+        let s = 1_000_000_000;
+        let t = Trajectory {
+            stamps: (0..4).map(|k| Stamp(k * s)).collect(),
+            poses: (0..4).map(|k| Pose2::new(f64::from(k), 0.0, 0.0)).collect(),
+        };
+        let rel = |t1: i64, t2: i64, dx: f64| Relation {
+            t1: Stamp(t1),
+            t2: Stamp(t2),
+            delta: Pose2::new(dx, 0.0, 0.0),
+        };
+        // Stamps 2 s - 3 ms and 2 s + 3 ms name two scans 0.3 m apart; the trajectory
+        // has one pose for both. Through it: a relation from each stamp (errors 0.3
+        // and 0); clear of it: 0 -> 1 s (error 0.1) and 1 s -> 3 s (error 0).
+        let relations = [
+            rel(0, s, 0.9),
+            rel(2 * s - 3_000_000, 2 * s + 3_000_000, 0.3),
+            rel(0, 2 * s - 3_000_000, 1.7),
+            rel(s, 2 * s + 3_000_000, 1.0),
+            rel(s, 3 * s, 2.0),
+        ];
+        let m = relations_metric(&t, &relations, 0.0, 0.01);
+        assert_eq!((m.used, m.same_pose, m.shared_pose), (2, 1, 2), "{m:?}");
+        assert!((m.translation.mean - 0.05).abs() < 1e-12, "{m:?}");
+        assert!(
+            m.report()
+                .contains("both stamps on one pose: 1; through a pose standing for two stamps: 2"),
+            "{}",
+            m.report()
+        );
+        let shared = relations_metric_with(&t, &relations, 0.0, 0.01, SamePose::ScoreShared);
+        assert_eq!((shared.used, shared.shared_pose), (4, 2));
+        assert!((shared.translation.mean - 0.1).abs() < 1e-12, "{shared:?}");
+        let all = relations_metric_with(&t, &relations, 0.0, 0.01, SamePose::Score);
+        assert_eq!(all.used, 5);
+        assert!((all.translation.mean - 0.14).abs() < 1e-12, "{all:?}");
+        // The same stamp twice is one scan, not two: nothing is shared.
+        let repeated = [rel(0, 2 * s, 2.0), rel(2 * s, 3 * s, 1.0)];
+        let m = relations_metric(&t, &repeated, 0.0, 0.01);
+        assert_eq!((m.used, m.shared_pose), (2, 0));
     }
 
     /// Each scored relation names its place in the file and the poses standing for

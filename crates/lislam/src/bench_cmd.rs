@@ -7,7 +7,8 @@ use crate::map_cmd::{map_log, read_log_reference, JudgedLoopEdge, LogReference, 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use lislam_io::metrics::{
-    parse_relations, reference_metric, relations_metric, Relation, Trajectory,
+    parse_relations, reference_metric, relations_metric, relations_metric_with, Relation, SamePose,
+    Trajectory,
 };
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -292,14 +293,25 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             let relations_text = relations.as_ref().map(|r| {
                 let offset = guess_time_offset(&trajectory, r);
                 let m = relations_metric(&trajectory, r, offset, 0.01);
-                format!(
+                let mut text = format!(
                     "{:.3}+-{:.3} m, {:.2}+-{:.2} deg ({})",
                     m.translation.mean,
                     m.translation.std,
                     m.rotation_deg.mean,
                     m.rotation_deg.std,
                     m.used
-                )
+                );
+                // The figure with the relations through shared poses beside it, so
+                // that the table still shows what every earlier run reported.
+                if m.shared_pose > 0 {
+                    let with =
+                        relations_metric_with(&trajectory, r, offset, 0.01, SamePose::ScoreShared);
+                    text += &format!(
+                        "; {} with shared poses: {:.3} m, {:.2} deg",
+                        with.used, with.translation.mean, with.rotation_deg.mean
+                    );
+                }
+                text
             });
             let reference_report = reference
                 .as_ref()

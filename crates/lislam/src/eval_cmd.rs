@@ -29,9 +29,15 @@ pub enum EvalCommand {
         tolerance: f64,
         /// Score the relations whose two stamps fall on one pose of the trajectory (as
         /// a pose's relation to itself: the whole relation is the error) instead of
-        /// leaving them out.
+        /// leaving them out; the relations through a pose standing for two stamps are
+        /// scored too.
         #[arg(long)]
         score_same_pose: bool,
+        /// Score the relations through a pose that stands for two different stamps of
+        /// the relations file (the trajectory lacks a scan the relations name) instead
+        /// of leaving them out.
+        #[arg(long)]
+        score_shared_pose: bool,
         /// Also list the N relations scored worst (by translation), with the
         /// trajectory poses standing for their stamps.
         #[arg(long, value_name = "N")]
@@ -147,6 +153,7 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
             time_offset,
             tolerance,
             score_same_pose,
+            score_shared_pose,
             worst,
         } => {
             let t = read_tum(trajectory)?;
@@ -155,6 +162,8 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
             let rel = parse_relations(&text, relations)?;
             let on_one_pose = if *score_same_pose {
                 SamePose::Score
+            } else if *score_shared_pose {
+                SamePose::ScoreShared
             } else {
                 SamePose::LeaveOut
             };

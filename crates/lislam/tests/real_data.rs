@@ -172,9 +172,11 @@ fn radish_logs_without_odometry_track_the_corrected_poses() {
 #[test]
 fn intel_relations_metric_of_the_corrected_poses() {
     let Some(d) = data_dir() else { return };
-    // The corrected poses of the log itself, as a TUM file, score 0.056 m / 1.13 deg on
-    // the 118 relations the subset covers (and 0.103 m / 1.91 deg when the 28 whose
-    // stamps, 6 ms apart, fall on one scan are counted too).
+    // The corrected poses of the log itself, as a TUM file, score 0.036 m / 0.68 deg on
+    // the 107 relations clear of the 28 poses that stand for two stamps, 0.056 m /
+    // 1.13 deg with the 11 through those poses, and 0.103 m / 1.91 deg when the 28
+    // relations on one pose are counted too. Published for GMapping (RBPF) on the
+    // whole log: 0.031 +- 0.026 m (graph mapping) and 0.070 +- 0.083 m (RBPF).
     let log = d.join("intel/intel.gfs.log");
     let text = std::fs::read_to_string(&log).unwrap();
     let mut tum = String::new();
@@ -198,10 +200,15 @@ fn intel_relations_metric_of_the_corrected_poses() {
     std::fs::write(&p, tum).unwrap();
     let (t, r) = intel_relations(&p, &d);
     assert!(
+        (t - 0.0362).abs() < 0.001 && (r - 0.678).abs() < 0.01,
+        "{t} {r}"
+    );
+    let (t, r) = intel_relations_counted(&p, &d, Counted::WithShared);
+    assert!(
         (t - 0.0557).abs() < 0.001 && (r - 1.132).abs() < 0.01,
         "{t} {r}"
     );
-    let (t, r) = intel_relations_counted(&p, &d, true);
+    let (t, r) = intel_relations_counted(&p, &d, Counted::All);
     assert!(
         (t - 0.1033).abs() < 0.001 && (r - 1.906).abs() < 0.01,
         "{t} {r}"
@@ -306,12 +313,22 @@ fn interrupted_run_still_writes_the_map() {
 }
 
 fn intel_relations(trajectory: &Path, d: &Path) -> (f64, f64) {
-    intel_relations_counted(trajectory, d, false)
+    intel_relations_counted(trajectory, d, Counted::Clear)
 }
 
-/// The Intel relations metric of a trajectory (translation m, rotation deg): the 118
-/// relations on two poses, or with `score_same_pose` the 146 with the 28 on one pose.
-fn intel_relations_counted(trajectory: &Path, d: &Path, score_same_pose: bool) -> (f64, f64) {
+/// Which of the Intel subset's relations a figure scores.
+#[derive(Clone, Copy)]
+enum Counted {
+    /// The 107 clear of the 28 poses that stand for two stamps (the default).
+    Clear,
+    /// The 118 on two poses (`--score-shared-pose`): the default before shared poses.
+    WithShared,
+    /// All 146, the 28 on one pose too (`--score-same-pose`), as the issue counted.
+    All,
+}
+
+/// The Intel relations metric of a trajectory (translation m, rotation deg).
+fn intel_relations_counted(trajectory: &Path, d: &Path, counted: Counted) -> (f64, f64) {
     let relations = d.join("intel/intel.relations");
     let mut args = vec![
         "eval",
@@ -323,14 +340,22 @@ fn intel_relations_counted(trajectory: &Path, d: &Path, score_same_pose: bool) -
         "--time-offset",
         "976052857.337",
     ];
-    if score_same_pose {
-        args.push("--score-same-pose");
-    }
+    let used = match counted {
+        Counted::Clear => 107.0,
+        Counted::WithShared => {
+            args.push("--score-shared-pose");
+            118.0
+        }
+        Counted::All => {
+            args.push("--score-same-pose");
+            146.0
+        }
+    };
     let (ok, rep, err) = lislam(&args);
     assert!(ok, "{err}");
-    let used = if score_same_pose { 146.0 } else { 118.0 };
     assert_eq!(number_after(&rep, "Relations used:"), used, "{rep}");
     assert_eq!(number_after(&rep, "on one pose:"), 28.0, "{rep}");
+    assert_eq!(number_after(&rep, "for two stamps:"), 11.0, "{rep}");
     (
         number_after(&rep, "Abs translational error"),
         number_after(&rep, "Abs rotational error"),
@@ -363,16 +388,19 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
     assert!(summary.contains("loop closure:"), "{summary}");
     let (t0, r0) = intel_relations(&front.join("trajectory.tum"), &d);
     let (t1, r1) = intel_relations(&global.join("trajectory.tum"), &d);
-    // The corrected poses score 0.0557 m / 1.132 deg (the test above). Measured with
+    // The corrected poses score 0.0362 m / 0.678 deg (the test above). Measured with
     // odometry synthesised from them (2 % per step, 0.57 deg/m of drift, seed 1): the
-    // single map 0.0455 m / 1.115 deg, global SLAM 0.0437 m / 1.005 deg (0.0539 m /
-    // 0.996 deg with 60-node submaps and every point searched): loop closure now
-    // beats the single map on both.
-    assert!(t0 < 0.0557 && r0 < 1.132, "single map {t0} m {r0} deg");
+    // single map 0.0245 m / 0.646 deg, global SLAM 0.0208 m / 0.516 deg, below
+    // Cartographer's 0.0229 m on the whole log (its 0.453 deg is not reached). With
+    // the 11 relations through shared poses: 0.0453 m / 1.086 deg and 0.0426 m /
+    // 0.984 deg, against the corrected poses' 0.0557 m / 1.132 deg.
+    assert!(t0 < 0.0362 && r0 < 0.678, "single map {t0} m {r0} deg");
     assert!(
-        t1 < 0.0445 && r1 < 1.02 && t1 < t0 && r1 < r0,
+        t1 < 0.0215 && r1 < 0.53 && t1 < t0 && r1 < r0,
         "with loop closure {t1} m {r1} deg (single map {t0} m {r0} deg)"
     );
+    let (t1, r1) = intel_relations_counted(&global.join("trajectory.tum"), &d, Counted::WithShared);
+    assert!(t1 < 0.0435 && r1 < 1.0, "with shared poses {t1} m {r1} deg");
     // The redrawn map is exported like the frontend's.
     for f in [
         "map.pgm",
@@ -448,18 +476,21 @@ fn intel_without_odometry_scores_below_the_corrected_poses() {
     // candidates instead of 16: the frontend 0.039 m, loop closure 1.34 m; 64: 0.705
     // and 6.58 m).
     let summary = map(&log, &out, &["--no-odometry", "--no-loop-closure"]);
-    // Measured 0.0512 m / 1.106 deg; the corrected poses score 0.0557 m / 1.132 deg
-    // (the issue's figure for them, 0.10 m / 1.9 deg, counts 28 relations whose stamps
-    // fall on one scan). 0.351 m / 2.31 deg before scans matched poorly were searched
+    // Measured 0.0307 m / 0.666 deg; the corrected poses score 0.0362 m / 0.678 deg
+    // (0.0512 against 0.0557 m, 1.106 against 1.132 deg with the 11 relations through
+    // shared poses; the issue's figure for them, 0.10 m / 1.9 deg, counts 28 relations
+    // whose stamps fall on one scan). 0.351 m / 2.31 deg before scans matched poorly were searched
     // wide: scan 829, after a corridor (822-828) that the search had slid up to 2 m
     // along, is found where it is (quality 0.91) and the rest of the run joins the
     // map made before; and 1.22 deg when only matches below 0.7 were searched (scan
     // 786, 7 deg off at 0.78, is now turned right).
     let (t, r) = intel_relations(&out.join("trajectory.tum"), &d);
+    assert!(t < 0.0362 && r < 0.678, "{t} m {r} deg: {summary}");
+    let (t, r) = intel_relations_counted(&out.join("trajectory.tum"), &d, Counted::WithShared);
     assert!(t < 0.0557 && r < 1.132, "{t} m {r} deg: {summary}");
     // Counted as the issue counted the corrected poses (0.1033 m / 1.906 deg, the 28
     // relations on one scan scored too): measured 0.0997 m / 1.886 deg.
-    let (t, r) = intel_relations_counted(&out.join("trajectory.tum"), &d, true);
+    let (t, r) = intel_relations_counted(&out.join("trajectory.tum"), &d, Counted::All);
     assert!(t < 0.1033 && r < 1.906, "{t} m {r} deg");
     assert!(summary.contains("scans found again by them: "), "{summary}");
 }
