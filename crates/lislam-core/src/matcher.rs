@@ -81,6 +81,36 @@ pub struct MatcherOptions {
     /// `intel_without_odometry_scores_below_the_corrected_poses`) the relations went
     /// from 0.051 to 0.852 m with it, so a constant-velocity guess is refined whole.
     pub across_surfaces_within: f64,
+    /// A scan that odometry predicts farther than `across_surfaces_within` from the
+    /// last scan drawn is refined with the map gradient across its surface at every
+    /// point that has one, dense or sparse; false: with the whole gradient. A map is
+    /// built up as the sensor goes, so a wall beside it has been hit by more scans
+    /// behind it than ahead, and the gradient along the wall pulls each point back
+    /// towards where the wall is best known. In a simulated building (40 x 30 m, a
+    /// 180-beam 180 deg scanner, a scan per metre, wheel odometry; the test
+    /// `a_scan_per_metre_falls_short_of_a_building_loop_unless_across_surfaces`),
+    /// scans matched from their true pose against a map drawn at the true poses came
+    /// to rest 2-3 mm behind it (median of 237), and the frontend's run came out
+    /// 0.19 % short of the 231 m walked (ATE 0.044 m); with this, 0.04 % (ATE 0.033
+    /// m), and loop closure 0.017-0.020 m against 0.032-0.050 m over three seeds of
+    /// the simulator. Default false: real data decides, and on the benchmark logs it
+    /// is no better with loop closure. Over nine seeds (`lislam bench datasets
+    /// --seeds 3`, seeds 1, 4, 7), loop-closure ATE summed over the 11 logs 4.58 m
+    /// against 4.52 m on average (ACES 0.100 against 0.131 m, Intel 0.060 against
+    /// 0.076 m and Orebro 0.241 against 0.348 m, but Edmonton 0.350 against 0.295,
+    /// fhw 0.233 against 0.192 and the campus 0.521 against 0.391 m); the frontend
+    /// 7.94 m against 9.67 m, most of it the infinite corridor (4.22 against 6.62 m).
+    /// The gradient along a wall is not only bias: where a wall ends it says where
+    /// the sensor is. Kept out of that (no projection within 0.1 m of the end of a
+    /// point's surface in the scan), Freiburg 101 came back to 0.044 m, but loop
+    /// closure failed outright on three of the nine seeds (ACES 2.4 m, Intel 1.9 m,
+    /// the campus 4.7 m; sum 5.13 m). Sparse points near the last scan drawn, and
+    /// scans without odometry, are as `across_surfaces_within` says: dense points
+    /// there keep their whole gradient (with it at every point a fast scanner
+    /// walked 56.0 m of the 57 m corridor against 56.9 m), and without odometry the
+    /// pull along walls is what holds the pose (Intel without odometry: 0.069 m
+    /// against 0.031 m on the relations).
+    pub across_surfaces_everywhere: bool,
 }
 
 impl Default for MatcherOptions {
@@ -100,6 +130,7 @@ impl Default for MatcherOptions {
             min_quality: 0.45,
             min_known_points: 20,
             across_surfaces_within: 0.3,
+            across_surfaces_everywhere: false,
         }
     }
 }
@@ -285,10 +316,23 @@ pub struct Prediction {
     pub jump_floor: f32,
     /// See `jump_floor`.
     pub fits_at: f32,
-    /// Refine with the gradient at sparse points across their surfaces only: the scan
-    /// is predicted near where the last scan was drawn (see
-    /// [`MatcherOptions::across_surfaces_within`]).
-    pub across_surfaces: bool,
+    /// Which points are refined with the map gradient across their surfaces only (see
+    /// [`MatcherOptions::across_surfaces_within`] and
+    /// [`MatcherOptions::across_surfaces_everywhere`]).
+    pub across_surfaces: AcrossSurfaces,
+}
+
+/// Which points of a scan keep only the part of the map gradient across their
+/// surface (see [`Prediction::across_surfaces`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AcrossSurfaces {
+    /// None: every point is refined with the whole gradient.
+    Nowhere,
+    /// Sparse points only (neighbours in the scan three cells or more away): a scan
+    /// predicted near where the last was drawn.
+    Sparse,
+    /// Every point with a surface.
+    Everywhere,
 }
 
 impl Prediction {
@@ -301,7 +345,7 @@ impl Prediction {
             prior_weight: 0.0,
             jump_floor: 0.0,
             fits_at: 0.0,
-            across_surfaces: false,
+            across_surfaces: AcrossSurfaces::Nowhere,
         }
     }
 
@@ -370,8 +414,12 @@ impl ScanMatcher {
         let prior = (prediction.prior_weight > 0.0)
             .then_some((guess, prediction.prior_weight * points.len() as f64));
         self.tangents.clear();
-        if prediction.across_surfaces {
-            let sparse = SPARSE_CELLS * grid.limits().resolution();
+        let sparse = match prediction.across_surfaces {
+            AcrossSurfaces::Nowhere => None,
+            AcrossSurfaces::Sparse => Some(SPARSE_CELLS * grid.limits().resolution()),
+            AcrossSurfaces::Everywhere => Some(0.0),
+        };
+        if let Some(sparse) = sparse {
             surface_tangents(points, sparse, &mut self.tangents);
         }
         let refined = self.refine(grid, pyramid, points, guess, levels, prior);
@@ -1192,7 +1240,11 @@ mod tests {
                         prior_weight: 0.5,
                         jump_floor: 0.0,
                         fits_at: 0.6,
-                        across_surfaces: step < within,
+                        across_surfaces: if step < within {
+                            AcrossSurfaces::Sparse
+                        } else {
+                            AcrossSurfaces::Nowhere
+                        },
                     };
                     let r = m.match_scan(&grid, &pyr, &pts, &prediction);
                     assert!(r.accepted, "{k}: {r:?}");

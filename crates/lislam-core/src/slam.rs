@@ -4,7 +4,7 @@ use crate::grid::{CellIndex, GridError, GridOptions, ProbabilityGrid};
 use crate::loop_search::{
     Ambiguity, BranchAndBound, LoopSearchOptions, PrecomputedGrids, SearchWindow,
 };
-use crate::matcher::{MatchPyramid, MatcherOptions, Prediction, ScanMatcher};
+use crate::matcher::{AcrossSurfaces, MatchPyramid, MatcherOptions, Prediction, ScanMatcher};
 use crate::pose::{Point2, Pose2};
 use crate::scan::{far_range, LaserScan, PreprocessOptions, Preprocessor};
 use crate::stamp::Stamp;
@@ -612,20 +612,26 @@ impl Slam {
                     prior_weight: mo.odometry_prior_weight,
                     jump_floor: mo.odometry_jump_floor,
                     fits_at: mo.odometry_fits_at,
-                    across_surfaces: false,
+                    across_surfaces: AcrossSurfaces::Nowhere,
                 }
             } else {
                 Prediction::starting_at(guess, interval)
             };
-            // Near where the last scan was drawn, its blobs pull (see
-            // `MatcherOptions::across_surfaces_within`); only odometry says where the
-            // sensor went meanwhile.
-            let within = self.options.matcher.across_surfaces_within;
-            prediction.across_surfaces = odometry_predicts
-                && self.last_drawn.is_some_and(|at| {
-                    let d = at.between(guess);
-                    d.translation().norm() + d.theta.abs() < within
-                });
+            // Near where the last scan was drawn, its blobs pull; farther on, the walls
+            // best known behind (see `MatcherOptions::across_surfaces_within` and
+            // `across_surfaces_everywhere`). Only odometry says where the sensor went
+            // meanwhile.
+            let mopts = self.options.matcher;
+            let near = self.last_drawn.is_some_and(|at| {
+                let d = at.between(guess);
+                d.translation().norm() + d.theta.abs() < mopts.across_surfaces_within
+            });
+            prediction.across_surfaces = match (odometry_predicts, near) {
+                (false, _) => AcrossSurfaces::Nowhere,
+                (true, true) => AcrossSurfaces::Sparse,
+                (true, false) if mopts.across_surfaces_everywhere => AcrossSurfaces::Everywhere,
+                (true, false) => AcrossSurfaces::Nowhere,
+            };
             let always = self.options.submaps.match_whole_map;
             let t = if always {
                 self.whole.as_ref().unwrap_or(&self.active[0])

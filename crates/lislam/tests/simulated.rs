@@ -395,3 +395,168 @@ fn a_fast_scanner_walks_most_of_a_corridor_with_fewer_doors() {
         );
     }
 }
+
+/// A map_server floor plan of a building 40 x 30 m at 5 cm cells: a corridor 3 m
+/// wide round a block of rooms, doors 1 m wide every 6 m into a ring of rooms 2.5 m
+/// deep, and alcoves 0.5 m deep every 7 m in the outer wall (written by hand: P5).
+/// The origin is offset from whole cells: with walls on the cell borders of the
+/// map's 4 cm grid every hit of a face fell into the cell in front of it (ranges
+/// are quantised to millimetres) and the map put those faces 1-2 cm towards the
+/// sensor.
+fn building_world(dir: &std::path::Path) -> PathBuf {
+    let (res, w, h) = (0.05, 800usize, 600usize);
+    let mut cells = vec![254u8; w * h];
+    let mut wall = |x0: f64, y0: f64, x1: f64, y1: f64| {
+        for y in ((y0 / res) as usize)..=((y1 / res) as usize) {
+            for x in ((x0 / res) as usize)..=((x1 / res) as usize) {
+                if let Some(c) = (y < h)
+                    .then(|| cells.get_mut((h - 1 - y) * w + x))
+                    .flatten()
+                {
+                    *c = 0;
+                }
+            }
+        }
+    };
+    let t = 0.1;
+    wall(1.5, 1.5, 38.5, 1.5 + t);
+    wall(1.5, 28.5 - t, 38.5, 28.5);
+    wall(1.5, 1.5, 1.5 + t, 28.5);
+    wall(38.5 - t, 1.5, 38.5, 28.5);
+    // Walls 5 m long with a 1 m gap after each, along x at y or along y at x.
+    let mut run = |horizontal: bool, from: f64, to: f64, at: f64| {
+        let mut s = from;
+        while s < to {
+            let e = (s + 5.0).min(to);
+            if horizontal {
+                wall(s, at, e, at + t);
+            } else {
+                wall(at, s, at + t, e);
+            }
+            s += 6.0;
+        }
+    };
+    run(true, 4.5, 35.5, 4.5);
+    run(true, 4.5, 35.5, 25.5);
+    run(false, 4.5, 25.6, 4.5);
+    run(false, 4.5, 25.6, 35.5);
+    run(true, 5.0, 35.0, 7.0);
+    run(true, 5.0, 35.0, 23.0);
+    run(false, 7.0, 23.0, 7.0);
+    run(false, 7.0, 23.0, 33.0);
+    for k in 0..5 {
+        let x = 5.0 + 7.0 * f64::from(k);
+        wall(x, 1.5, x + 0.3, 2.0);
+        wall(x, 28.0, x + 0.3, 28.5);
+    }
+    for k in 0..4 {
+        let y = 5.0 + 7.0 * f64::from(k);
+        wall(1.5, y, 2.0, y + 0.3);
+        wall(38.0, y, 38.5, y + 0.3);
+    }
+    let mut pgm = format!("P5\n{w} {h}\n255\n").into_bytes();
+    pgm.extend_from_slice(&cells);
+    std::fs::write(dir.join("building.pgm"), pgm).unwrap();
+    let yaml = dir.join("building.yaml");
+    std::fs::write(
+        &yaml,
+        "image: building.pgm\nresolution: 0.05\norigin: [0.013, 0.007, 0.0]\nnegate: 0\n\
+         occupied_thresh: 0.65\nfree_thresh: 0.196\n",
+    )
+    .unwrap();
+    yaml
+}
+
+/// The path length of a TUM trajectory (m).
+fn path_length(p: &std::path::Path) -> f64 {
+    let t = Trajectory::parse_tum(&std::fs::read_to_string(p).unwrap(), p).unwrap();
+    t.poses
+        .windows(2)
+        .map(|w| w[0].translation().distance(w[1].translation()))
+        .sum()
+}
+
+/// Twice round the building's corridor (231 m) with a scan per metre from a 180-beam
+/// 180 deg scanner and wheel odometry, as the benchmark logs were recorded. Refined
+/// with the whole map gradient (the default), the frontend falls 0.19 % short of the
+/// distance walked: the walls beside the sensor are best known behind it, and their
+/// gradient along them pulls each scan back. `[slam.matcher]
+/// across_surfaces_everywhere` keeps the length (see its doc for why it is not the
+/// default).
+#[test]
+fn a_scan_per_metre_falls_short_of_a_building_loop_unless_across_surfaces() {
+    let d = temp_dir("building");
+    let world = building_world(&d);
+    let sensor = d.join("sick.toml");
+    std::fs::write(
+        &sensor,
+        "beams = 181\nangle_min = -1.5707963267948966\nangle_increment = 0.017453292519943295\n\
+         range_min = 0.1\nrange_max = 30.0\nrate_hz = 0.5\nsigma_near = 0.01\n\
+         sigma_relative = 0.0017\nquantization = 0.001\nweak_echo = 0.01\nmixed_pixel = 0.5\n",
+    )
+    .unwrap();
+    let (ok, _, err) = lislam(&[
+        "sim",
+        "--world",
+        world.to_str().unwrap(),
+        "--path",
+        "3,3;37,3;37,27;3,27;3,3;37,3;37,27;3,27;3,3",
+        "--sensor",
+        "utm30lx",
+        "--sensor-config",
+        sensor.to_str().unwrap(),
+        "--odometry-drift",
+        "0.01",
+        "-o",
+        d.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let truth = path_length(&d.join("truth.tum"));
+    let across = d.join("across.toml");
+    std::fs::write(
+        &across,
+        "[slam.matcher]\nacross_surfaces_everywhere = true\n",
+    )
+    .unwrap();
+    let mut runs = Vec::new();
+    for (name, config) in [("whole", None), ("across", Some(&across))] {
+        let m = d.join(name);
+        let log = d.join("scans.log");
+        let out = m.to_str().unwrap();
+        let mut args = vec![
+            "map",
+            log.to_str().unwrap(),
+            "--no-loop-closure",
+            "-o",
+            out,
+            "-q",
+        ];
+        if let Some(c) = config {
+            args.extend(["--config", c.to_str().unwrap()]);
+        }
+        let (ok, s, err) = lislam(&args);
+        assert!(ok, "{s}{err}");
+        let (ok, s, err) = lislam(&[
+            "eval",
+            "reference",
+            "--trajectory",
+            m.join("trajectory.tum").to_str().unwrap(),
+            "--reference",
+            d.join("truth.tum").to_str().unwrap(),
+        ]);
+        assert!(ok, "{err}");
+        let ratio = path_length(&m.join("trajectory.tum")) / truth;
+        runs.push((ratio, number_after(&s, "RMSE")));
+    }
+    // Measured: the whole gradient 0.99805 of the length, ATE 0.0437 m; across
+    // surfaces 0.99961, ATE 0.0334 m.
+    let [(whole, whole_ate), (across, across_ate)] = runs[..] else {
+        panic!("{runs:?}")
+    };
+    assert!(1.0 - whole > 0.0015, "{runs:?}");
+    assert!(
+        (1.0 - across).abs() < 0.001 && across_ate < 0.04,
+        "{runs:?}"
+    );
+    assert!(across_ate < whole_ate, "{runs:?}");
+}
