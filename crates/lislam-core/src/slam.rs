@@ -158,6 +158,17 @@ pub struct SubmapOptions {
     /// 1.01 (every scan, `min_score` 0.45) but at 45x real time on Acapulco; with
     /// 30-node submaps, otherwise alike, 2.85 -> 2.59 m (Orebro 0.50 -> 0.10 m).
     pub whole_map_fallback_below: f32,
+    /// The whole map's answer replaces an accepted submap match only if the submap
+    /// scores the whole map's place no more than this below its own match; 1 turns
+    /// the check off. The whole map is drawn at the frontend's poses, never corrected
+    /// by loop closure, so where the sensor comes back it holds the walls twice, a
+    /// drift apart, and a scan can fit the older copy best: on Intel (synthetic
+    /// odometry seed 8), scan 564, matched at the odometry in the submap at quality
+    /// 0.86, took the whole map's place 0.62 m off at 0.97, and the run kept the
+    /// jump (the relations 0.033 m against 0.022 m on the other seeds). The submap
+    /// holds the last few metres only, drawn consistently, and says whether the
+    /// place fits what the sensor just saw. Default 0.05.
+    pub whole_map_fallback_max_drop: f32,
 }
 
 impl Default for SubmapOptions {
@@ -168,6 +179,7 @@ impl Default for SubmapOptions {
             min_angle: 0.035,
             match_whole_map: false,
             whole_map_fallback_below: 0.9,
+            whole_map_fallback_max_drop: 0.05,
         }
     }
 }
@@ -332,6 +344,9 @@ pub struct SlamStats {
     pub searched: usize,
     /// Scans whose submap match was replaced by a better one on the whole map.
     pub fallbacks: usize,
+    /// Whole-map answers that would have replaced an accepted submap match but fit
+    /// the submap too poorly (see [`SubmapOptions::whole_map_fallback_max_drop`]).
+    pub fallbacks_refused: usize,
     /// Wide searches run (see [`RelocalizationOptions`]).
     pub relocalization_searches: usize,
     /// Scans placed by a wide search (the sensor found again).
@@ -658,8 +673,19 @@ impl Slam {
                         .match_scan(&w.grid, &w.pyramid, points, &prediction);
                     let margin = prediction.jump_margin(m.pose, m2.pose);
                     if m2.accepted && (!m.accepted || m2.quality > m.quality + margin) {
-                        m = m2;
-                        self.stats.fallbacks += 1;
+                        let max_drop = self.options.submaps.whole_map_fallback_max_drop;
+                        let contradicted = m.accepted && max_drop < 1.0 && {
+                            let there = self
+                                .matcher
+                                .quality_at(&t.grid, &t.pyramid, points, m2.pose);
+                            there < m.quality - max_drop
+                        };
+                        if contradicted {
+                            self.stats.fallbacks_refused += 1;
+                        } else {
+                            m = m2;
+                            self.stats.fallbacks += 1;
+                        }
                     }
                 }
             }

@@ -390,10 +390,10 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
     let (t1, r1) = intel_relations(&global.join("trajectory.tum"), &d);
     // The corrected poses score 0.0362 m / 0.678 deg (the test above). Measured with
     // odometry synthesised from them (2 % per step, 0.57 deg/m of drift, seed 1): the
-    // single map 0.0245 m / 0.646 deg, global SLAM 0.0208 m / 0.516 deg, below
+    // single map 0.0245 m / 0.646 deg, global SLAM 0.0213 m / 0.522 deg, below
     // Cartographer's 0.0229 m on the whole log (its 0.453 deg is not reached). With
-    // the 11 relations through shared poses: 0.0453 m / 1.086 deg and 0.0426 m /
-    // 0.984 deg, against the corrected poses' 0.0557 m / 1.132 deg.
+    // the 11 relations through shared poses: 0.0453 m / 1.086 deg and 0.0423 m /
+    // 0.985 deg, against the corrected poses' 0.0557 m / 1.132 deg.
     assert!(t0 < 0.0362 && r0 < 0.678, "single map {t0} m {r0} deg");
     assert!(
         t1 < 0.0215 && r1 < 0.53 && t1 < t0 && r1 < r0,
@@ -437,6 +437,31 @@ fn intel_keeps_to_the_odometry_where_the_whole_map_is_only_a_little_better() {
     let rep = eval_reference(&out.join("trajectory.tum"), &log);
     // Measured: ATE 0.090 m (0.086 m at the default hit gain).
     assert!(number_after(&rep, "RMSE") < 0.12, "{rep}");
+}
+
+/// The whole map's answer must fit the submap too (`[slam.submaps]
+/// whole_map_fallback_max_drop`). With synthetic odometry seed 8, Intel's scan 564,
+/// matched at the odometry in the submap at quality 0.86, took a place 0.62 m off on
+/// the whole map (quality 0.97, a wall it holds twice after the drift of an earlier
+/// pass), and loop closure kept the jump.
+#[test]
+fn intel_keeps_a_scan_where_the_whole_map_places_it_against_the_submap() {
+    let Some(d) = data_dir() else { return };
+    let log = d.join("intel/intel.gfs.log");
+    let dir = temp_dir("intel-fallback");
+    let mut relations = Vec::new();
+    for drop in [0.05, 1.0] {
+        let toml = format!(
+            "[synthetic_odometry]\nseed = 8\n[slam.submaps]\nwhole_map_fallback_max_drop = {drop}\n"
+        );
+        let out = map_synthetic_with(&log, &dir, &format!("drop{drop}"), &toml);
+        relations.push(intel_relations(&out.join("trajectory.tum"), &d).0);
+    }
+    // Measured: 0.0228 m with the check, 0.0329 m without it.
+    assert!(
+        relations[0] < 0.0235 && relations[1] > 0.03,
+        "{relations:?}"
+    );
 }
 
 /// With `odometry_jump_floor`, where odometry's pose fits, a scan that fits no better
