@@ -276,14 +276,31 @@ fn corridor_world(dir: &std::path::Path, length: f64, doors: &[(bool, f64)]) -> 
             free(x, 3.0, x + 1.0, 3.5);
         }
     }
+    write_map_server(dir, "corridor", w, h, &cells, res, [0.0, 0.0])
+}
+
+/// Writes `NAME.pgm` (P5, rows from the top) and `NAME.yaml` (map_server) into `dir`,
+/// and returns the YAML's path.
+fn write_map_server(
+    dir: &std::path::Path,
+    name: &str,
+    w: usize,
+    h: usize,
+    cells: &[u8],
+    resolution: f64,
+    origin: [f64; 2],
+) -> PathBuf {
     let mut pgm = format!("P5\n{w} {h}\n255\n").into_bytes();
-    pgm.extend_from_slice(&cells);
-    std::fs::write(dir.join("corridor.pgm"), pgm).unwrap();
-    let yaml = dir.join("corridor.yaml");
+    pgm.extend_from_slice(cells);
+    std::fs::write(dir.join(format!("{name}.pgm")), pgm).unwrap();
+    let yaml = dir.join(format!("{name}.yaml"));
+    let [x, y] = origin;
     std::fs::write(
         &yaml,
-        "image: corridor.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\n\
-         occupied_thresh: 0.65\nfree_thresh: 0.196\n",
+        format!(
+            "image: {name}.pgm\nresolution: {resolution}\norigin: [{x}, {y}, 0.0]\n\
+             negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+        ),
     )
     .unwrap();
     yaml
@@ -454,17 +471,7 @@ fn building_world(dir: &std::path::Path) -> PathBuf {
         wall(1.5, y, 2.0, y + 0.3);
         wall(38.0, y, 38.5, y + 0.3);
     }
-    let mut pgm = format!("P5\n{w} {h}\n255\n").into_bytes();
-    pgm.extend_from_slice(&cells);
-    std::fs::write(dir.join("building.pgm"), pgm).unwrap();
-    let yaml = dir.join("building.yaml");
-    std::fs::write(
-        &yaml,
-        "image: building.pgm\nresolution: 0.05\norigin: [0.013, 0.007, 0.0]\nnegate: 0\n\
-         occupied_thresh: 0.65\nfree_thresh: 0.196\n",
-    )
-    .unwrap();
-    yaml
+    write_map_server(dir, "building", w, h, &cells, res, [0.013, 0.007])
 }
 
 /// The path length of a TUM trajectory (m).
