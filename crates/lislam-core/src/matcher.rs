@@ -90,7 +90,8 @@ pub struct MatcherOptions {
     /// 180-beam 180 deg scanner, a scan per metre, wheel odometry; the test
     /// `a_scan_per_metre_falls_short_of_a_building_loop_unless_across_surfaces`),
     /// scans matched from their true pose against a map drawn at the true poses came
-    /// to rest 2-3 mm behind it (median of 237), and the frontend's run came out
+    /// to rest 2-3 mm behind it (median of 237; a probe built for the purpose, not
+    /// kept), and the frontend's run came out
     /// 0.19 % short of the 231 m walked (ATE 0.044 m); with this, 0.04 % (ATE 0.033
     /// m), and loop closure 0.017-0.020 m against 0.032-0.050 m over three seeds of
     /// the simulator. Default false: real data decides, and on the benchmark logs it
