@@ -341,32 +341,38 @@ fn walk_a_corridor(
     ["--no-loop-closure", "--loop-closure"]
         .iter()
         .map(|mode| {
-            let m = d.join(mode.trim_start_matches('-'));
-            let (ok, s, err) = lislam(&[
-                "map",
-                d.join("scans.log").to_str().unwrap(),
-                mode,
-                "-o",
-                m.to_str().unwrap(),
-                "-q",
-            ]);
-            assert!(ok, "{s}{err}");
-            let (ok, s, err) = lislam(&[
-                "eval",
-                "reference",
-                "--trajectory",
-                m.join("trajectory.tum").to_str().unwrap(),
-                "--reference",
-                d.join("truth.tum").to_str().unwrap(),
-            ]);
-            assert!(ok, "{err}");
-            (
-                along(m.join("trajectory.tum")),
-                truth,
-                number_after(&s, "RMSE"),
-            )
+            let (trajectory, ate) = map_against_truth(&d, mode.trim_start_matches('-'), &[mode]);
+            (along(trajectory), truth, ate)
         })
         .collect()
+}
+
+/// Maps `d/scans.log` with `args` into `d/name` and scores it against `d/truth.tum`
+/// (both as `lislam sim` writes them): the trajectory written and its ATE (m).
+fn map_against_truth(d: &std::path::Path, name: &str, args: &[&str]) -> (PathBuf, f64) {
+    let m = d.join(name);
+    let log = d.join("scans.log");
+    let mut all = vec![
+        "map",
+        log.to_str().unwrap(),
+        "-o",
+        m.to_str().unwrap(),
+        "-q",
+    ];
+    all.extend_from_slice(args);
+    let (ok, s, err) = lislam(&all);
+    assert!(ok, "{s}{err}");
+    let trajectory = m.join("trajectory.tum");
+    let (ok, s, err) = lislam(&[
+        "eval",
+        "reference",
+        "--trajectory",
+        trajectory.to_str().unwrap(),
+        "--reference",
+        d.join("truth.tum").to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    (trajectory, number_after(&s, "RMSE"))
 }
 
 /// A scan every 1.25 cm: far along a corridor the map's walls are blobs a beam's
@@ -527,33 +533,12 @@ fn a_scan_per_metre_falls_short_of_a_building_loop_unless_across_surfaces() {
     .unwrap();
     let mut runs = Vec::new();
     for (name, config) in [("whole", None), ("across", Some(&across))] {
-        let m = d.join(name);
-        let log = d.join("scans.log");
-        let out = m.to_str().unwrap();
-        let mut args = vec![
-            "map",
-            log.to_str().unwrap(),
-            "--no-loop-closure",
-            "-o",
-            out,
-            "-q",
-        ];
+        let mut args = vec!["--no-loop-closure"];
         if let Some(c) = config {
             args.extend(["--config", c.to_str().unwrap()]);
         }
-        let (ok, s, err) = lislam(&args);
-        assert!(ok, "{s}{err}");
-        let (ok, s, err) = lislam(&[
-            "eval",
-            "reference",
-            "--trajectory",
-            m.join("trajectory.tum").to_str().unwrap(),
-            "--reference",
-            d.join("truth.tum").to_str().unwrap(),
-        ]);
-        assert!(ok, "{err}");
-        let ratio = path_length(&m.join("trajectory.tum")) / truth;
-        runs.push((ratio, number_after(&s, "RMSE")));
+        let (trajectory, ate) = map_against_truth(&d, name, &args);
+        runs.push((path_length(&trajectory) / truth, ate));
     }
     // Measured: the whole gradient 0.99805 of the length, ATE 0.0437 m; across
     // surfaces 0.99961, ATE 0.0334 m.
