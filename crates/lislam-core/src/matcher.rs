@@ -69,7 +69,9 @@ pub struct MatcherOptions {
     /// where the last scan was drawn. Walking down a corridor with a sensor that
     /// scans every centimetre, little but that pull says how far it went. Scans a
     /// metre apart (the benchmark logs) land nowhere near their own blobs and are
-    /// refined as before. Default 0.3, about the coarsest level's cell. Measured on a simulated
+    /// refined as before; a fast scanner's smaller steps are taken across every
+    /// surface (see `across_all_surfaces_within`). Default 0.3, about the coarsest
+    /// level's cell. Measured on a simulated
     /// 60 m corridor with a door every 8 m (UTM-30LX at 40 Hz, 0.5 m/s, wheel
     /// odometry; the test `a_fast_scanner_walks_the_length_of_a_corridor`): 56.9 m
     /// of the 57 m walked (ATE 5.5 mm) against 20.3 m (ATE 12.1 m) with 0. Over nine
@@ -112,6 +114,28 @@ pub struct MatcherOptions {
     /// pull along walls is what holds the pose (Intel without odometry: 0.069 m
     /// against 0.031 m on the relations).
     pub across_surfaces_everywhere: bool,
+    /// A scan that odometry predicts within this distance of the last scan drawn
+    /// (m, plus the turn in rad as if at 1 m), a fast scanner's step, is refined with
+    /// the map gradient across its surface at every point that has one, dense or
+    /// sparse, and without the sparse points that have none; 0: never. Along a
+    /// corridor the dense points of the walls beside the sensor pull a scan back to
+    /// the last one drawn as the sparse ones do, and a sparse point with no surface
+    /// to take the gradient across can only fall into its own blob of the last
+    /// scan. Default 0.05: a UTM-30LX's step at 2 m/s, below every step of the
+    /// benchmark logs (Intel's smallest is 0.06). Measured (the simulated corridors
+    /// of the tests `a_fast_scanner_walks_a_corridor_without_doors` and
+    /// `a_fast_scanner_walks_a_corridor_with_fewer_doors`, a UTM-30LX at 40 Hz
+    /// walked at 0.5 m/s with wheel odometry): without a door, 55.7 m of the 57 m
+    /// walked (ATE 0.48 m) against 28.0 m (ATE 9.3 m) with 0, loop closure 55.8 m
+    /// against 28.5 m; with doors 6-14 m apart, 95.5 m of 97 m (ATE 0.41 m) against
+    /// 83.1 m (3.75 m), loop closure 95.6 m against 84.2 m. Either part alone does
+    /// not do it: the dense points taken across with the sparse ones without a
+    /// surface kept, 29.3 m of the 57 m; the sparse ones left out with the dense
+    /// kept whole, 26.1 m. Over the whole of `across_surfaces_within` (0.3, nine
+    /// Intel scans in 910 of the benchmark's) it cost the Intel relations 1 mm over
+    /// nine seeds (0.0223 against 0.0214 m, two seeds at 0.0234 m), the loop-closure
+    /// ATE summed over the 11 logs 4.64 against 4.66 m.
+    pub across_all_surfaces_within: f64,
 }
 
 impl Default for MatcherOptions {
@@ -132,6 +156,7 @@ impl Default for MatcherOptions {
             min_known_points: 20,
             across_surfaces_within: 0.3,
             across_surfaces_everywhere: false,
+            across_all_surfaces_within: 0.05,
         }
     }
 }
@@ -332,7 +357,13 @@ pub enum AcrossSurfaces {
     /// Sparse points only (neighbours in the scan three cells or more away): a scan
     /// predicted near where the last was drawn.
     Sparse,
-    /// Every point with a surface.
+    /// A scan predicted a small step from where the last was drawn (a fast
+    /// scanner's): every point with a surface, and a sparse point with none is left
+    /// out of the refinement, since all it can do there is fall into its own blob of
+    /// the last scan. A dense point with no surface (a corner, clutter) keeps its
+    /// whole gradient.
+    Near,
+    /// Every point with a surface; a point with none keeps its whole gradient.
     Everywhere,
 }
 
@@ -415,13 +446,10 @@ impl ScanMatcher {
         let prior = (prediction.prior_weight > 0.0)
             .then_some((guess, prediction.prior_weight * points.len() as f64));
         self.tangents.clear();
-        let sparse = match prediction.across_surfaces {
-            AcrossSurfaces::Nowhere => None,
-            AcrossSurfaces::Sparse => Some(SPARSE_CELLS * grid.limits().resolution()),
-            AcrossSurfaces::Everywhere => Some(0.0),
-        };
-        if let Some(sparse) = sparse {
-            surface_tangents(points, sparse, &mut self.tangents);
+        let sparse = SPARSE_CELLS * grid.limits().resolution();
+        match prediction.across_surfaces {
+            AcrossSurfaces::Nowhere => {}
+            which => surface_tangents(points, sparse, which, &mut self.tangents),
         }
         let refined = self.refine(grid, pyramid, points, guess, levels, prior);
         let (mut quality, mut known) = self.quality(grid, pyramid, points, refined);
@@ -740,27 +768,27 @@ impl ScanMatcher {
     }
 }
 
-/// The direction of the surface at each sparse point of a scan (robot frame, unit
-/// length), zero elsewhere: a point whose neighbours in the scan are all `sparse` or
-/// farther away gets the principal direction of itself and its neighbours on the
-/// same surface (each step shorter than [`SAME_SURFACE`] times the range), out to
-/// [`TANGENT_SPAN`] (or [`SAME_SURFACE`] times its range) either side or
-/// [`TANGENT_NEIGHBOURS`] points, when they lie along a line (see
-/// [`principal_direction`]). A dense point keeps its whole gradient: its wall is
-/// drawn solid, with nothing along it to pull; so does a point alone, at a corner
-/// or in clutter.
-fn surface_tangents(points: &[Point2], sparse: f64, out: &mut Vec<Point2>) {
+/// The direction of the surface at each point of a scan that `which` takes across
+/// its surface (robot frame, unit length), zero at the others: the principal
+/// direction of the point and its neighbours on the same surface (each step shorter
+/// than [`SAME_SURFACE`] times the range), out to [`TANGENT_SPAN`] (or
+/// [`SAME_SURFACE`] times its range) either side or [`TANGENT_NEIGHBOURS`] points, when
+/// they lie along a line (see [`principal_direction`]). A point is sparse when its
+/// neighbours in the scan are all `sparse` or farther away. [`AcrossSurfaces::Sparse`]
+/// takes only sparse points across (a dense point's wall is drawn solid); the others
+/// every point. A point with no such line (a corner, clutter) gets zero and keeps its
+/// whole gradient, but with [`AcrossSurfaces::Near`] a sparse one gets [`LEFT_OUT`].
+fn surface_tangents(points: &[Point2], sparse: f64, which: AcrossSurfaces, out: &mut Vec<Point2>) {
     out.clear();
     let same = |a: Point2, b: Point2| a.distance(b) <= SAME_SURFACE * a.x.hypot(a.y);
     let none = Point2::new(0.0, 0.0);
     for (i, p) in points.iter().enumerate() {
         let before = i.checked_sub(1).and_then(|k| points.get(k));
-        let gap = [before, points.get(i + 1)]
+        let is_sparse = [before, points.get(i + 1)]
             .into_iter()
             .flatten()
-            .map(|q| p.distance(*q))
-            .fold(f64::INFINITY, f64::min);
-        if gap < sparse {
+            .all(|q| p.distance(*q) >= sparse);
+        if which == AcrossSurfaces::Nowhere || (which == AcrossSurfaces::Sparse && !is_sparse) {
             out.push(none);
             continue;
         }
@@ -779,7 +807,13 @@ fn surface_tangents(points: &[Point2], sparse: f64, out: &mut Vec<Point2>) {
             hi += 1;
         }
         let window = points.get(lo..=hi).unwrap_or(&[]);
-        out.push(principal_direction(window).unwrap_or(none));
+        let direction =
+            principal_direction(window).unwrap_or(if which == AcrossSurfaces::Near && is_sparse {
+                LEFT_OUT
+            } else {
+                none
+            });
+        out.push(direction);
     }
 }
 
@@ -823,11 +857,14 @@ fn principal_direction(points: &[Point2]) -> Option<Point2> {
 /// A point is sparse (see [`surface_tangents`]) when its neighbours in the scan are
 /// at least this many cells away. 3, measured with 1.5 too (a build not kept): on
 /// the simulated 104 m corridor of the test
-/// `a_fast_scanner_walks_most_of_a_corridor_with_fewer_doors`, 83.1 m of the 97 m
+/// `a_fast_scanner_walks_a_corridor_with_fewer_doors` (before
+/// [`MatcherOptions::across_all_surfaces_within`]), 83.1 m of the 97 m
 /// walked with 3 and 93.9 m with 1.5 (10.8 m with neither); but over six seeds of
 /// the benchmark logs, loop-closure ATE summed 4.79 and 4.01 m (mean of each three)
 /// with 3, 5.13 and 4.49 m with 1.5, against 4.80 and 4.14 m with neither.
 const SPARSE_CELLS: f64 = 3.0;
+/// The tangent of a point left out of the refinement (see [`surface_tangents`]).
+const LEFT_OUT: Point2 = Point2::new(f64::NAN, f64::NAN);
 /// Neighbouring points of a scan farther apart than this times their range are taken
 /// to lie on different surfaces. 0.25: a wall seen at 76 deg from its normal by a 1
 /// deg scanner (the benchmark logs' SICK) is still one surface.
@@ -857,6 +894,9 @@ fn normal_equations(
     let mut g = [0.0f64; 3];
     let mut cost = 0.0f64;
     for (i, p) in points.iter().enumerate() {
+        if tangents.get(i).is_some_and(|t| t.x.is_nan()) {
+            continue;
+        }
         let w = Point2::new(c * p.x - s * p.y + pose.x, s * p.x + c * p.y + pose.y);
         let (m, dx, dy) = level.sample(w);
         let r = f64::from(1.0 - m);
@@ -1201,7 +1241,9 @@ mod tests {
     /// by exact odometry, matched, and drawn where it was matched. Far along the
     /// corridor the walls are a row of blobs a beam's spacing apart; each scan lands
     /// each far beam next to its own blob of the scan before, and with the whole
-    /// gradient the pose is pulled back to it, scan after scan.
+    /// gradient the pose is pulled back to it, scan after scan. Without doors
+    /// nothing but odometry says how far the sensor went: taken across the walls'
+    /// surfaces, the points leave it to the prior.
     #[test]
     fn sparse_hits_drawn_as_blobs_do_not_hold_a_walking_scanner_back() {
         // 3 m wide, a door 1 m wide and 0.5 m deep every 8 m, off the cell borders.
@@ -1222,7 +1264,7 @@ mod tests {
         }
         let utm = (1081, -2.356_194, 0.004_363_3);
         let step = 0.0125;
-        let walk = |within: f64| {
+        let walk = |walls: &[(Point2, Point2)], across: bool| {
             let mut grid = ProbabilityGrid::new(&GridOptions::default()).unwrap();
             let mut pyr = MatchPyramid::new(grid.limits(), 4);
             let mut li = LateralInhibition::new(LateralInhibitionOptions::default());
@@ -1231,7 +1273,7 @@ mod tests {
             let mut estimate = Pose2::IDENTITY;
             for k in 0..=80 {
                 let truth = Pose2::new(step * f64::from(k), 0.0, 0.0);
-                let pts = scan_of(&walls, truth, utm, 30.0);
+                let pts = scan_of(walls, truth, utm, 30.0);
                 if k > 0 {
                     let guess = estimate * Pose2::new(step, 0.0, 0.0);
                     let prediction = Prediction {
@@ -1241,8 +1283,8 @@ mod tests {
                         prior_weight: 0.5,
                         jump_floor: 0.0,
                         fits_at: 0.6,
-                        across_surfaces: if step < within {
-                            AcrossSurfaces::Sparse
+                        across_surfaces: if across {
+                            AcrossSurfaces::Near
                         } else {
                             AcrossSurfaces::Nowhere
                         },
@@ -1258,32 +1300,55 @@ mod tests {
             }
             estimate.x
         };
+        let (across, whole) = (walk(&walls, true), walk(&walls, false));
+        let doorless = [
+            (Point2::new(-20.0, s), Point2::new(80.0, s)),
+            (Point2::new(-20.0, n), Point2::new(80.0, n)),
+        ];
+        let (across_doorless, whole_doorless) = (walk(&doorless, true), walk(&doorless, false));
         // Measured: 0.981 m of the metre across surfaces, 0.809 m with the whole
-        // gradient.
-        let (across, whole) = (walk(0.3), walk(0.0));
+        // gradient; without doors 1.0005 m and 0.0007 m (and 0.0027 m when only the
+        // sparse points were taken across, the dense ones keeping their whole
+        // gradient, and the sparse without a surface too).
         assert!(across > 0.96 && whole < 0.9, "{across} {whole}");
+        assert!(
+            (across_doorless - 1.0).abs() < 0.01 && whole_doorless < 0.1,
+            "{across_doorless} {whole_doorless}"
+        );
     }
 
-    /// Points along a line a few cells apart get its direction; dense points, a
-    /// corner and a point alone get none.
+    /// Points along a line get its direction, sparse or dense (but dense ones only
+    /// where every point is taken across); a corner gets none, and a point alone none
+    /// or, near the last scan drawn, the mark that leaves it out.
     #[test]
-    fn sparse_points_on_a_line_get_its_direction() {
-        let line: Vec<Point2> = (0..10)
-            .map(|k| Point2::new(2.0 + 0.2 * f64::from(k), 1.0 + 0.1 * f64::from(k)))
-            .collect();
-        let mut t = Vec::new();
-        surface_tangents(&line, 0.12, &mut t);
+    fn points_on_a_line_get_its_direction() {
+        use AcrossSurfaces::{Everywhere, Near, Sparse};
         let along = Point2::new(2.0 / 5f64.sqrt(), 1.0 / 5f64.sqrt());
-        for d in &t {
-            let cross = d.x * along.y - d.y * along.x;
-            assert!(cross.abs() < 1e-9 && d.x.hypot(d.y) > 0.999, "{d:?}");
+        let zero = Point2::new(0.0, 0.0);
+        let mut t = Vec::new();
+        for (step, which, directed) in [
+            (0.1, Sparse, true),
+            (0.1, Near, true),
+            (0.1, Everywhere, true),
+            (0.01, Sparse, false),
+            (0.01, Near, true),
+            (0.01, Everywhere, true),
+        ] {
+            let line: Vec<Point2> = (0..30)
+                .map(|k| Point2::new(2.0 + 2.0 * step * f64::from(k), 1.0 + step * f64::from(k)))
+                .collect();
+            surface_tangents(&line, 0.12, which, &mut t);
+            assert_eq!(t.len(), line.len());
+            for d in &t {
+                let cross = d.x * along.y - d.y * along.x;
+                let ok = if directed {
+                    cross.abs() < 1e-9 && d.x.hypot(d.y) > 0.999
+                } else {
+                    *d == zero
+                };
+                assert!(ok, "{step} {which:?}: {d:?}");
+            }
         }
-        // The same line, points 2 cm apart: dense.
-        let dense: Vec<Point2> = (0..30)
-            .map(|k| Point2::new(2.0 + 0.02 * f64::from(k), 1.0 + 0.01 * f64::from(k)))
-            .collect();
-        surface_tangents(&dense, 0.12, &mut t);
-        assert!(t.iter().all(|d| d.x == 0.0 && d.y == 0.0));
         // A corner: the points either side of it lie along no one line.
         let corner = [
             Point2::new(3.0, -0.6),
@@ -1294,10 +1359,21 @@ mod tests {
             Point2::new(2.6, 0.0),
             Point2::new(2.4, 0.0),
         ];
-        surface_tangents(&corner, 0.12, &mut t);
-        assert_eq!(t.get(3), Some(&Point2::new(0.0, 0.0)), "{t:?}");
-        surface_tangents(&[Point2::new(4.0, 0.0)], 0.12, &mut t);
-        assert_eq!(t, vec![Point2::new(0.0, 0.0)]);
+        for which in [Sparse, Everywhere] {
+            surface_tangents(&corner, 0.12, which, &mut t);
+            assert_eq!(t.get(3), Some(&zero), "{which:?}: {t:?}");
+        }
+        // Its points are 0.2 m apart: sparse, and left out near the last scan drawn.
+        surface_tangents(&corner, 0.12, Near, &mut t);
+        assert!(t.get(3).is_some_and(|d| d.x.is_nan()), "{t:?}");
+        surface_tangents(&corner, 0.3, Near, &mut t);
+        assert_eq!(t.get(3), Some(&zero), "{t:?}");
+        for which in [Sparse, Everywhere] {
+            surface_tangents(&[Point2::new(4.0, 0.0)], 0.12, which, &mut t);
+            assert_eq!(t, vec![zero], "{which:?}");
+        }
+        surface_tangents(&[Point2::new(4.0, 0.0)], 0.12, Near, &mut t);
+        assert!(t.iter().all(|d| d.x.is_nan()), "{t:?}");
     }
 
     /// A pyramid built at once from a finished map is the one kept up to date while

@@ -633,19 +633,20 @@ impl Slam {
                 Prediction::starting_at(guess, interval)
             };
             // Near where the last scan was drawn, its blobs pull; farther on, the walls
-            // best known behind (see `MatcherOptions::across_surfaces_within` and
-            // `across_surfaces_everywhere`). Only odometry says where the sensor went
-            // meanwhile.
+            // best known behind (see `MatcherOptions::across_surfaces_within`,
+            // `across_all_surfaces_within` and `across_surfaces_everywhere`). Only
+            // odometry says where the sensor went meanwhile.
             let mopts = self.options.matcher;
-            let near = self.last_drawn.is_some_and(|at| {
+            let step = self.last_drawn.map(|at| {
                 let d = at.between(guess);
-                d.translation().norm() + d.theta.abs() < mopts.across_surfaces_within
+                d.translation().norm() + d.theta.abs()
             });
-            prediction.across_surfaces = match (odometry_predicts, near) {
-                (false, _) => AcrossSurfaces::Nowhere,
-                (true, true) => AcrossSurfaces::Sparse,
-                (true, false) if mopts.across_surfaces_everywhere => AcrossSurfaces::Everywhere,
-                (true, false) => AcrossSurfaces::Nowhere,
+            prediction.across_surfaces = match step {
+                _ if !odometry_predicts => AcrossSurfaces::Nowhere,
+                Some(s) if s < mopts.across_all_surfaces_within => AcrossSurfaces::Near,
+                Some(s) if s < mopts.across_surfaces_within => AcrossSurfaces::Sparse,
+                _ if mopts.across_surfaces_everywhere => AcrossSurfaces::Everywhere,
+                _ => AcrossSurfaces::Nowhere,
             };
             let always = self.options.submaps.match_whole_map;
             let t = if always {

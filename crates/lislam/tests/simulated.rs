@@ -379,7 +379,8 @@ fn map_against_truth(d: &std::path::Path, name: &str, args: &[&str]) -> (PathBuf
 /// spacing apart, and each scan was pulled back to where the last was drawn. With a
 /// door every 8 m, before the gradient across surfaces (`[slam.matcher]
 /// across_surfaces_within`) the frontend went 20.3 m of the 57 m (ATE 12.1 m), with
-/// loop closure 19.2 m; measured since, 56.9 m both ways (ATE 5.5 and 7.1 mm).
+/// loop closure 19.2 m; measured since, 56.9 m both ways (ATE 5.9 and 6.9 mm; 5.5
+/// and 7.1 mm with it at sparse points only).
 #[test]
 fn a_fast_scanner_walks_the_length_of_a_corridor() {
     let doors: Vec<(bool, f64)> = (0..7)
@@ -395,10 +396,11 @@ fn a_fast_scanner_walks_the_length_of_a_corridor() {
 }
 
 /// Doors 6-14 m apart, and a longer walk. Before the gradient across surfaces the
-/// frontend went 10.8 m of the 97 m (ATE 26.6 m), loop closure 10.7 m; since, 83.1 m
-/// (ATE 3.75 m) and 84.2 m (3.40 m): much better, not yet right, and held there.
+/// frontend went 10.8 m of the 97 m (ATE 26.6 m), loop closure 10.7 m; with it at
+/// sparse points only, 83.1 m (ATE 3.75 m) and 84.2 m (3.40 m); at every point with a
+/// surface, the sparse without one left out, 95.5 m (ATE 0.41 m) and 95.6 m (0.39 m).
 #[test]
-fn a_fast_scanner_walks_most_of_a_corridor_with_fewer_doors() {
+fn a_fast_scanner_walks_a_corridor_with_fewer_doors() {
     let doors = [
         (true, 5.0),
         (false, 17.779),
@@ -413,7 +415,23 @@ fn a_fast_scanner_walks_most_of_a_corridor_with_fewer_doors() {
     ];
     for (walked, truth, ate) in walk_a_corridor("corridor-far", 104.0, 100.0, &doors) {
         assert!(
-            walked > 0.8 * truth && ate < 5.0,
+            walked > 0.97 * truth && ate < 0.8,
+            "{walked} of {truth} m, ATE {ate} m"
+        );
+    }
+}
+
+/// No doors at all: nothing but the odometry says how far along the sensor went,
+/// and the map must not hold it back. With the gradient across surfaces at sparse
+/// points only the frontend went 28.0 m of the 57 m (ATE 9.3 m), loop closure
+/// 28.5 m: the dense points of the walls beside the sensor, and the sparse ones
+/// with no surface, pulled each scan back to the last. Since, 55.7 m (ATE 0.48 m)
+/// and 55.8 m (0.51 m).
+#[test]
+fn a_fast_scanner_walks_a_corridor_without_doors() {
+    for (walked, truth, ate) in walk_a_corridor("corridor-doorless", 60.0, 60.0, &[]) {
+        assert!(
+            walked > 0.96 * truth && ate < 1.0,
             "{walked} of {truth} m, ATE {ate} m"
         );
     }
