@@ -134,7 +134,15 @@ pub struct MatcherOptions {
     /// kept whole, 26.1 m. Over the whole of `across_surfaces_within` (0.3, nine
     /// Intel scans in 910 of the benchmark's) it cost the Intel relations 1 mm over
     /// nine seeds (0.0223 against 0.0214 m, two seeds at 0.0234 m), the loop-closure
-    /// ATE summed over the 11 logs 4.64 against 4.66 m.
+    /// ATE summed over the 11 logs 4.64 against 4.66 m; at 0.05 every trajectory of
+    /// those nine seeds is as it was. The 10 Hz logs with wheel odometry and no
+    /// reference move (exp1 and exp2: up to 0.61 m on the frontend, 0.19 m with loop
+    /// closure), and exp1's frontend costs 6 % more (4.42 -> 4.69 G instructions,
+    /// callgrind). With a constant-velocity guess too (a build not kept), the 60 m
+    /// corridor with a door every 8 m walked without odometry came out 56.9 m of 57
+    /// m against 27.7 m, but the 22 s hand-held walk (10 Hz, no odometry), the
+    /// paper's use, worse on all five simulator seeds (frontend 0.025 m on average
+    /// against 0.017 m): only odometry earns it.
     pub across_all_surfaces_within: f64,
 }
 
