@@ -34,7 +34,14 @@ pub struct MotionOptions {
     /// 0.4 m off where odometry was right. Measured again with synthetic odometry
     /// instead of the logs' own (their reference), with 30-node submaps and loop
     /// `min_score` 0.4: 7.68 / 2.63 m (frontend / loop closure) with 0.1, 8.05 /
-    /// 3.85 m with 0.05.
+    /// 3.85 m with 0.05. A turn counts as if at 1 m. Counting a radian as 3 m instead
+    /// (a scan's points a few metres off move that far; a build that had it, not
+    /// kept), since on Orebro (seed 2) scan 213 took the whole map's place 9 deg off
+    /// the odometry at quality 0.69 over the submap's 0.60: over seeds 1-6 of
+    /// `lislam bench datasets --seeds 3`, Orebro with loop closure 0.226 against
+    /// 0.301 m and the frontend summed over the 11 logs 7.56 against 9.78 m, but loop
+    /// closure summed 5.74 against 4.62 m (Edmonton 0.476 against 0.295, the campus
+    /// 0.485 against 0.391, the infinite corridor 3.72 against 2.79 m).
     pub odometry_margin_per_m: f32,
     /// Weight per point of the pull of the refinement from an odometry prediction
     /// towards it (see [`crate::matcher::Prediction::prior_weight`]): along a
