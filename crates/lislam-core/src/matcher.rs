@@ -133,8 +133,9 @@ pub struct MatcherOptions {
     /// surface kept, 29.3 m of the 57 m; the sparse ones left out with the dense
     /// kept whole, 26.1 m. Over the whole of `across_surfaces_within` (0.3, nine
     /// Intel scans in 910 of the benchmark's) it cost the Intel relations 1 mm over
-    /// nine seeds (0.0223 against 0.0214 m, two seeds at 0.0234 m), the loop-closure
-    /// ATE summed over the 11 logs 4.64 against 4.66 m; at 0.05 every trajectory of
+    /// nine seeds (0.0223 against 0.0214 m, two seeds at 0.0233 and 0.0234 m), the
+    /// loop-closure ATE summed over the 11 logs 4.64 against 4.66 m (0.3 here gives
+    /// those runs); at 0.05 every trajectory of
     /// those nine seeds is as it was. The 10 Hz logs with wheel odometry and no
     /// reference move (exp1 and exp2: up to 0.61 m on the frontend, 0.19 m with loop
     /// closure), and exp1's frontend costs 6 % more (4.42 -> 4.69 G instructions,
