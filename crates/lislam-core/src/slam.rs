@@ -150,7 +150,14 @@ pub struct SubmapOptions {
     /// `whole_map_fallback_below`, it was 3.19 m with odometry noise seed 1 but 5.18
     /// m with seed 2 (the corridor 2.69 m), against 4.11 and 4.08 m on the submap,
     /// and the featureless-corridor test of the global module went from 0.71 to
-    /// 1.08 m: not taken.
+    /// 1.08 m: not taken. Measured again with this version's defaults (seeds 1-6 of
+    /// `lislam bench datasets --seeds 3`, `--config` with this true): loop closure
+    /// came out better than the frontend on Acapulco (0.151 against 0.225 m with
+    /// the submaps) and level with it on Orebro (0.141 against 0.301 m), whose
+    /// loop-closure failures are the submap tracker's, but ACES 0.376 against 0.133
+    /// m, the campus 0.637 against 0.391 m, the infinite corridor 4.80 against 2.79
+    /// m and the Intel relations 0.026 against 0.021 m; summed over the 11 logs
+    /// 6.99 against 4.62 m.
     pub match_whole_map: bool,
     /// With submaps (and not `match_whole_map`), a scan whose submap match is rejected
     /// or below this quality is matched against the whole map as well, and the better
