@@ -129,7 +129,7 @@ pub struct MatcherOptions {
     /// walked (ATE 0.48 m) against 28.0 m (ATE 9.3 m) with 0, loop closure 55.8 m
     /// against 28.5 m; with doors 6-14 m apart, 95.5 m of 97 m (ATE 0.41 m) against
     /// 83.1 m (3.75 m), loop closure 95.6 m against 84.2 m. Either part alone does
-    /// not do it: the dense points taken across with the sparse ones without a
+    /// not do it (builds not kept): the dense points taken across with the sparse ones without a
     /// surface kept, 29.3 m of the 57 m; the sparse ones left out with the dense
     /// kept whole, 26.1 m. Over the whole of `across_surfaces_within` (0.3, nine
     /// Intel scans in 910 of the benchmark's) it cost the Intel relations 1 mm over

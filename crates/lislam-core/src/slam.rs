@@ -37,7 +37,8 @@ pub struct MotionOptions {
     /// 3.85 m with 0.05. A turn counts as if at 1 m. Counting a radian as 3 m instead
     /// (a scan's points a few metres off move that far; a build that had it, not
     /// kept), since on Orebro (seed 2) scan 213 took the whole map's place 9 deg off
-    /// the odometry at quality 0.69 over the submap's 0.60: over seeds 1-6 of
+    /// the odometry at quality 0.69 over the submap's 0.60 (printed by a build that
+    /// had it, not kept): over seeds 1-6 of
     /// `lislam bench datasets --seeds 3`, Orebro with loop closure 0.226 against
     /// 0.301 m and the frontend summed over the 11 logs 7.56 against 9.78 m, but loop
     /// closure summed 5.74 against 4.62 m (Edmonton 0.476 against 0.295, the campus
