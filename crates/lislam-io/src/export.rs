@@ -332,9 +332,12 @@ mod tests {
             g.set(CellIndex::new(k - 10, 5 + k % 7), k as f32 / 39.0);
         }
         let o = ExportOptions::default();
-        let dir = std::env::temp_dir().join(format!("lislam-export-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let frame = write_map(&dir, &g, &o).unwrap();
+        let scratch = tempfile::Builder::new()
+            .prefix("lislam-export-")
+            .tempdir()
+            .unwrap();
+        let dir = scratch.path();
+        let frame = write_map(dir, &g, &o).unwrap();
         let r = MapRaster::from_grid(&g, 2).unwrap();
         assert_eq!(frame, r.frame);
         let pgm = std::fs::read(dir.join("map.pgm")).unwrap();
@@ -350,7 +353,6 @@ mod tests {
             (frame.width, frame.height)
         );
         assert_eq!(&pixels[..info.buffer_size()], r.rgb().as_slice());
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::Command;
 
 mod common;
-use common::{emulator, emulator_on_pty};
+use common::{emulator, emulator_on_pty, temp_dir};
 
 fn available() -> Option<std::path::PathBuf> {
     let data = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -84,9 +84,7 @@ fn mrpt_records_the_emulator(transport: &str) {
         eprintln!("SKIPPED: rawlog-grabber not installed");
         return;
     }
-    let d = std::env::temp_dir().join(format!("lislam-mrpt-{transport}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+    let d = temp_dir(&format!("mrpt-{transport}"));
     let (mut emu, link) = match transport {
         "tcp" => {
             let (emu, addr) = emulator(&log, &["--connections", "1"]);

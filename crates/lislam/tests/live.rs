@@ -162,12 +162,16 @@ fn serial_path_through_a_pseudo_terminal() {
 #[test]
 fn a_device_without_permission_says_what_to_do() {
     let d = temp_dir("live-perm");
+    // A scratch folder is its owner's alone: open it, so that only the device is shut.
+    let open = <std::fs::Permissions as std::os::unix::fs::PermissionsExt>::from_mode(0o755);
+    std::fs::set_permissions(&*d, open).unwrap();
     let dev = d.join("ttyACM0");
     std::fs::write(&dev, b"").unwrap();
     std::process::Command::new("chmod")
         .args(["000", dev.to_str().unwrap()])
         .status()
         .unwrap();
+    // Not in the scratch folder, which only its owner may enter: the run may be nobody's.
     let out = std::env::temp_dir().join(format!("lislam-perm-{}", std::process::id()));
     let bin = env!("CARGO_BIN_EXE_lislam");
     let args = [
@@ -191,6 +195,7 @@ fn a_device_without_permission_says_what_to_do() {
     } else {
         std::process::Command::new(bin).args(args).output()
     };
+    let _ = std::fs::remove_dir_all(&out);
     let Ok(run) = run else {
         if std::env::var("CI").is_ok_and(|v| v == "true") {
             panic!("CI=true but setpriv (util-linux) is missing");

@@ -428,9 +428,10 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
 fn intel_keeps_to_the_odometry_where_the_whole_map_is_only_a_little_better() {
     let Some(d) = data_dir() else { return };
     let log = d.join("intel/intel.gfs.log");
+    let scratch = temp_dir("intel-hit-gain");
     let out = map_synthetic_with(
         &log,
-        &temp_dir("intel-hit-gain"),
+        &scratch,
         "gain",
         "[slam.updater.lateral_inhibition]\nhit_gain = 0.30001\n",
     );

@@ -57,7 +57,7 @@ fn simulated_logs_are_seeded_and_mappable() {
         ]);
         assert!(ok, "{err}");
     }
-    let read = |d: &PathBuf| std::fs::read(d.join("scans.log")).unwrap();
+    let read = |d: &std::path::Path| std::fs::read(d.join("scans.log")).unwrap();
     assert_eq!(read(&a), read(&b), "same seed, same log");
     assert_ne!(read(&a), read(&c), "another seed, another log");
     // The log maps, and the metrics commands read the outputs. The frontend alone,

@@ -424,12 +424,15 @@ mod tests {
     use super::*;
     use std::io::Write;
 
-    fn temp(name: &str, content: &[u8]) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("lislam-io-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let p = dir.join(name);
+    /// `content` written to `name` in a fresh folder, removed when the folder is dropped.
+    fn temp(name: &str, content: &[u8]) -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::Builder::new()
+            .prefix("lislam-io-")
+            .tempdir()
+            .unwrap();
+        let p = dir.path().join(name);
         std::fs::write(&p, content).unwrap();
-        p
+        (dir, p)
     }
 
     fn flaser(n: usize, stamp: &str) -> String {
@@ -463,7 +466,7 @@ mod tests {
         text += &flaser(180, "3.0");
         let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
         gz.write_all(text.as_bytes()).unwrap();
-        let p = temp("t.log.gz", &gz.finish().unwrap());
+        let (_dir, p) = temp("t.log.gz", &gz.finish().unwrap());
         let mut r = LogReader::open(&p, &ReaderOptions::default()).unwrap();
         assert_eq!(r.format(), LogFormat::Carmen);
         let recs: Vec<LogRecord> = r.by_ref().map(|x| x.unwrap()).collect();
@@ -484,13 +487,13 @@ mod tests {
 
     #[test]
     fn empty_and_foreign_files_are_clear_errors() {
-        let p = temp("empty.log", b"");
+        let (_dir, p) = temp("empty.log", b"");
         let e = LogReader::open(&p, &ReaderOptions::default()).unwrap_err();
         assert!(e.to_string().contains("empty"), "{e}");
-        let p = temp("img.png", b"\x89PNG\r\n\x1a\n0000");
+        let (_dir, p) = temp("img.png", b"\x89PNG\r\n\x1a\n0000");
         let e = LogReader::open(&p, &ReaderOptions::default()).unwrap_err();
         assert!(e.to_string().contains("not a recognised laser log"), "{e}");
-        let p = temp("noscans.log", b"# only comments\nODOM 0 0 0 0 0 0 1 h 1\n");
+        let (_dir, p) = temp("noscans.log", b"# only comments\nODOM 0 0 0 0 0 0 1 h 1\n");
         let mut r = LogReader::open(&p, &ReaderOptions::default()).unwrap();
         let e = r.next().unwrap().unwrap_err();
         assert!(e.to_string().contains("no usable laser scans"), "{e}");
@@ -502,7 +505,7 @@ mod tests {
 
     #[test]
     fn reads_a_bag_and_picks_its_topic() {
-        let p = temp("t.bag", &bag::tests::bag_v20(4));
+        let (_dir, p) = temp("t.bag", &bag::tests::bag_v20(4));
         let r = LogReader::open(&p, &ReaderOptions::default()).unwrap();
         assert_eq!(r.format(), LogFormat::Bag);
         let n = r.inspect(|x| assert!(x.is_ok())).count();

@@ -4,7 +4,7 @@
 // Test code: a failed unwrap is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, dead_code)]
 
-use std::path::PathBuf;
+use std::path::Path;
 use std::process::Command;
 
 /// Runs `lislam` with `args`: (success, stdout, stderr).
@@ -20,12 +20,44 @@ pub fn lislam(args: &[&str]) -> (bool, String, String) {
     )
 }
 
-/// A fresh scratch folder for this test process.
-pub fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("lislam-it-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A scratch folder for one test, removed when the test is done with it. A failed test
+/// keeps it and names it on stderr, so what the run wrote can be looked at.
+pub struct Scratch(Option<tempfile::TempDir>);
+
+impl std::ops::Deref for Scratch {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        self.0.as_ref().map(|d| d.path()).unwrap()
+    }
+}
+
+impl AsRef<Path> for Scratch {
+    fn as_ref(&self) -> &Path {
+        self
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if let Some(d) = self.0.take() {
+            if std::thread::panicking() {
+                eprintln!(
+                    "kept the failed test's scratch folder {}",
+                    d.keep().display()
+                );
+            }
+        }
+    }
+}
+
+/// A fresh scratch folder, named `lislam-it-NAME-...` under the system's temporary
+/// folder (a leftover of another run is never reused).
+pub fn temp_dir(name: &str) -> Scratch {
+    let d = tempfile::Builder::new()
+        .prefix(&format!("lislam-it-{name}-"))
+        .tempdir()
+        .unwrap();
+    Scratch(Some(d))
 }
 
 /// The first number after `label` in `text`.
