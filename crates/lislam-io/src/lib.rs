@@ -6,6 +6,7 @@ pub mod error;
 pub mod export;
 pub mod log;
 pub mod metrics;
+pub mod relation_check;
 
 pub use error::{ReadError, Warning, Warnings, WriteError};
 pub use log::{LogFormat, LogReader, LogRecord, ReaderOptions};

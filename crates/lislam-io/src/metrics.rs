@@ -323,13 +323,7 @@ pub fn relations_metric_with(
     tolerance: f64,
     on_one_pose: SamePose,
 ) -> RelativeErrors {
-    let scored = relation_errors(trajectory, relations, time_offset, tolerance, on_one_pose);
-    let errors: Vec<Pose2> = scored.errors.iter().map(|e| e.error).collect();
-    RelativeErrors {
-        same_pose: scored.same_pose,
-        shared_pose: scored.shared_pose,
-        ..RelativeErrors::from_errors(&errors, scored.unmatched)
-    }
+    relation_errors(trajectory, relations, time_offset, tolerance, on_one_pose).summary()
 }
 
 /// One scored relation: its position in the relations file (from 0), the trajectory
@@ -358,6 +352,32 @@ pub struct ScoredRelations {
     /// Relations through a pose standing for two stamps (left out only with
     /// [`SamePose::LeaveOut`]).
     pub shared_pose: usize,
+}
+
+impl ScoredRelations {
+    /// The relations metric of these errors, with the counts of those left unscored.
+    pub fn summary(&self) -> RelativeErrors {
+        let errors: Vec<Pose2> = self.errors.iter().map(|e| e.error).collect();
+        RelativeErrors {
+            same_pose: self.same_pose,
+            shared_pose: self.shared_pose,
+            ..RelativeErrors::from_errors(&errors, self.unmatched)
+        }
+    }
+
+    /// These errors with only the relations (by index in the list scored) that `keep`
+    /// takes, the counts of those left unscored kept as they are.
+    pub fn retain(&self, keep: impl Fn(usize) -> bool) -> ScoredRelations {
+        ScoredRelations {
+            errors: self
+                .errors
+                .iter()
+                .filter(|e| keep(e.relation))
+                .copied()
+                .collect(),
+            ..*self
+        }
+    }
 }
 
 /// Scores each relation against the trajectory (see [`relations_metric_with`]).
@@ -763,6 +783,11 @@ mod tests {
         assert!((s.errors[1].error.translation().norm() - 0.5).abs() < 1e-12);
         let m = relations_metric(&t, &relations, 0.0, 0.01);
         assert!((m.translation.mean - 0.25).abs() < 1e-12, "{m:?}");
+        assert_eq!(s.summary(), m);
+        // Keeping only the first relation scores it alone, the counts unchanged.
+        let kept = s.retain(|k| k == 0).summary();
+        assert_eq!((kept.used, kept.unmatched), (1, 1));
+        assert!(kept.translation.mean < 1e-12, "{kept:?}");
     }
 
     #[test]

@@ -2,14 +2,15 @@
 //! closure, with speed and accuracy in one table beside the published figures.
 
 use crate::config::{RunConfig, SyntheticOdometry};
-use crate::eval_cmd::read_tum;
+use crate::eval_cmd::{read_scan_points, read_tum};
 use crate::map_cmd::{map_log, read_log_reference, JudgedLoopEdge, LogReference, Replay};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use lislam_io::metrics::{
-    parse_relations, reference_metric, relations_metric, relations_metric_with, Relation, SamePose,
-    Trajectory,
+    parse_relations, reference_metric, relation_errors, relations_metric, relations_metric_with,
+    Relation, SamePose, Trajectory,
 };
+use lislam_io::relation_check::{check_relations, CheckedRelations, RelationCheckOptions};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -208,6 +209,8 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
     );
     let stop = AtomicBool::new(false);
     let mut rows = Vec::new();
+    // Per log with relations: (dataset, relations checked against its scans, refused).
+    let mut checks: Vec<(String, usize, usize)> = Vec::new();
     for log in &logs {
         let name = log
             .file_name()
@@ -237,6 +240,10 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             }
             None => None,
         };
+        // The relations checked against the log's scans, once per log: the check does
+        // not depend on the run (`relation_check`), only on the clock of the stamps,
+        // which every run's trajectory shares with the log.
+        let mut checked: Option<CheckedRelations> = None;
         // `[synthetic_odometry]` of `--config` sets the noise and seed; whether a log
         // gets synthetic odometry is `--odometry`'s to say.
         let mut log_config = base.clone();
@@ -290,6 +297,13 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             )
             .with_context(|| format!("mapping {} failed", log.display()))?;
             let trajectory = read_tum(&out.join("trajectory.tum"))?;
+            if let (Some(r), None) = (&relations, &checked) {
+                let offset = guess_time_offset(&trajectory, r);
+                let scans = read_scan_points(log, &config.reader)?;
+                let c = check_relations(r, &scans, offset, 0.01, &RelationCheckOptions::default());
+                checks.push((dataset.clone(), c.fits.len(), c.refused()));
+                checked = Some(c);
+            }
             let relations_text = relations.as_ref().map(|r| {
                 let offset = guess_time_offset(&trajectory, r);
                 let m = relations_metric(&trajectory, r, offset, 0.01);
@@ -309,6 +323,16 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                     text += &format!(
                         "; {} with shared poses: {:.3} m, {:.2} deg",
                         with.used, with.translation.mean, with.rotation_deg.mean
+                    );
+                }
+                // And on the relations the scans do not refuse.
+                if let Some(c) = checked.as_ref().filter(|c| c.refused() > 0) {
+                    let kept = relation_errors(&trajectory, r, offset, 0.01, SamePose::LeaveOut)
+                        .retain(|k| !c.refuses(k))
+                        .summary();
+                    text += &format!(
+                        "; {} the scans do not refuse: {:.3} m, {:.2} deg",
+                        kept.used, kept.translation.mean, kept.rotation_deg.mean
                     );
                 }
                 text
@@ -341,7 +365,7 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
     }
     let noise = base.synthetic_odometry.unwrap_or_default();
     let synthesised = rows.iter().any(|r| r.odometry == "synthetic");
-    let report = table(&rows, synthesised.then_some(&noise));
+    let report = table(&rows, synthesised.then_some(&noise), &checks);
     outln!("{report}");
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("cannot create {}", args.output.display()))?;
@@ -392,7 +416,11 @@ fn loop_precision(
     (good, judged)
 }
 
-fn table(rows: &[Row], synthetic: Option<&SyntheticOdometry>) -> String {
+fn table(
+    rows: &[Row],
+    synthetic: Option<&SyntheticOdometry>,
+    checks: &[(String, usize, usize)],
+) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
@@ -442,6 +470,18 @@ fn table(rows: &[Row], synthetic: Option<&SyntheticOdometry>) -> String {
         let _ = writeln!(
             t,
             "\nOdometry \"synthetic\": integrated from the reference poses with seeded noise ({seeds})."
+        );
+    }
+    for (dataset, checked, refused) in checks.iter().filter(|c| c.2 > 0) {
+        let o = RelationCheckOptions::default();
+        let _ = writeln!(
+            t,
+            "\nRelations checked against the scans they name ({dataset}): of {checked} on two \
+             scans of the log, {refused} are refused by them, the ICP from the relation's own \
+             pose laying more than {:.0} % more of the second scan within {} m of the first \
+             (`lislam eval relations --log`); \"the scans do not refuse\" scores the others.",
+            o.refused_gain * 100.0,
+            o.inlier_distance
         );
     }
     t.push_str(&over_seeds(rows));

@@ -2,12 +2,25 @@
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
+use lislam_core::{Point2, Stamp};
 use lislam_io::metrics::{
     parse_relations, reference_metric, relation_errors, relations_metric_with, Relation,
     RelationError, SamePose, ScoredRelations, Trajectory,
 };
-use lislam_io::ReaderOptions;
+use lislam_io::relation_check::{
+    check_relations, scan_points, CheckedRelations, RelationCheckOptions,
+};
+use lislam_io::{LogReader, ReaderOptions};
 use std::path::{Path, PathBuf};
+
+/// What `lislam eval relations --worst` ranks the relations by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WorstBy {
+    /// The translational error.
+    Translation,
+    /// The rotational error.
+    Rotation,
+}
 
 /// `lislam eval` subcommands.
 #[derive(Debug, Subcommand)]
@@ -38,10 +51,20 @@ pub enum EvalCommand {
         /// of leaving them out.
         #[arg(long)]
         score_shared_pose: bool,
-        /// Also list the N relations scored worst (by translation), with the
+        /// Also list the N relations scored worst (see `--worst-by`), with the
         /// trajectory poses standing for their stamps.
         #[arg(long, value_name = "N")]
         worst: Option<usize>,
+        /// What `--worst` ranks by.
+        #[arg(long, value_enum, default_value_t = WorstBy::Translation)]
+        worst_by: WorstBy,
+        /// The log the trajectory was mapped from: check each relation against the two
+        /// scans at its stamps (a point-to-line ICP from the relation's own pose, on the
+        /// raw scans) and score the trajectory also on the relations the scans do not
+        /// refuse. The check never sees the trajectory, so every trajectory of a log is
+        /// judged on the same relations.
+        #[arg(long, value_name = "LOG")]
+        log: Option<PathBuf>,
     },
     /// Pose error against a simulator's ground truth, in the paper's form (mean +- std
     /// of dx, dy, dtheta), the estimate carried into the world by the first true pose.
@@ -82,6 +105,40 @@ pub enum EvalCommand {
         #[arg(long, default_value_t = 1)]
         delta: usize,
     },
+}
+
+/// Every scan of a log as its stamp and the points of its valid beams (robot frame),
+/// in log order, for [`check_relations`].
+pub fn read_scan_points(log: &Path, options: &ReaderOptions) -> Result<Vec<(Stamp, Vec<Point2>)>> {
+    let mut out = Vec::new();
+    for item in
+        LogReader::open(log, options).with_context(|| format!("cannot open {}", log.display()))?
+    {
+        let r = item.with_context(|| format!("cannot read {}", log.display()))?;
+        out.push((r.scan.stamp, scan_points(&r.scan)));
+    }
+    anyhow::ensure!(!out.is_empty(), "{}: no laser scans", log.display());
+    Ok(out)
+}
+
+/// What the check of the relations against the log's scans found, and the
+/// trajectory's relations metric on the scored relations the scans do not refuse.
+pub fn checked_report(checked: &CheckedRelations, scored: &ScoredRelations, log: &Path) -> String {
+    let o = &checked.options;
+    let kept = scored.retain(|k| !checked.refuses(k));
+    format!(
+        "Checked against the scans of {}: of {} relations on two scans of the log, {} are \
+         refused by them (the ICP from the relation's own pose lays more than {:.0} % more of the \
+         second scan within {} m of the first)\n\
+         On the {} scored relations the scans do not refuse:\n{}",
+        log.display(),
+        checked.fits.len(),
+        checked.refused(),
+        o.refused_gain * 100.0,
+        o.inlier_distance,
+        kept.errors.len(),
+        kept.summary().report()
+    )
 }
 
 /// Reads a TUM trajectory file.
@@ -155,6 +212,8 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
             score_same_pose,
             score_shared_pose,
             worst,
+            worst_by,
+            log,
         } => {
             let t = read_tum(trajectory)?;
             let text = std::fs::read_to_string(relations)
@@ -174,9 +233,26 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
                  trajectory's stamps are relative to the log's start, pass --time-offset"
             );
             outln!("{}", m.report());
+            let scored = relation_errors(&t, &rel, *time_offset, *tolerance, on_one_pose);
+            let checked = match log {
+                Some(log) => {
+                    let scans = read_scan_points(log, &ReaderOptions::default())?;
+                    let c = check_relations(
+                        &rel,
+                        &scans,
+                        *time_offset,
+                        *tolerance,
+                        &RelationCheckOptions::default(),
+                    );
+                    outln!("{}", checked_report(&c, &scored, log));
+                    Some(c)
+                }
+                None => None,
+            };
             if let Some(n) = worst {
-                let scored = relation_errors(&t, &rel, *time_offset, *tolerance, on_one_pose);
-                for line in worst_relations(&scored, &rel, *time_offset, *n) {
+                for line in
+                    worst_relations(&scored, &rel, *time_offset, *n, *worst_by, checked.as_ref())
+                {
                     outln!("{line}");
                 }
             }
@@ -231,29 +307,53 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
     Ok(())
 }
 
-/// The `n` relations scored worst, by translational error, one line each: the
-/// relation's line in its file, its stamps (on the trajectory's clock), the poses
-/// standing for them and the error.
+/// The `n` relations scored worst, by translational or rotational error, one line
+/// each: the relation's line in its file, its stamps (on the trajectory's clock), the
+/// poses standing for them and the error; with a check against the scans, how much of
+/// the second scan the relation's pose and the refit lay on the first, how far the
+/// refit is from the relation and from the trajectory, and whether the scans refuse
+/// it.
 fn worst_relations(
     scored: &ScoredRelations,
     relations: &[Relation],
     time_offset: f64,
     n: usize,
+    by: WorstBy,
+    checked: Option<&CheckedRelations>,
 ) -> Vec<String> {
     let mut order: Vec<&RelationError> = scored.errors.iter().collect();
-    order.sort_by(|a, b| {
-        b.error
-            .translation()
-            .norm()
-            .total_cmp(&a.error.translation().norm())
-    });
+    let key = |e: &RelationError| match by {
+        WorstBy::Translation => e.error.translation().norm(),
+        WorstBy::Rotation => e.error.theta.abs(),
+    };
+    order.sort_by(|a, b| key(b).total_cmp(&key(a)));
     order
         .iter()
         .take(n)
         .filter_map(|e| {
             let r = relations.get(e.relation)?;
+            let check = checked
+                .and_then(|c| c.fit(e.relation).map(|f| (f, f.refused(&c.options))))
+                .map(|(f, refused)| {
+                    let off = r.delta.between(f.refit);
+                    // The trajectory's relative pose is relation * error.
+                    let ours = (r.delta * e.error).between(f.refit);
+                    format!(
+                        "; on the scans {:.2} of the points at the relation, {:.2} at the \
+                         refit ({:.3} m, {:.2} deg from the relation, {:.3} m, {:.2} deg \
+                         from the trajectory){}",
+                        f.own_inliers,
+                        f.refit_inliers,
+                        off.translation().norm(),
+                        off.theta.to_degrees(),
+                        ours.translation().norm(),
+                        ours.theta.to_degrees(),
+                        if refused { ": refused" } else { "" }
+                    )
+                })
+                .unwrap_or_default();
             Some(format!(
-                "relation line {}: stamps {:.3} {:.3}, poses {} {}: {:.4} m, {:.3} deg",
+                "relation line {}: stamps {:.3} {:.3}, poses {} {}: {:.4} m, {:.3} deg{check}",
                 e.relation + 1,
                 r.t1.as_secs_f64() - time_offset,
                 r.t2.as_secs_f64() - time_offset,
@@ -297,12 +397,20 @@ mod tests {
                 .collect(),
             ..ScoredRelations::default()
         };
-        let lines = worst_relations(&s, &relations, 0.0, 2);
+        let lines = worst_relations(&s, &relations, 0.0, 2, WorstBy::Translation, None);
         assert_eq!(lines.len(), 2);
         assert!(
             lines[0].starts_with("relation line 3: stamps 0.000 2.000, poses 0 2: 0.5000 m"),
             "{lines:?}"
         );
         assert!(lines[1].starts_with("relation line 1:"), "{lines:?}");
+        // By rotation: the second relation turned most.
+        let mut s = s;
+        s.errors[1].error = Pose2::new(0.0, 0.0, -0.2);
+        let lines = worst_relations(&s, &relations, 0.0, 1, WorstBy::Rotation, None);
+        assert!(
+            lines[0].starts_with("relation line 2:") && lines[0].ends_with("11.459 deg"),
+            "{lines:?}"
+        );
     }
 }

@@ -213,6 +213,14 @@ fn intel_relations_metric_of_the_corrected_poses() {
         (t - 0.1033).abs() < 0.001 && (r - 1.906).abs() < 0.01,
         "{t} {r}"
     );
+    // On the 98 of the 107 that the scans do not refuse: 0.0360 m / 0.446 deg. The
+    // nine refused hold the corrected poses' five largest rotational errors (3.6 to
+    // 5.2 deg); on their sixth (3.1 deg, line 1594) the scans take the relation's side.
+    let (t, r) = intel_relations_counted(&p, &d, Counted::NotRefused);
+    assert!(
+        (t - 0.0360).abs() < 0.001 && (r - 0.446).abs() < 0.01,
+        "{t} {r}"
+    );
     // Without the offset no relation matches, and the error says what to do.
     let (ok, _, err) = lislam(&[
         "eval",
@@ -325,6 +333,8 @@ enum Counted {
     WithShared,
     /// All 146, the 28 on one pose too (`--score-same-pose`), as the issue counted.
     All,
+    /// The 98 of the 107 that the log's scans do not refuse (`--log`).
+    NotRefused,
 }
 
 /// The Intel relations metric of a trajectory (translation m, rotation deg).
@@ -350,12 +360,29 @@ fn intel_relations_counted(trajectory: &Path, d: &Path, counted: Counted) -> (f6
             args.push("--score-same-pose");
             146.0
         }
+        Counted::NotRefused => 107.0,
     };
+    let log = d.join("intel/intel.gfs.log");
+    if let Counted::NotRefused = counted {
+        args.extend(["--log", log.to_str().unwrap()]);
+    }
     let (ok, rep, err) = lislam(&args);
     assert!(ok, "{err}");
     assert_eq!(number_after(&rep, "Relations used:"), used, "{rep}");
     assert_eq!(number_after(&rep, "on one pose:"), 28.0, "{rep}");
     assert_eq!(number_after(&rep, "for two stamps:"), 11.0, "{rep}");
+    if let Counted::NotRefused = counted {
+        // Measured: 118 relations on two scans of the subset, 17 refused, 9 of them
+        // among the 107 scored. The check sees no trajectory: every one loses the same.
+        assert_eq!(number_after(&rep, ": of"), 118.0, "{rep}");
+        assert_eq!(number_after(&rep, "of the log,"), 17.0, "{rep}");
+        assert_eq!(number_after(&rep, "On the"), 98.0, "{rep}");
+        let kept = &rep[rep.find("do not refuse:").unwrap()..];
+        return (
+            number_after(kept, "Abs translational error"),
+            number_after(kept, "Abs rotational error"),
+        );
+    }
     (
         number_after(&rep, "Abs translational error"),
         number_after(&rep, "Abs rotational error"),
@@ -401,6 +428,22 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
     );
     let (t1, r1) = intel_relations_counted(&global.join("trajectory.tum"), &d, Counted::WithShared);
     assert!(t1 < 0.0435 && r1 < 1.0, "with shared poses {t1} m {r1} deg");
+    // On the 98 relations the log's scans do not refuse (`--log`; the corrected poses
+    // 0.0360 m / 0.446 deg): measured 0.0243 m / 0.394 deg for the single map and
+    // 0.0203 m / 0.266 deg for global SLAM (0.260 to 0.275 deg over seeds 1-9), below
+    // Cartographer's 0.453 deg on the whole log. Most of the 107's rotational error
+    // is in the nine refused: the ICP from the relation's own pose lands within
+    // 0.65 deg of this trajectory on each of the six largest.
+    let (t0, r0) = intel_relations_counted(&front.join("trajectory.tum"), &d, Counted::NotRefused);
+    let (t1, r1) = intel_relations_counted(&global.join("trajectory.tum"), &d, Counted::NotRefused);
+    assert!(
+        t0 < 0.0360 && r0 < 0.446,
+        "single map, not refused: {t0} m {r0} deg"
+    );
+    assert!(
+        t1 < 0.0215 && r1 < 0.30 && r1 < r0,
+        "with loop closure, not refused: {t1} m {r1} deg"
+    );
     // The redrawn map is exported like the frontend's.
     for f in [
         "map.pgm",
