@@ -115,7 +115,10 @@ pub struct MatcherOptions {
     /// against 0.031 m on the relations).
     pub across_surfaces_everywhere: bool,
     /// A scan that odometry predicts within this distance of the last scan drawn
-    /// (m, plus the turn in rad as if at 1 m), a fast scanner's step, is refined with
+    /// (m, plus the turn in rad as if at 1 m), a fast scanner's step (times the scans
+    /// between two drawn, see `SubmapOptions::draw_period`; a fast scanner's
+    /// constant-velocity guess counts as odometry's, see
+    /// `MotionOptions::constant_velocity_trusted_below`), is refined with
     /// the map gradient across its surface at every point that has one, dense or
     /// sparse, and without the sparse points that have none; 0: never. Along a
     /// corridor the dense points of the walls beside the sensor pull a scan back to

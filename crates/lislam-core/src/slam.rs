@@ -105,6 +105,18 @@ pub struct MotionOptions {
     /// ... and so is a scan whose match puts fewer than this share of its points on
     /// observed cells, however well those few fit. Default 0.25.
     pub new_ground_below: f64,
+    /// Without odometry, a sensor whose scans come this close together (s, its mean
+    /// scan period) has its constant-velocity guess trusted as odometry is for how the
+    /// match treats the map near the last scan drawn (the gradient across surfaces of
+    /// [`crate::matcher::MatcherOptions::across_surfaces_within`] and
+    /// `across_all_surfaces_within`), and for that only: not for the margin, the pull
+    /// or the floor. Over 25 ms a walker's or a hand's motion barely changes; over the
+    /// paper's 100 ms it does (trusted at 10 Hz, the 22 s hand-held walk came out worse
+    /// on all five simulator seeds, frontend 0.025 against 0.017 m). Default 0.05 (20
+    /// Hz and faster). Without it a UTM-30LX at 40 Hz carried at 0.5 m/s along a
+    /// corridor with a door every 8 m walked 27.7 m of 57 m; see
+    /// [`SubmapOptions::draw_period`] for the figures with both.
+    pub constant_velocity_trusted_below: f64,
 }
 
 impl Default for MotionOptions {
@@ -118,6 +130,7 @@ impl Default for MotionOptions {
             odometry_fits_at: 0.6,
             map_new_ground_by_odometry: true,
             new_ground_below: 0.25,
+            constant_velocity_trusted_below: 0.05,
         }
     }
 }
@@ -184,6 +197,36 @@ pub struct SubmapOptions {
     /// holds the last few metres only, drawn consistently, and says whether the
     /// place fits what the sensor just saw. Default 0.05.
     pub whole_map_fallback_max_drop: f32,
+    /// A sensor whose scans come faster than this (s) draws only every k-th matched
+    /// scan into its maps, k its mean scan period rounded into this (at most 10): a
+    /// 40 Hz UTM-30LX every 4th, a 20 Hz unit every 2nd, the paper's 10 Hz URG-04LX
+    /// and anything slower every one (a count, not a clock: 10 Hz stamps that jitter
+    /// by 40 ms, as the BreezySLAM logs' do, still draw every scan); 0 draws every
+    /// scan. Every scan is still matched and placed, and the window of the gradient
+    /// across surfaces near the last scan drawn
+    /// ([`crate::matcher::MatcherOptions::across_all_surfaces_within`]) grows k-fold.
+    /// The lateral-inhibition update's gains are per scan drawn, set at the paper's
+    /// 10 Hz, and a map drawn a centimetre apart holds the scan being matched to the
+    /// blobs of the one drawn just behind it.
+    ///
+    /// Default 0.1. Every log of `lislam bench datasets` and the BreezySLAM and CCNY
+    /// logs give the same trajectories as with 0. Measured with the simulator's
+    /// UTM-30LX at 40 Hz (`lislam sim --sensor utm30lx`, `lislam eval reference`),
+    /// frontend / loop closure, against 0 with `constant_velocity_trusted_below` 0:
+    /// - Without odometry, a corridor with a door every 8 m walked at 0.5 m/s: 57.0 m
+    ///   of 57 m both ways (ATE 10.7 / 7.7 mm) against 27.7 m (ATE 9.6 m; with 0.1
+    ///   alone 47.9 m, with the trust alone 57.1 m at 0.069 / 0.020 m, builds not
+    ///   kept). With doors 6-14 m apart neither holds: 127.8 m of 97 m and loop
+    ///   closure lost (ATE 14.6 / 21.9 m) against 36.0 / 34.1 m (19.0 / 20.0 m).
+    /// - With odometry (`--odometry-drift 0.01`): doors 6-14 m apart, 97.1 / 97.0 m
+    ///   of 97 m (ATE 0.045 / 0.021 m) against 95.5 / 95.6 m (0.41 / 0.39 m); no
+    ///   door, 57.1 / 56.8 m of 57 m (0.033 / 0.078 m) against 55.7 / 55.8 m (0.48 /
+    ///   0.51 m); a door every 8 m, 5.1 / 5.5 mm against 5.9 / 6.9 mm.
+    /// - The paper's experiments at 40 Hz (mean ATE over seeds): the trees without
+    ///   odometry (1-5) 3.0 / 2.2 mm against 3.5 / 2.1 mm; the hand-held walk (1-3)
+    ///   7.4 / 6.0 mm against 8.0 / 5.8 mm without odometry, 6.9 / 6.3 mm against 7.4
+    ///   / 5.6 mm with it; the fixed sensor in the room 0.54 mm against 0.53 mm.
+    pub draw_period: f64,
 }
 
 impl Default for SubmapOptions {
@@ -195,6 +238,7 @@ impl Default for SubmapOptions {
             match_whole_map: false,
             whole_map_fallback_below: 0.9,
             whole_map_fallback_max_drop: 0.05,
+            draw_period: 0.1,
         }
     }
 }
@@ -338,6 +382,9 @@ pub struct ScanOutcome {
     /// its points fell on observed cells (see
     /// [`MotionOptions::map_new_ground_by_odometry`]).
     pub by_odometry: bool,
+    /// Whether the scan was drawn into the map: every first and inserted scan but a
+    /// fast sensor's between the ones drawn (see [`SubmapOptions::draw_period`]).
+    pub drawn: bool,
 }
 
 /// Where a wide search placed a scan: `world_from_robot` in the frontend's frame, the
@@ -351,6 +398,9 @@ pub struct SlamStats {
     pub scans: usize,
     /// Scans merged into the map (the first included).
     pub inserted: usize,
+    /// Scans matched and placed but not drawn, a fast sensor's between the ones
+    /// drawn (see [`SubmapOptions::draw_period`]); not counted in `inserted`.
+    pub not_drawn: usize,
     /// Scans the matcher rejected.
     pub rejected: usize,
     /// Scans with too few valid readings.
@@ -428,6 +478,12 @@ pub struct Slam {
     last_node: Option<Pose2>,
     /// Pose of the last scan drawn into the map.
     last_drawn: Option<Pose2>,
+    /// Scans matched and placed since the last one drawn.
+    since_drawn: usize,
+    /// The mean interval between scans (s; a running average) and the intervals it
+    /// has seen, for `SubmapOptions::draw_period` and
+    /// `MotionOptions::constant_velocity_trusted_below`.
+    period: Option<(f64, usize)>,
     /// The submaps the last inserted scan went into (id, origin).
     inserted_into: [Option<(usize, Pose2)>; 2],
     preprocessor: Preprocessor,
@@ -468,6 +524,8 @@ impl Slam {
             next_id: 1,
             last_node: None,
             last_drawn: None,
+            since_drawn: 0,
+            period: None,
             inserted_into: [None; 2],
             preprocessor: Preprocessor::new(options.preprocess),
             matcher: ScanMatcher::new(options.matcher, updater.evidence_threshold()),
@@ -605,6 +663,16 @@ impl Slam {
         F: FnMut(&mut ScanMatcher, &[Point2], Pose2) -> Option<Placement>,
     {
         self.stats.scans += 1;
+        let dt = self.last.map(|l| scan.stamp.seconds_since(l.stamp));
+        if let Some(dt) = dt.filter(|dt| *dt > 0.0 && *dt <= self.options.motion.max_gap) {
+            // The mean of the first ten intervals, then a running mean over about ten:
+            // one early or late stamp moves it little.
+            let (p, n) = self.period.unwrap_or((0.0, 0));
+            let w = 1.0 / (n + 1).min(10) as f64;
+            self.period = Some((p + w * (dt - p), n + 1));
+        }
+        let draw_every = self.draw_every();
+        let period = self.scan_period();
         let odometry = scan.odometry.filter(|_| self.options.motion.use_odometry);
         let guess = self.predict(scan.stamp, odometry);
         let due_to_relocalize = self.due_to_relocalize();
@@ -621,6 +689,7 @@ impl Slam {
             node: false,
             relocalized: false,
             by_odometry: false,
+            drawn: false,
         };
         if n < MIN_POINTS {
             self.stats.empty += 1;
@@ -650,15 +719,21 @@ impl Slam {
             // Near where the last scan was drawn, its blobs pull; farther on, the walls
             // best known behind (see `MatcherOptions::across_surfaces_within`,
             // `across_all_surfaces_within` and `across_surfaces_everywhere`). Only
-            // odometry says where the sensor went meanwhile.
+            // odometry says where the sensor went meanwhile, or a constant-velocity
+            // guess over a fast sensor's short interval
+            // (`MotionOptions::constant_velocity_trusted_below`).
+            let knows_motion =
+                odometry_predicts || period.is_some_and(|p| p < mo.constant_velocity_trusted_below);
             let mopts = self.options.matcher;
             let step = self.last_drawn.map(|at| {
                 let d = at.between(guess);
                 d.translation().norm() + d.theta.abs()
             });
             prediction.across_surfaces = match step {
-                _ if !odometry_predicts => AcrossSurfaces::Nowhere,
-                Some(s) if s < mopts.across_all_surfaces_within => AcrossSurfaces::Near,
+                _ if !knows_motion => AcrossSurfaces::Nowhere,
+                Some(s) if s < mopts.across_all_surfaces_within * draw_every as f64 => {
+                    AcrossSurfaces::Near
+                }
                 Some(s) if s < mopts.across_surfaces_within => AcrossSurfaces::Sparse,
                 _ if mopts.across_surfaces_everywhere => AcrossSurfaces::Everywhere,
                 _ => AcrossSurfaces::Nowhere,
@@ -775,7 +850,15 @@ impl Slam {
                 self.lost += 1;
             }
         }
-        if matches!(outcome.status, ScanStatus::First | ScanStatus::Inserted) {
+        let placed = matches!(outcome.status, ScanStatus::First | ScanStatus::Inserted);
+        if placed && outcome.status == ScanStatus::Inserted && self.since_drawn + 1 < draw_every {
+            // A fast sensor's scan between the ones drawn: matched and placed only.
+            self.since_drawn += 1;
+            self.stats.not_drawn += 1;
+            self.changed.clear();
+        } else if placed {
+            self.since_drawn = 0;
+            outcome.drawn = true;
             self.stats.inserted += 1;
             let pose = outcome.pose;
             self.last_drawn = Some(pose);
@@ -825,6 +908,22 @@ impl Slam {
             self.velocity = None;
         }
         outcome
+    }
+
+    /// The mean interval between scans (s), once five intervals have shown it.
+    fn scan_period(&self) -> Option<f64> {
+        self.period.filter(|(_, n)| *n >= 5).map(|(p, _)| p)
+    }
+
+    /// Every how many matched scans one is drawn (see `SubmapOptions::draw_period`):
+    /// the draw period over the mean scan period, rounded, 1 to 10 (a log whose stamps
+    /// creep by microseconds still draws every tenth scan).
+    fn draw_every(&self) -> usize {
+        let every = self.options.submaps.draw_period;
+        match self.scan_period() {
+            Some(p) if every > 0.0 && p > 0.0 => ((every / p).round() as usize).clamp(1, 10),
+            _ => 1,
+        }
     }
 
     /// Whether the scan being matched, if rejected too, makes the sensor lost enough
@@ -1030,6 +1129,47 @@ mod tests {
         }
         assert!(worst < 0.03, "worst error {worst}");
         assert_eq!(slam.stats().inserted, 60);
+    }
+
+    /// A 40 Hz sensor draws every fourth scan it matches, and still tracks; 10 Hz
+    /// stamps that jitter by 40 ms draw every scan (`SubmapOptions::draw_period`).
+    #[test]
+    fn a_fast_sensor_draws_every_fourth_scan() {
+        let run = |stamp_us: &dyn Fn(i64) -> i64, options: SlamOptions| {
+            let mut slam = Slam::new(options).unwrap();
+            let mut worst: f64 = 0.0;
+            let mut drawn = Vec::new();
+            for k in 0..120i64 {
+                let truth = Pose2::new(0.005 * k as f64, 0.0025 * k as f64, 0.002 * k as f64);
+                let out = slam.process(&box_scan(truth, Stamp::from_micros(stamp_us(k))));
+                assert!(
+                    matches!(out.status, ScanStatus::First | ScanStatus::Inserted),
+                    "scan {k}: {out:?}"
+                );
+                if out.drawn {
+                    drawn.push(k);
+                }
+                worst = worst.max(out.pose.translation().distance(truth.translation()));
+            }
+            (worst, drawn, *slam.stats())
+        };
+        let (worst, drawn, stats) = run(&|k| k * 25_000, SlamOptions::default());
+        // Measured: 0.0217 m at worst, as with every scan drawn.
+        assert!(worst < 0.025, "worst error {worst}");
+        // Every scan until five intervals show the period, then every 4th.
+        assert_eq!(&drawn[..5], &[0, 1, 2, 3, 4], "{drawn:?}");
+        assert!(drawn[4..].windows(2).all(|w| w[1] - w[0] == 4), "{drawn:?}");
+        assert_eq!(stats.inserted + stats.not_drawn, 120);
+        assert_eq!(stats.inserted, drawn.len());
+        // With 0, every scan.
+        let mut every = SlamOptions::default();
+        every.submaps.draw_period = 0.0;
+        let (_, drawn, stats) = run(&|k| k * 25_000, every);
+        assert_eq!((drawn.len(), stats.not_drawn), (120, 0));
+        // 10 Hz with 60-140 ms intervals, as the BreezySLAM logs have.
+        let jitter = |k: i64| k * 100_000 + [0, -40_000, 30_000, 10_000][(k % 4) as usize];
+        let (_, drawn, _) = run(&jitter, SlamOptions::default());
+        assert_eq!(drawn.len(), 120);
     }
 
     /// Maps along the floor's lower half, then the sensor is carried 4 m away and

@@ -325,11 +325,11 @@ impl GlobalView {
         })
     }
 
-    /// Draws the scan whose points (robot frame) and outcome are given, if it was
-    /// merged, at the pose the outcome gives it.
+    /// Draws the scan whose points (robot frame) and outcome are given, if the
+    /// frontend drew it, at the pose the outcome gives it.
     fn draw(&mut self, scan: &LaserScan, points: &[Point2], outcome: &ScanOutcome) {
         self.changed.clear();
-        if !matches!(outcome.status, ScanStatus::First | ScanStatus::Inserted) {
+        if !outcome.drawn {
             return;
         }
         let pose = outcome.pose;
@@ -817,8 +817,16 @@ pub fn run(args: &MapArgs) -> Result<()> {
     } else {
         String::new()
     };
+    let not_drawn = if st.not_drawn > 0 {
+        format!(
+            " (and {} more matched, not drawn: the sensor outpaces [slam.submaps] draw_period)",
+            st.not_drawn
+        )
+    } else {
+        String::new()
+    };
     outln!(
-        "merged {}{by_odometry}, rejected {}, empty {}, coarse searches {}, mean match quality {:.3}",
+        "merged {}{by_odometry}{not_drawn}, rejected {}, empty {}, coarse searches {}, mean match quality {:.3}",
         st.inserted,
         st.rejected,
         st.empty,
@@ -937,7 +945,7 @@ mod tests {
             }
             let (map, changed, points) = mapper.view_scan(&s.scan, &o);
             assert!(!points.is_empty());
-            if o.status == ScanStatus::Inserted {
+            if o.status == ScanStatus::Inserted && o.drawn {
                 assert!(
                     !changed.is_empty(),
                     "scan {} changed nothing",

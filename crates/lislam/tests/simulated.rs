@@ -307,13 +307,14 @@ fn write_map_server(
 }
 
 /// Simulates a UTM-30LX (40 Hz) walked at 0.5 m/s along y = 5 m from x = 3 m to `end`
-/// in the corridor, maps it both ways and returns, per mode, the distance walked as
+/// in the corridor, maps it both ways (with `extra` options) and returns, per mode, the distance walked as
 /// mapped, the distance walked and the ATE.
 fn walk_a_corridor(
     name: &str,
     length: f64,
     end: f64,
     doors: &[(bool, f64)],
+    extra: &[&str],
 ) -> Vec<(f64, f64, f64)> {
     let d = temp_dir(name);
     let world = corridor_world(&d, length, doors);
@@ -341,7 +342,9 @@ fn walk_a_corridor(
     ["--no-loop-closure", "--loop-closure"]
         .iter()
         .map(|mode| {
-            let (trajectory, ate) = map_against_truth(&d, mode.trim_start_matches('-'), &[mode]);
+            let mut args = vec![*mode];
+            args.extend_from_slice(extra);
+            let (trajectory, ate) = map_against_truth(&d, mode.trim_start_matches('-'), &args);
             (along(trajectory), truth, ate)
         })
         .collect()
@@ -379,14 +382,44 @@ fn map_against_truth(d: &std::path::Path, name: &str, args: &[&str]) -> (PathBuf
 /// spacing apart, and each scan was pulled back to where the last was drawn. With a
 /// door every 8 m, before the gradient across surfaces (`[slam.matcher]
 /// across_surfaces_within`) the frontend went 20.3 m of the 57 m (ATE 12.1 m), with
-/// loop closure 19.2 m; measured since, 56.9 m both ways (ATE 5.9 and 6.9 mm; 5.5
-/// and 7.1 mm with it at sparse points only).
+/// loop closure 19.2 m; with it, 56.9 m both ways (ATE 5.9 and 6.9 mm; 5.5 and 7.1 mm
+/// with it at sparse points only); drawing every fourth scan (`[slam.submaps]
+/// draw_period`), 57.0 m both ways (ATE 5.1 and 5.5 mm).
 #[test]
 fn a_fast_scanner_walks_the_length_of_a_corridor() {
-    let doors: Vec<(bool, f64)> = (0..7)
+    for (walked, truth, ate) in walk_a_corridor("corridor", 60.0, 60.0, &doors_every_8_m(), &[]) {
+        assert!(
+            (walked - truth).abs() < 0.01 * truth,
+            "{walked} of {truth} m"
+        );
+        assert!(ate < 0.05, "ATE {ate} m");
+    }
+}
+
+/// Seven doors 8 m apart from x = 5 m, on alternate sides.
+fn doors_every_8_m() -> Vec<(bool, f64)> {
+    (0..7)
         .map(|k| (k % 2 == 0, 5.0 + 8.0 * f64::from(k)))
-        .collect();
-    for (walked, truth, ate) in walk_a_corridor("corridor", 60.0, 60.0, &doors) {
+        .collect()
+}
+
+/// The same walk without odometry, as a hand-held scanner is carried. A
+/// constant-velocity guess over 25 ms is as good as odometry for how the match treats
+/// the map near the last scan drawn (`[slam.motion] constant_velocity_trusted_below`),
+/// and a 40 Hz scanner draws every fourth scan (`[slam.submaps] draw_period`). Without
+/// either the frontend went 27.7 m of the 57 m (ATE 9.6 m); with the first alone
+/// 57.1 m (ATE 0.069 m), with the second alone 47.9 m (ATE 1.96 m; builds not kept);
+/// with both, measured 57.0 m both ways (ATE 10.7 and 7.7 mm).
+#[test]
+fn a_fast_scanner_walks_a_corridor_without_odometry() {
+    let doors = doors_every_8_m();
+    for (walked, truth, ate) in walk_a_corridor(
+        "corridor-no-odometry",
+        60.0,
+        60.0,
+        &doors,
+        &["--no-odometry"],
+    ) {
         assert!(
             (walked - truth).abs() < 0.01 * truth,
             "{walked} of {truth} m"
@@ -398,7 +431,10 @@ fn a_fast_scanner_walks_the_length_of_a_corridor() {
 /// Doors 6-14 m apart, and a longer walk. Before the gradient across surfaces the
 /// frontend went 10.8 m of the 97 m (ATE 26.6 m), loop closure 10.7 m; with it at
 /// sparse points only, 83.1 m (ATE 3.75 m) and 84.2 m (3.40 m); at every point with a
-/// surface, the sparse without one left out, 95.5 m (ATE 0.41 m) and 95.6 m (0.39 m).
+/// surface, the sparse without one left out, 95.5 m (ATE 0.41 m) and 95.6 m (0.39 m);
+/// drawing every fourth scan (`[slam.submaps] draw_period`), the window of that
+/// gradient four of the scanner's steps from the last scan drawn, 97.1 and 97.0 m
+/// (ATE 0.045 and 0.021 m).
 #[test]
 fn a_fast_scanner_walks_a_corridor_with_fewer_doors() {
     let doors = [
@@ -413,9 +449,9 @@ fn a_fast_scanner_walks_a_corridor_with_fewer_doors() {
         (true, 81.204),
         (false, 94.766),
     ];
-    for (walked, truth, ate) in walk_a_corridor("corridor-far", 104.0, 100.0, &doors) {
+    for (walked, truth, ate) in walk_a_corridor("corridor-far", 104.0, 100.0, &doors, &[]) {
         assert!(
-            walked > 0.97 * truth && ate < 0.8,
+            (walked - truth).abs() < 0.01 * truth && ate < 0.1,
             "{walked} of {truth} m, ATE {ate} m"
         );
     }
@@ -426,12 +462,13 @@ fn a_fast_scanner_walks_a_corridor_with_fewer_doors() {
 /// points only the frontend went 28.0 m of the 57 m (ATE 9.3 m), loop closure
 /// 28.5 m: the dense points of the walls beside the sensor, and the sparse ones
 /// with no surface, pulled each scan back to the last. Since, 55.7 m (ATE 0.48 m)
-/// and 55.8 m (0.51 m).
+/// and 55.8 m (0.51 m); drawing every fourth scan (`[slam.submaps] draw_period`),
+/// 57.1 and 56.8 m (ATE 0.033 and 0.078 m).
 #[test]
 fn a_fast_scanner_walks_a_corridor_without_doors() {
-    for (walked, truth, ate) in walk_a_corridor("corridor-doorless", 60.0, 60.0, &[]) {
+    for (walked, truth, ate) in walk_a_corridor("corridor-doorless", 60.0, 60.0, &[], &[]) {
         assert!(
-            walked > 0.96 * truth && ate < 1.0,
+            (walked - truth).abs() < 0.01 * truth && ate < 0.15,
             "{walked} of {truth} m, ATE {ate} m"
         );
     }
