@@ -3,7 +3,7 @@
 //! A relation of Kuemmerle et al. (2009) gives the pose of one scan in the frame of
 //! another, made by hand-verified matching on the full log. Where a log holds both
 //! scans, this module asks whether the relation's own pose lays the second scan on the
-//! first, or whether a pose nearby lays clearly more of it there: a point-to-point ICP
+//! first, or whether a pose nearby lays clearly more of it there: a point-to-line ICP
 //! started at the relation's pose, on every valid beam of the two raw scans. The check
 //! sees only the relations and the scans, never a trajectory being scored, so every
 //! trajectory of a log is judged on the same relations. It is written apart from the
@@ -316,11 +316,7 @@ impl CheckedRelations {
     /// Whether the scans refuse the relation at `index` of the list checked (a
     /// relation not checked is not refused).
     pub fn refuses(&self, index: usize) -> bool {
-        self.fits
-            .binary_search_by_key(&index, |f| f.relation)
-            .ok()
-            .and_then(|k| self.fits.get(k))
-            .is_some_and(|f| f.refused(&self.options))
+        self.fit(index).is_some_and(|f| f.refused(&self.options))
     }
 
     /// The check of the relation at `index` of the list checked, if it was checked.
