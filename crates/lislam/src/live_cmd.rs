@@ -460,14 +460,14 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
         write_atomic(&a.output.join("config.toml"), config.to_toml()?.as_bytes())?;
     }
     outln!(
-        "{} scans in {:.1} s ({:.1} scans/s), {} dropped (checksum), {} missed (gaps in the sensor clock), {} reconnects; merged {}, rejected {}; max lag {:.1} ms",
+        "{} scans in {:.1} s ({:.1} scans/s), {} dropped (checksum), {} missed (gaps in the sensor clock), {} reconnects; {}, rejected {}; max lag {:.1} ms",
         scans,
         started.elapsed().as_secs_f64(),
         scans as f64 / started.elapsed().as_secs_f64().max(1e-9),
         dropped_total,
         missed,
         reconnects,
-        st.inserted,
+        crate::map_cmd::merged(&st),
         st.rejected,
         max_lag.as_secs_f64() * 1000.0
     );

@@ -15,6 +15,7 @@ use lislam_io::export::{html_report, png_of_grid, write_atomic, write_map, write
 use lislam_io::{LogFormat, LogReader, ReaderOptions};
 use lislam_sim::motion::Odometer;
 use lislam_viewer::Command;
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -757,6 +758,28 @@ fn pace(pacing: &mut Option<(Stamp, Instant)>, stamp: Stamp, speed: f64) {
 }
 
 /// Runs `lislam map`.
+/// "merged N" of a run's summary, with the scans placed but not drawn into the map
+/// said why: at the odometry pose onto unseen ground, or between the scans drawn of a
+/// sensor faster than `[slam.submaps] draw_period`.
+pub(crate) fn merged(st: &SlamStats) -> String {
+    let mut text = format!("merged {}", st.inserted);
+    if st.by_odometry > 0 {
+        let _ = write!(
+            text,
+            " ({} unmatched at the odometry pose, onto ground the map had not seen)",
+            st.by_odometry
+        );
+    }
+    if st.not_drawn > 0 {
+        let _ = write!(
+            text,
+            " (and {} more matched, not drawn: the sensor outpaces [slam.submaps] draw_period)",
+            st.not_drawn
+        );
+    }
+    text
+}
+
 pub fn run(args: &MapArgs) -> Result<()> {
     let config = args.config()?;
     let stop = Arc::new(AtomicBool::new(false));
@@ -809,25 +832,9 @@ pub fn run(args: &MapArgs) -> Result<()> {
                 .to_string()
         }
     );
-    let by_odometry = if st.by_odometry > 0 {
-        format!(
-            " ({} unmatched at the odometry pose, onto ground the map had not seen)",
-            st.by_odometry
-        )
-    } else {
-        String::new()
-    };
-    let not_drawn = if st.not_drawn > 0 {
-        format!(
-            " (and {} more matched, not drawn: the sensor outpaces [slam.submaps] draw_period)",
-            st.not_drawn
-        )
-    } else {
-        String::new()
-    };
     outln!(
-        "merged {}{by_odometry}{not_drawn}, rejected {}, empty {}, coarse searches {}, mean match quality {:.3}",
-        st.inserted,
+        "{}, rejected {}, empty {}, coarse searches {}, mean match quality {:.3}",
+        merged(st),
         st.rejected,
         st.empty,
         st.searched,
@@ -854,8 +861,10 @@ pub fn run(args: &MapArgs) -> Result<()> {
             format!("log: {}", args.log.display()),
             format!("{} scans in {:.2} s ({:.0} scans/s)", s.scans, s.wall, rate),
             format!(
-                "merged {}, rejected {}, mean match quality {:.3}",
-                st.inserted, st.rejected, s.mean_quality
+                "{}, rejected {}, mean match quality {:.3}",
+                merged(st),
+                st.rejected,
+                s.mean_quality
             ),
             format!(
                 "updater {:?}, cell {} m, loop closure {}",
@@ -893,6 +902,24 @@ mod tests {
     struct Cli {
         #[command(flatten)]
         map: MapArgs,
+    }
+
+    /// The summary says where the scans merged but not drawn went.
+    #[test]
+    fn the_summary_accounts_for_scans_not_drawn() {
+        let mut st = SlamStats {
+            inserted: 103,
+            ..SlamStats::default()
+        };
+        assert_eq!(merged(&st), "merged 103");
+        st.not_drawn = 297;
+        st.by_odometry = 2;
+        let text = merged(&st);
+        assert!(
+            text.starts_with("merged 103 (2 unmatched at the odometry pose"),
+            "{text}"
+        );
+        assert!(text.contains("(and 297 more matched, not drawn"), "{text}");
     }
 
     /// Occupied cells (probability at least 0.65, map_server's threshold) of `grid`.
