@@ -446,6 +446,11 @@ fn forty_hertz_for_two_emulated_minutes_across_the_clock_wrap_without_a_lost_sca
         "{s}"
     );
     assert!(s.contains("rejected 0"), "{s}");
+    // Every scan placed, one in four drawn into the map (`[slam.submaps] draw_period`
+    // 0.1 s over 25 ms), the first five before the period is known.
+    let (drawn, not_drawn) = (number_after(&s, "merged "), number_after(&s, "(and "));
+    assert_eq!(drawn + not_drawn, 4800.0, "{s}");
+    assert!((drawn - 4800.0 / 4.0).abs() <= 5.0, "{s}");
     // Stamped by the unit's clock, unwrapped: 25 ms apart throughout.
     for (k, dt) in intervals(&tum(&d.join("trajectory.tum")))
         .iter()
