@@ -233,9 +233,20 @@ impl MatchPyramid {
 
     /// Recomputes the coarse cells above the `changed` map cells.
     pub fn refresh(&mut self, grid: &ProbabilityGrid, changed: &[CellIndex]) {
+        // Changed cells come beam by beam, a cell near the sensor once per beam that
+        // crosses it and neighbours along a beam often under one parent: a small table
+        // of keys just seen drops most repeats before the sort, which then sorts far
+        // fewer (the set of keys, and so the pyramid, is the same).
+        // Empty slots are `None`: every u64 is some cell's key (cell (-1, -1)'s is
+        // u64::MAX).
+        let mut seen = [None; 64];
         self.keys.clear();
-        self.keys.extend(changed.iter().map(|c| c.parent().key()));
+        for c in changed {
+            push_new(&mut seen, &mut self.keys, c.parent().key());
+        }
         for level in 0..self.levels.len() {
+            // The table is for the keys pushed next, one level up.
+            seen = [None; 64];
             self.keys.sort_unstable();
             self.keys.dedup();
             self.next.clear();
@@ -249,7 +260,7 @@ impl MatchPyramid {
                 };
                 let v = q[0].max(q[1]).max(q[2]).max(q[3]);
                 self.levels[level].1.set(p, v);
-                self.next.push(p.parent().key());
+                push_new(&mut seen, &mut self.next, p.parent().key());
             }
             std::mem::swap(&mut self.keys, &mut self.next);
         }
@@ -261,6 +272,20 @@ impl MatchPyramid {
             None => Level::Fine(*grid.limits(), grid),
         }
     }
+}
+
+/// Pushes `key` unless `seen`, a table of the keys pushed last (one per slot), holds it
+/// (see [`MatchPyramid::refresh`]).
+#[inline]
+fn push_new(seen: &mut [Option<u64>; 64], keys: &mut Vec<u64>, key: u64) {
+    let slot = (key ^ (key >> 29)).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 58;
+    if let Some(s) = seen.get_mut(slot as usize) {
+        if *s == Some(key) {
+            return;
+        }
+        *s = Some(key);
+    }
+    keys.push(key);
 }
 
 #[derive(Clone, Copy)]
@@ -1417,6 +1442,53 @@ mod tests {
         }
         // Measured: 828 occupied coarse cells compared (each twice).
         assert!(compared > 400, "{compared}");
+    }
+
+    /// Kept up to date scan by scan (each scan's changed cells come with repeats, a
+    /// cell once per beam that crosses it), every coarse cell of every level is the
+    /// maximum of its four children, and every child with evidence has its parent
+    /// written.
+    #[test]
+    fn every_refreshed_coarse_cell_is_the_max_of_its_children() {
+        let (grid, pyramid) = map_from(&[
+            (Pose2::IDENTITY, room_points(Pose2::IDENTITY)),
+            (Pose2::new(0.4, 0.2, 0.1), room_points(Pose2::IDENTITY)),
+            (Pose2::new(-0.7, 0.3, -0.2), room_points(Pose2::IDENTITY)),
+        ]);
+        let mut checked = 0;
+        for k in 1..pyramid.level_count() {
+            let (fine, coarse) = (pyramid.level(&grid, k - 1), pyramid.level(&grid, k));
+            for cy in -80..80 {
+                for cx in -80..80 {
+                    let q = fine.quad(CellIndex::new(2 * cx, 2 * cy));
+                    let expect = q[0].max(q[1]).max(q[2]).max(q[3]);
+                    assert_eq!(
+                        coarse.quad(CellIndex::new(cx, cy))[0],
+                        expect,
+                        "{k} {cx} {cy}"
+                    );
+                    checked += usize::from(expect > 0.0);
+                }
+            }
+        }
+        // Measured: 548 coarse cells with evidence over the three levels.
+        assert!(checked > 400, "{checked}");
+    }
+
+    /// Cell (-1, -1), whose key is u64::MAX, is refreshed on every level like any
+    /// other.
+    #[test]
+    fn the_cell_below_left_of_the_origin_is_refreshed() {
+        let mut grid = ProbabilityGrid::new(&crate::grid::GridOptions::default()).unwrap();
+        let mut pyramid = MatchPyramid::new(grid.limits(), 4);
+        grid.set(CellIndex::new(-2, -2), 0.9);
+        let mut changed = Vec::new();
+        grid.take_changed(&mut changed);
+        pyramid.refresh(&grid, &changed);
+        for k in 1..pyramid.level_count() {
+            let v = pyramid.level(&grid, k).quad(CellIndex::new(-1, -1))[0];
+            assert_eq!(v, 0.9, "level {k}");
+        }
     }
 
     #[test]
