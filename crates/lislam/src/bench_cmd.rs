@@ -306,7 +306,10 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             }
             let relations_text = relations.as_ref().map(|r| {
                 let offset = guess_time_offset(&trajectory, r);
-                let m = relations_metric(&trajectory, r, offset, 0.01);
+                // Scored once for the metric and for the relations the scans do not
+                // refuse.
+                let scored = relation_errors(&trajectory, r, offset, 0.01, SamePose::LeaveOut);
+                let m = scored.summary();
                 let mut text = format!(
                     "{:.3}+-{:.3} m, {:.2}+-{:.2} deg ({})",
                     m.translation.mean,
@@ -327,9 +330,7 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                 }
                 // And on the relations the scans do not refuse.
                 if let Some(c) = checked.as_ref().filter(|c| c.refused() > 0) {
-                    let kept = relation_errors(&trajectory, r, offset, 0.01, SamePose::LeaveOut)
-                        .retain(|k| !c.refuses(k))
-                        .summary();
+                    let kept = scored.retain(|k| !c.refuses(k)).summary();
                     text += &format!(
                         "; {} the scans do not refuse: {:.3} m, {:.2} deg",
                         kept.used, kept.translation.mean, kept.rotation_deg.mean

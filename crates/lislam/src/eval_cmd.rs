@@ -4,8 +4,8 @@ use anyhow::{Context, Result};
 use clap::Subcommand;
 use lislam_core::{Point2, Stamp};
 use lislam_io::metrics::{
-    parse_relations, reference_metric, relation_errors, relations_metric_with, Relation,
-    RelationError, SamePose, ScoredRelations, Trajectory,
+    parse_relations, reference_metric, relation_errors, Relation, RelationError, SamePose,
+    ScoredRelations, Trajectory,
 };
 use lislam_io::relation_check::{
     check_relations, scan_points, CheckedRelations, RelationCheckOptions,
@@ -226,14 +226,16 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
             } else {
                 SamePose::LeaveOut
             };
-            let m = relations_metric_with(&t, &rel, *time_offset, *tolerance, on_one_pose);
+            // Scored once: the metric, the relations the scans do not refuse and the
+            // worst all read these errors.
+            let scored = relation_errors(&t, &rel, *time_offset, *tolerance, on_one_pose);
+            let m = scored.summary();
             anyhow::ensure!(
                 m.used > 0,
                 "no relation has poses at both stamps within {tolerance} s; if the \
                  trajectory's stamps are relative to the log's start, pass --time-offset"
             );
             outln!("{}", m.report());
-            let scored = relation_errors(&t, &rel, *time_offset, *tolerance, on_one_pose);
             let checked = match log {
                 Some(log) => {
                     let scans = read_scan_points(log, &ReaderOptions::default())?;

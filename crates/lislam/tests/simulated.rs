@@ -307,8 +307,8 @@ fn write_map_server(
 }
 
 /// Simulates a UTM-30LX (40 Hz) walked at 0.5 m/s along y = 5 m from x = 3 m to `end`
-/// in the corridor, maps it both ways (with `extra` options) and returns, per mode, the distance walked as
-/// mapped, the distance walked and the ATE.
+/// in the corridor, maps it both ways (with `extra` options) and returns, per mode,
+/// the distance walked as mapped, the distance walked and the ATE.
 fn walk_a_corridor(
     name: &str,
     length: f64,
