@@ -162,13 +162,27 @@ pub struct TileIndex {
     pub y: i32,
 }
 
+/// One tile's cells, row-major: a fixed size, so that indexing within it needs no
+/// bounds check.
+type Tile<T> = Box<[T; TILE_CELLS]>;
+
+/// A tile of `fill`, built on the heap (an array built on the stack and moved there
+/// costs a 16 kB copy per tile).
+fn new_tile<T: Copy>(fill: T) -> Tile<T> {
+    match vec![fill; TILE_CELLS].into_boxed_slice().try_into() {
+        Ok(tile) => tile,
+        // Not taken: the vector has a tile's length.
+        Err(_) => Box::new([fill; TILE_CELLS]),
+    }
+}
+
 /// An unbounded 2D array of `T`, stored as lazily allocated tiles. Unwritten cells read
 /// as the fill value.
 #[derive(Debug, Clone)]
 pub struct TiledGrid<T: Copy> {
     fill: T,
     /// Directory covering tiles `[tx0, tx0 + tw) x [ty0, ty0 + th)`, row-major.
-    tiles: Vec<Option<Box<[T]>>>,
+    tiles: Vec<Option<Tile<T>>>,
     tx0: i32,
     ty0: i32,
     tw: i32,
@@ -203,14 +217,15 @@ impl<T: Copy> TiledGrid<T> {
     /// Bytes held by cell storage.
     pub fn memory_bytes(&self) -> usize {
         self.allocated * TILE_CELLS * std::mem::size_of::<T>()
-            + self.tiles.len() * std::mem::size_of::<Option<Box<[T]>>>()
+            + self.tiles.len() * std::mem::size_of::<Option<Tile<T>>>()
     }
 
     #[inline]
     fn slot(&self, tx: i32, ty: i32) -> Option<usize> {
-        let dx = tx.wrapping_sub(self.tx0);
-        let dy = ty.wrapping_sub(self.ty0);
-        if dx < 0 || dy < 0 || dx >= self.tw || dy >= self.th {
+        // Negative offsets wrap to above any width: one test per axis.
+        let dx = tx.wrapping_sub(self.tx0) as u32;
+        let dy = ty.wrapping_sub(self.ty0) as u32;
+        if dx >= self.tw as u32 || dy >= self.th as u32 {
             return None;
         }
         Some((dy as usize) * (self.tw as usize) + dx as usize)
@@ -278,8 +293,7 @@ impl<T: Copy> TiledGrid<T> {
         if self.tiles[slot].is_none() {
             self.allocated += 1;
         }
-        let tile =
-            self.tiles[slot].get_or_insert_with(|| vec![fill; TILE_CELLS].into_boxed_slice());
+        let tile = self.tiles[slot].get_or_insert_with(|| new_tile(fill));
         &mut tile[i]
     }
 
@@ -318,7 +332,7 @@ impl<T: Copy> TiledGrid<T> {
         }
         let nw = nx1 - nx0;
         let nh = ny1 - ny0;
-        let mut tiles: Vec<Option<Box<[T]>>> =
+        let mut tiles: Vec<Option<Tile<T>>> =
             (0..(nw as usize * nh as usize)).map(|_| None).collect();
         let old = std::mem::take(&mut self.tiles);
         for (k, t) in old.into_iter().enumerate() {
@@ -389,7 +403,7 @@ impl<T: Copy> TiledGrid<T> {
             tiles: self
                 .tiles
                 .iter()
-                .map(|t| t.as_ref().map(|t| t.iter().map(|v| f(*v)).collect()))
+                .map(|t| t.as_ref().map(|t| Box::new(t.map(&f))))
                 .collect(),
             tx0: self.tx0,
             ty0: self.ty0,

@@ -101,14 +101,17 @@ pub fn inhibit_at(
     center * value(c) + neighbor * ring
 }
 
+/// `B_t` of a cell outside the current scan's window (any value below the blobs' 0).
+const OUTSIDE: f32 = -1.0;
+
 /// The lateral-inhibition updater with its reusable per-scan buffers.
 #[derive(Debug, Clone)]
 pub struct LateralInhibition {
     options: LateralInhibitionOptions,
-    /// `B_t`, zero outside the current scan's blobs (reset after every scan).
+    /// `B_t` on the cells of `window` (zero outside the scan's blobs), and
+    /// [`OUTSIDE`] on every other cell: one lookup both reads a cell and tells whether
+    /// it is in the window yet. Reset after every scan.
     blurred: TiledGrid<f32>,
-    /// Marks cells already in `window` this scan.
-    in_window: TiledGrid<bool>,
     window: Vec<CellIndex>,
     blob_cells: usize,
     out: Vec<f32>,
@@ -119,8 +122,7 @@ impl LateralInhibition {
     pub fn new(options: LateralInhibitionOptions) -> Self {
         Self {
             options,
-            blurred: TiledGrid::new(0.0),
-            in_window: TiledGrid::new(false),
+            blurred: TiledGrid::new(OUTSIDE),
             window: Vec::new(),
             blob_cells: 0,
             out: Vec::new(),
@@ -137,12 +139,15 @@ impl LateralInhibition {
         self.window.len()
     }
 
-    fn add_to_window(&mut self, c: CellIndex) {
-        let flag = self.in_window.get_mut(c);
-        if !*flag {
-            *flag = true;
+    /// Adds `c` to the window (its `B_t` 0 until a blob raises it), once; its `B_t`.
+    #[inline]
+    fn add_to_window(&mut self, c: CellIndex) -> &mut f32 {
+        let cell = self.blurred.get_mut(c);
+        if *cell == OUTSIDE {
+            *cell = 0.0;
             self.window.push(c);
         }
+        cell
     }
 
     /// Inserts one scan: `origin` is the sensor position and `hits` the beam end points,
@@ -175,11 +180,10 @@ impl LateralInhibition {
                     let ex = (f64::from(c.x) - gx) as f32;
                     let ey = (f64::from(c.y) - gy) as f32;
                     let b = o.hit_gain * (-(ex * ex + ey * ey) * inv_two_sigma2).exp();
-                    let cell = self.blurred.get_mut(c);
+                    let cell = self.add_to_window(c);
                     if b > *cell {
                         *cell = b;
                     }
-                    self.add_to_window(c);
                 }
             }
         }
@@ -210,18 +214,15 @@ impl LateralInhibition {
         }
         // Evaluate the filter on the window against the old map, then write.
         self.out.clear();
-        let blurred = &self.blurred;
+        let blurred = |c: CellIndex| self.blurred.get(c).max(0.0);
         let m = |c: CellIndex| grid.get_or_zero(c);
         for &c in &self.window {
             let v = match o.reading {
-                Reading::FilterMap => inhibit_at(
-                    |n| m(n) + blurred.get(n),
-                    c,
-                    o.center_weight,
-                    o.neighbor_weight,
-                ),
+                Reading::FilterMap => {
+                    inhibit_at(|n| m(n) + blurred(n), c, o.center_weight, o.neighbor_weight)
+                }
                 Reading::FilterHits => {
-                    m(c) + inhibit_at(|n| blurred.get(n), c, o.center_weight, o.neighbor_weight)
+                    m(c) + inhibit_at(blurred, c, o.center_weight, o.neighbor_weight)
                 }
             };
             self.out.push(v);
@@ -236,8 +237,7 @@ impl LateralInhibition {
             grid.set(c, v);
         }
         for &c in &self.window {
-            self.blurred.set(c, 0.0);
-            self.in_window.set(c, false);
+            self.blurred.set(c, OUTSIDE);
         }
     }
 }
