@@ -505,6 +505,16 @@ impl BranchAndBound {
         mut floor: u32,
         goal: Goal,
     ) -> Option<Candidate> {
+        // Only those above the floor are ever looked at (it only rises): most of a
+        // search's coarsest candidates are not, and need no sorting.
+        let mut above = 0;
+        for k in 0..candidates.len() {
+            if candidates.get(k).is_some_and(|c| c.score > floor) {
+                candidates.swap(above, k);
+                above += 1;
+            }
+        }
+        let candidates = candidates.get_mut(..above).unwrap_or_default();
         // Highest first; ties to the candidate nearest the centre, so that the result
         // does not depend on the order of enumeration.
         candidates.sort_unstable_by(|a, b| {

@@ -235,8 +235,10 @@ impl MatchPyramid {
     pub fn refresh(&mut self, grid: &ProbabilityGrid, changed: &[CellIndex]) {
         // Changed cells come beam by beam, a cell near the sensor once per beam that
         // crosses it and neighbours along a beam often under one parent: a small table
-        // of keys just seen drops most repeats before the sort, which then sorts far
-        // fewer (the set of keys, and so the pyramid, is the same).
+        // of keys just seen drops most repeats. It leaves so few (Acapulco: 3 % of the
+        // first level's keys, 7 % above) that recomputing those costs less than
+        // sorting the keys to drop them; a parent computed twice gets the same value,
+        // since each level is complete before the next is computed from it.
         // Empty slots are `None`: every u64 is some cell's key (cell (-1, -1)'s is
         // u64::MAX).
         let mut seen = [None; 64];
@@ -247,8 +249,6 @@ impl MatchPyramid {
         for level in 0..self.levels.len() {
             // The table is for the keys pushed next, one level up.
             seen = [None; 64];
-            self.keys.sort_unstable();
-            self.keys.dedup();
             self.next.clear();
             for &k in &self.keys {
                 let p = CellIndex::from_key(k);
