@@ -251,7 +251,7 @@ impl<T: Copy> TiledGrid<T> {
 
     /// The 2 x 2 block with lower-left cell `c`: `[c, c+x, c+y, c+x+y]`. Fast when the
     /// block lies in one tile, which it does for 97 % of cells.
-    #[inline]
+    #[inline(always)]
     pub fn get_quad(&self, c: CellIndex) -> [T; 4] {
         let lx = c.x & TILE_MASK;
         let ly = c.y & TILE_MASK;
@@ -274,6 +274,40 @@ impl<T: Copy> TiledGrid<T> {
             self.get(CellIndex::new(c.x, c.y + 1)),
             self.get(CellIndex::new(c.x + 1, c.y + 1)),
         ]
+    }
+
+    /// The 3 x 3 cells centred on `c`, row by row from the bottom (`dy` -1, 0, 1, each
+    /// `dx` -1, 0, 1): the neighbourhood a 3 x 3 filter reads, found with one tile
+    /// lookup when it lies in one tile (62 x 62 of a tile's 64 x 64 centres).
+    #[inline]
+    pub fn get_3x3(&self, c: CellIndex) -> [T; 9] {
+        let lx = c.x & TILE_MASK;
+        let ly = c.y & TILE_MASK;
+        if lx > 0 && lx < TILE_MASK && ly > 0 && ly < TILE_MASK {
+            let (tx, ty, i) = Self::split(c);
+            return match self.slot(tx, ty).and_then(|s| self.tiles.get(s)) {
+                Some(Some(tile)) => {
+                    let s = TILE_SIZE as usize;
+                    match (
+                        tile.get(i - s - 1..i - s + 2),
+                        tile.get(i - 1..i + 2),
+                        tile.get(i + s - 1..i + s + 2),
+                    ) {
+                        (Some(a), Some(b), Some(d)) => {
+                            [a[0], a[1], a[2], b[0], b[1], b[2], d[0], d[1], d[2]]
+                        }
+                        _ => [self.fill; 9],
+                    }
+                }
+                _ => [self.fill; 9],
+            };
+        }
+        let mut out = [self.fill; 9];
+        for (k, v) in out.iter_mut().enumerate() {
+            let (dx, dy) = ((k % 3) as i32 - 1, (k / 3) as i32 - 1);
+            *v = self.get(CellIndex::new(c.x + dx, c.y + dy));
+        }
+        out
     }
 
     /// A mutable reference to a cell, allocating its tile (and growing the directory)
@@ -527,6 +561,53 @@ enum Cells {
     Coded(TiledGrid<u16>),
 }
 
+/// Reads 2 x 2 blocks of values (see [`TiledGrid::get_quad`]): what bilinear
+/// sampling needs, from whichever grid the caller's loop was written for.
+pub trait QuadReader {
+    /// The block whose lower-left cell is `c`: `[c, c + x, c + y, c + x + y]`.
+    fn quad(&self, c: CellIndex) -> [f32; 4];
+}
+
+impl QuadReader for TiledGrid<f32> {
+    #[inline(always)]
+    fn quad(&self, c: CellIndex) -> [f32; 4] {
+        self.get_quad(c)
+    }
+}
+
+/// A map's probabilities with unknown read as 0 (see [`ProbabilityGrid::zero_unknown`]).
+#[derive(Debug, Clone, Copy)]
+pub struct ExactOrZero<'a>(&'a TiledGrid<f32>);
+
+impl QuadReader for ExactOrZero<'_> {
+    #[inline(always)]
+    fn quad(&self, c: CellIndex) -> [f32; 4] {
+        self.0.get_quad(c).map(|v| v.max(0.0))
+    }
+}
+
+/// A map's probability codes decoded, unknown read as 0 (see
+/// [`ProbabilityGrid::zero_unknown`]).
+#[derive(Debug, Clone, Copy)]
+pub struct CodedOrZero<'a>(&'a TiledGrid<u16>);
+
+impl QuadReader for CodedOrZero<'_> {
+    #[inline(always)]
+    fn quad(&self, c: CellIndex) -> [f32; 4] {
+        self.0.get_quad(c).map(decode_or_zero)
+    }
+}
+
+/// A map's cells as matching reads them, by storage (see
+/// [`ProbabilityGrid::zero_unknown`]).
+#[derive(Debug, Clone, Copy)]
+pub enum ZeroUnknown<'a> {
+    /// A map held as probabilities.
+    Exact(ExactOrZero<'a>),
+    /// A map held as codes.
+    Coded(CodedOrZero<'a>),
+}
+
 /// One tile of a map, as [`ProbabilityGrid::tiles`] yields it: read with
 /// [`TileCells::get`].
 #[derive(Debug, Clone, Copy)]
@@ -629,9 +710,30 @@ impl ProbabilityGrid {
     /// unknown read as 0.
     #[inline(always)]
     pub fn get_quad_or_zero(&self, c: CellIndex) -> [f32; 4] {
+        match self.zero_unknown() {
+            ZeroUnknown::Exact(r) => r.quad(c),
+            ZeroUnknown::Coded(r) => r.quad(c),
+        }
+    }
+
+    /// The cells as matching reads them, unknown as 0, with the storage chosen once:
+    /// a loop over many cells, written for any [`QuadReader`], then branches on it
+    /// once instead of at every cell.
+    #[inline]
+    pub fn zero_unknown(&self) -> ZeroUnknown<'_> {
         match &self.cells {
-            Cells::Exact(g) => g.get_quad(c).map(|v| v.max(0.0)),
-            Cells::Coded(g) => g.get_quad(c).map(decode_or_zero),
+            Cells::Exact(g) => ZeroUnknown::Exact(ExactOrZero(g)),
+            Cells::Coded(g) => ZeroUnknown::Coded(CodedOrZero(g)),
+        }
+    }
+
+    /// The 3 x 3 probabilities centred on `c` (see [`TiledGrid::get_3x3`]), unknown
+    /// read as 0.
+    #[inline(always)]
+    pub fn get_3x3_or_zero(&self, c: CellIndex) -> [f32; 9] {
+        match &self.cells {
+            Cells::Exact(g) => g.get_3x3(c).map(|v| v.max(0.0)),
+            Cells::Coded(g) => g.get_3x3(c).map(decode_or_zero),
         }
     }
 
@@ -780,6 +882,39 @@ mod tests {
     }
 
     #[test]
+    fn three_by_three_matches_single_reads_across_tile_edges() {
+        let mut g = TiledGrid::new(-7i32);
+        for y in -70..70 {
+            for x in -70..70 {
+                g.set(CellIndex::new(x, y), x * 1000 + y);
+            }
+        }
+        // Inside a tile, on each of its edges and corners, and beyond what was written.
+        let cells = [
+            (5, 5),
+            (0, 0),
+            (63, 5),
+            (5, 63),
+            (63, 63),
+            (64, 0),
+            (-1, -1),
+        ];
+        for (x, y) in cells
+            .into_iter()
+            .chain([(-65, 62), (-64, -64), (69, 69), (300, 2)])
+        {
+            let c = CellIndex::new(x, y);
+            let mut expect = Vec::new();
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    expect.push(g.get(CellIndex::new(x + dx, y + dy)));
+                }
+            }
+            assert_eq!(g.get_3x3(c).to_vec(), expect, "at {c:?}");
+        }
+    }
+
+    #[test]
     fn probability_grid_records_changes_and_unknown() {
         let mut g =
             ProbabilityGrid::new(&GridOptions::default()).unwrap_or_else(|_| unreachable!());
@@ -892,6 +1027,30 @@ mod tests {
             // A frozen map still takes writes, to the code's precision.
             frozen.set(CellIndex::new(0, 0), 0.25);
             prop_assert!(near(frozen.get(CellIndex::new(0, 0)), 0.25));
+        }
+
+        #[test]
+        fn block_reads_match_single_reads_in_both_storages(
+            writes in proptest::collection::vec((-140i32..140, -140i32..140, -0.5..1.5f32), 1..80),
+            probe in proptest::collection::vec((-150i32..150, -150i32..150), 1..40),
+        ) {
+            let mut g = ProbabilityGrid::new(&GridOptions::default()).unwrap_or_else(|_| unreachable!());
+            for (x, y, p) in &writes {
+                g.set(CellIndex::new(*x, *y), *p);
+            }
+            let mut frozen = g.clone();
+            frozen.freeze();
+            let cells = writes.iter().map(|(x, y, _)| (*x, *y)).chain(probe);
+            for (x, y) in cells {
+                let c = CellIndex::new(x, y);
+                for m in [&g, &frozen] {
+                    let at = |dx: i32, dy: i32| m.get_or_zero(CellIndex::new(x + dx, y + dy));
+                    let quad = [at(0, 0), at(1, 0), at(0, 1), at(1, 1)];
+                    prop_assert_eq!(m.get_quad_or_zero(c), quad);
+                    let nine: Vec<f32> = (0..9).map(|k| at(k % 3 - 1, k / 3 - 1)).collect();
+                    prop_assert_eq!(m.get_3x3_or_zero(c).to_vec(), nine);
+                }
+            }
         }
 
         #[test]

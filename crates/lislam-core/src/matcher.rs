@@ -8,7 +8,9 @@
 //! convergence. When the result is poor (a fast turn the prediction missed), a
 //! correlative search over a window around the prediction seeds a second refinement.
 
-use crate::grid::{floor_i32, CellIndex, MapLimits, ProbabilityGrid, TiledGrid, TILE_SIZE};
+use crate::grid::{
+    floor_i32, CellIndex, MapLimits, ProbabilityGrid, QuadReader, TiledGrid, ZeroUnknown, TILE_SIZE,
+};
 use crate::pose::{normalize_angle, Point2, Pose2};
 use crate::scan::far_range;
 use nalgebra::{Matrix3, Vector3};
@@ -307,21 +309,6 @@ impl Level<'_> {
             Level::Fine(_, g) => g.get_quad_or_zero(c),
             Level::Coarse(_, g) => g.get_quad(c),
         }
-    }
-
-    /// Bilinear value and gradient (per metre) at a world point.
-    #[inline]
-    fn sample(&self, p: Point2) -> (f32, f32, f32) {
-        let l = self.limits();
-        let (u, v) = l.to_grid(p);
-        let c = CellIndex::new(floor_i32(u), floor_i32(v));
-        let (a, b) = ((u - f64::from(c.x)) as f32, (v - f64::from(c.y)) as f32);
-        let q = self.quad(c);
-        let m = (1.0 - b) * ((1.0 - a) * q[0] + a * q[1]) + b * ((1.0 - a) * q[2] + a * q[3]);
-        let du = (1.0 - b) * (q[1] - q[0]) + b * (q[3] - q[2]);
-        let dv = (1.0 - a) * (q[2] - q[0]) + a * (q[3] - q[1]);
-        let s = l.cells_per_metre() as f32;
-        (m, du * s, dv * s)
     }
 
     /// The values of the `width` x `height` cells from `lo` (see
@@ -926,6 +913,40 @@ fn normal_equations(
     tangents: &[Point2],
     pose: Pose2,
 ) -> (f64, Matrix3<f64>, Vector3<f64>) {
+    // One loop per storage, so that the hot loop reads its cells without a branch
+    // on how they are held.
+    match level {
+        Level::Fine(l, g) => match g.zero_unknown() {
+            ZeroUnknown::Exact(r) => normal_equations_on(&l, &r, points, tangents, pose),
+            ZeroUnknown::Coded(r) => normal_equations_on(&l, &r, points, tangents, pose),
+        },
+        Level::Coarse(l, g) => normal_equations_on(&l, g, points, tangents, pose),
+    }
+}
+
+/// Bilinear value and gradient (per metre) at a world point of the grid `grid`, whose
+/// cells `limits` gives.
+#[inline(always)]
+fn sample(limits: &MapLimits, grid: &impl QuadReader, p: Point2) -> (f32, f32, f32) {
+    let (u, v) = limits.to_grid(p);
+    let c = CellIndex::new(floor_i32(u), floor_i32(v));
+    let (a, b) = ((u - f64::from(c.x)) as f32, (v - f64::from(c.y)) as f32);
+    let q = grid.quad(c);
+    let m = (1.0 - b) * ((1.0 - a) * q[0] + a * q[1]) + b * ((1.0 - a) * q[2] + a * q[3]);
+    let du = (1.0 - b) * (q[1] - q[0]) + b * (q[3] - q[2]);
+    let dv = (1.0 - a) * (q[2] - q[0]) + a * (q[3] - q[1]);
+    let s = limits.cells_per_metre() as f32;
+    (m, du * s, dv * s)
+}
+
+/// [`normal_equations`] on one level's grid.
+fn normal_equations_on(
+    limits: &MapLimits,
+    grid: &impl QuadReader,
+    points: &[Point2],
+    tangents: &[Point2],
+    pose: Pose2,
+) -> (f64, Matrix3<f64>, Vector3<f64>) {
     let (s, c) = pose.theta.sin_cos();
     let mut h = [0.0f64; 6];
     let mut g = [0.0f64; 3];
@@ -935,7 +956,7 @@ fn normal_equations(
             continue;
         }
         let w = Point2::new(c * p.x - s * p.y + pose.x, s * p.x + c * p.y + pose.y);
-        let (m, dx, dy) = level.sample(w);
+        let (m, dx, dy) = sample(limits, grid, w);
         let r = f64::from(1.0 - m);
         cost += r * r;
         let (mut dx, mut dy) = (f64::from(dx), f64::from(dy));

@@ -90,15 +90,27 @@ pub fn inhibit_at(
     center: f32,
     neighbor: f32,
 ) -> f32 {
+    let mut v = [0.0; 9];
+    for (k, v) in v.iter_mut().enumerate() {
+        *v = value(CellIndex::new(
+            c.x + (k % 3) as i32 - 1,
+            c.y + (k / 3) as i32 - 1,
+        ));
+    }
+    inhibit_3x3(&v, center, neighbor)
+}
+
+/// Applies L to a 3 x 3 neighbourhood given row by row from the bottom (as
+/// [`TiledGrid::get_3x3`] gives it): the value L gives its centre.
+#[inline]
+pub fn inhibit_3x3(v: &[f32; 9], center: f32, neighbor: f32) -> f32 {
     let mut ring = 0.0;
-    for dy in -1..=1 {
-        for dx in -1..=1 {
-            if dx != 0 || dy != 0 {
-                ring += value(CellIndex::new(c.x + dx, c.y + dy));
-            }
+    for (k, x) in v.iter().enumerate() {
+        if k != 4 {
+            ring += x;
         }
     }
-    center * value(c) + neighbor * ring
+    center * v[4] + neighbor * ring
 }
 
 /// `B_t` of a cell outside the current scan's window (any value below the blobs' 0).
@@ -214,16 +226,19 @@ impl LateralInhibition {
         }
         // Evaluate the filter on the window against the old map, then write.
         self.out.clear();
-        let blurred = |c: CellIndex| self.blurred.get(c).max(0.0);
-        let m = |c: CellIndex| grid.get_or_zero(c);
+        let (cw, nw) = (o.center_weight, o.neighbor_weight);
         for &c in &self.window {
+            let b = self.blurred.get_3x3(c).map(|v| v.max(0.0));
+            let m = grid.get_3x3_or_zero(c);
             let v = match o.reading {
                 Reading::FilterMap => {
-                    inhibit_at(|n| m(n) + blurred(n), c, o.center_weight, o.neighbor_weight)
+                    let mut sum = m;
+                    for (s, b) in sum.iter_mut().zip(b) {
+                        *s += b;
+                    }
+                    inhibit_3x3(&sum, cw, nw)
                 }
-                Reading::FilterHits => {
-                    m(c) + inhibit_at(blurred, c, o.center_weight, o.neighbor_weight)
-                }
+                Reading::FilterHits => m[4] + inhibit_3x3(&b, cw, nw),
             };
             self.out.push(v);
         }
@@ -254,6 +269,33 @@ mod tests {
             } else {
                 0.0
             }
+        }
+    }
+
+    #[test]
+    fn the_block_filter_is_the_cell_filter() {
+        let f = |c: CellIndex| 0.1 * c.x as f32 - 0.03 * (c.y * c.y) as f32 + 0.2;
+        let (cw, nw) = (1.0, -1.0 / 20.0);
+        for (x, y) in [(0, 0), (3, -2), (-7, 11)] {
+            let c = CellIndex::new(x, y);
+            let mut v = [0.0; 9];
+            for (k, v) in v.iter_mut().enumerate() {
+                *v = f(CellIndex::new(
+                    x + (k % 3) as i32 - 1,
+                    y + (k / 3) as i32 - 1,
+                ));
+            }
+            // The same sums in the same order: equal to the bit.
+            assert_eq!(inhibit_3x3(&v, cw, nw), inhibit_at(f, c, cw, nw));
+            let mut ring = 0.0;
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    if dx != 0 || dy != 0 {
+                        ring += f(CellIndex::new(x + dx, y + dy));
+                    }
+                }
+            }
+            assert_eq!(inhibit_3x3(&v, cw, nw), cw * f(c) + nw * ring);
         }
     }
 
