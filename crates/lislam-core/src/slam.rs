@@ -214,9 +214,10 @@ pub struct SubmapOptions {
     /// UTM-30LX at 40 Hz (`lislam sim --sensor utm30lx`, `lislam eval reference`),
     /// frontend / loop closure, against 0 with `constant_velocity_trusted_below` 0:
     /// - Without odometry, a corridor with a door every 8 m walked at 0.5 m/s: 57.0 m
-    ///   of 57 m both ways (ATE 10.7 / 7.7 mm) against 27.7 m (ATE 9.6 m; with 0.1
-    ///   alone 47.9 m, with the trust alone 57.1 m at 0.069 / 0.020 m, builds not
-    ///   kept). With doors 6-14 m apart neither holds: 127.8 m of 97 m and loop
+    ///   of 57 m both ways (ATE 10.7 / 7.7 mm) against 27.7 m (ATE 9.6 m); with 0.1
+    ///   alone (`constant_velocity_trusted_below` 0) 56.8 / 56.7 m (12.5 / 32.8 mm),
+    ///   with the trust alone (this 0) 56.8 m both ways (34.4 / 40.6 mm), each set by
+    ///   `--config`. With doors 6-14 m apart neither holds: 127.8 m of 97 m and loop
     ///   closure lost (ATE 14.6 / 21.9 m) against 36.0 / 34.1 m (19.0 / 20.0 m).
     /// - With odometry (`--odometry-drift 0.01`): doors 6-14 m apart, 97.1 / 97.0 m
     ///   of 97 m (ATE 0.045 / 0.021 m) against 95.5 / 95.6 m (0.41 / 0.39 m); no

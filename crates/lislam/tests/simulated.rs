@@ -408,8 +408,8 @@ fn doors_every_8_m() -> Vec<(bool, f64)> {
 /// the map near the last scan drawn (`[slam.motion] constant_velocity_trusted_below`),
 /// and a 40 Hz scanner draws every fourth scan (`[slam.submaps] draw_period`). Without
 /// either the frontend went 27.7 m of the 57 m (ATE 9.6 m); with the first alone
-/// 57.1 m (ATE 0.069 m), with the second alone 47.9 m (ATE 1.96 m; builds not kept);
-/// with both, measured 57.0 m both ways (ATE 10.7 and 7.7 mm).
+/// 56.8 m (ATE 34 mm), with the second alone 56.8 m (ATE 12 mm), each turned off by
+/// `--config`; with both, 57.0 m both ways (ATE 10.7 and 7.7 mm).
 #[test]
 fn a_fast_scanner_walks_a_corridor_without_odometry() {
     let doors = doors_every_8_m();
