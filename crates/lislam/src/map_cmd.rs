@@ -1080,9 +1080,9 @@ mod tests {
     /// cannot be given with `--loop-closure`.
     #[test]
     fn no_loop_closure_overrides_the_configuration() {
-        let dir = std::env::temp_dir().join(format!("lislam-nlc-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("config.toml");
+        // Removed when dropped, whether the test passes or not.
+        let dir = tempfile::Builder::new().prefix("lislam-nlc-").tempdir().unwrap();
+        let path = dir.path().join("config.toml");
         std::fs::write(&path, "[loop_closure]\nenabled = true\n").unwrap();
         let p = path.to_str().unwrap();
         let config = |extra: &[&str]| {
@@ -1100,7 +1100,6 @@ mod tests {
         std::fs::write(&path, "[loop_closure]\nenabled = false\n").unwrap();
         assert!(!config(&[]).unwrap().loop_closure.enabled);
         assert!(config(&["--loop-closure"]).unwrap().loop_closure.enabled);
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     /// Log time counts the intervals a mapper had to keep up with: not a first scan,
