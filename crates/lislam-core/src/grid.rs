@@ -279,7 +279,7 @@ impl<T: Copy> TiledGrid<T> {
     /// The 3 x 3 cells centred on `c`, row by row from the bottom (`dy` -1, 0, 1, each
     /// `dx` -1, 0, 1): the neighbourhood a 3 x 3 filter reads, found with one tile
     /// lookup when it lies in one tile (62 x 62 of a tile's 64 x 64 centres).
-    #[inline]
+    #[inline(always)]
     pub fn get_3x3(&self, c: CellIndex) -> [T; 9] {
         let lx = c.x & TILE_MASK;
         let ly = c.y & TILE_MASK;
@@ -930,6 +930,18 @@ mod tests {
         assert_eq!(g.known_bounds(), Some((c, c)));
     }
 
+    /// A map with `writes` (x, y, probability) set, and a frozen copy of it.
+    fn written_and_frozen(writes: &[(i32, i32, f32)]) -> (ProbabilityGrid, ProbabilityGrid) {
+        let mut g =
+            ProbabilityGrid::new(&GridOptions::default()).unwrap_or_else(|_| unreachable!());
+        for (x, y, p) in writes {
+            g.set(CellIndex::new(*x, *y), *p);
+        }
+        let mut frozen = g.clone();
+        frozen.freeze();
+        (g, frozen)
+    }
+
     proptest! {
         #[test]
         fn cell_center_round_trip(x in -1_000_000i32..1_000_000, y in -1_000_000i32..1_000_000, res in 0.01..0.5f64) {
@@ -994,12 +1006,7 @@ mod tests {
             writes in proptest::collection::vec((-150i32..150, -150i32..150, -0.5..1.5f32), 1..60),
             probe in proptest::collection::vec((-200i32..200, -200i32..200), 1..40),
         ) {
-            let mut g = ProbabilityGrid::new(&GridOptions::default()).unwrap_or_else(|_| unreachable!());
-            for (x, y, p) in &writes {
-                g.set(CellIndex::new(*x, *y), *p);
-            }
-            let mut frozen = g.clone();
-            frozen.freeze();
+            let (g, mut frozen) = written_and_frozen(&writes);
             prop_assert!(frozen.is_frozen() && !g.is_frozen());
             prop_assert_eq!(frozen.known_bounds(), g.known_bounds());
             prop_assert_eq!(frozen.tiles().count(), g.tiles().count());
@@ -1034,12 +1041,7 @@ mod tests {
             writes in proptest::collection::vec((-140i32..140, -140i32..140, -0.5..1.5f32), 1..80),
             probe in proptest::collection::vec((-150i32..150, -150i32..150), 1..40),
         ) {
-            let mut g = ProbabilityGrid::new(&GridOptions::default()).unwrap_or_else(|_| unreachable!());
-            for (x, y, p) in &writes {
-                g.set(CellIndex::new(*x, *y), *p);
-            }
-            let mut frozen = g.clone();
-            frozen.freeze();
+            let (g, frozen) = written_and_frozen(&writes);
             let cells = writes.iter().map(|(x, y, _)| (*x, *y)).chain(probe);
             for (x, y) in cells {
                 let c = CellIndex::new(x, y);

@@ -1081,7 +1081,10 @@ mod tests {
     #[test]
     fn no_loop_closure_overrides_the_configuration() {
         // Removed when dropped, whether the test passes or not.
-        let dir = tempfile::Builder::new().prefix("lislam-nlc-").tempdir().unwrap();
+        let dir = tempfile::Builder::new()
+            .prefix("lislam-nlc-")
+            .tempdir()
+            .unwrap();
         let path = dir.path().join("config.toml");
         std::fs::write(&path, "[loop_closure]\nenabled = true\n").unwrap();
         let p = path.to_str().unwrap();
