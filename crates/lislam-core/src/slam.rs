@@ -852,7 +852,8 @@ impl Slam {
             }
         }
         let placed = matches!(outcome.status, ScanStatus::First | ScanStatus::Inserted);
-        if placed && outcome.status == ScanStatus::Inserted && self.since_drawn + 1 < draw_every {
+        // The first scan is always drawn: it starts the map.
+        if outcome.status == ScanStatus::Inserted && self.since_drawn + 1 < draw_every {
             // A fast sensor's scan between the ones drawn: matched and placed only.
             self.since_drawn += 1;
             self.stats.not_drawn += 1;

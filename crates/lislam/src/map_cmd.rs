@@ -757,7 +757,6 @@ fn pace(pacing: &mut Option<(Stamp, Instant)>, stamp: Stamp, speed: f64) {
     }
 }
 
-/// Runs `lislam map`.
 /// "merged N" of a run's summary, with the scans placed but not drawn into the map
 /// said why: at the odometry pose onto unseen ground, or between the scans drawn of a
 /// sensor faster than `[slam.submaps] draw_period`.
@@ -780,6 +779,7 @@ pub(crate) fn merged(st: &SlamStats) -> String {
     text
 }
 
+/// Runs `lislam map`.
 pub fn run(args: &MapArgs) -> Result<()> {
     let config = args.config()?;
     let stop = Arc::new(AtomicBool::new(false));
