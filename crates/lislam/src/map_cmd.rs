@@ -586,6 +586,20 @@ pub fn map_log(
                 break;
             }
         };
+        tracing::debug!(
+            line = record.line,
+            status = ?outcome.status,
+            quality = outcome.quality,
+            searched = outcome.searched,
+            relocalized = outcome.relocalized,
+            by_odometry = outcome.by_odometry,
+            known = outcome.known_points,
+            points = outcome.points,
+            x = outcome.pose.x,
+            y = outcome.pose.y,
+            theta = outcome.pose.theta,
+            "scan"
+        );
         if outcome.relocalized && slam.stats().relocalized <= 3 {
             bar.suspend(|| {
                 eprintln!(

@@ -100,6 +100,33 @@ fn simulated_logs_are_seeded_and_mappable() {
 }
 
 #[test]
+fn the_debug_log_traces_every_scan() {
+    let d = temp_dir("trace");
+    let (ok, _, err) = lislam(&["sim", "--scenario", "walk", "-o", d.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_lislam"))
+        .args(["map", "-q", "--max-scans", "40", "-o"])
+        .arg(d.join("map"))
+        .arg(d.join("scans.log"))
+        .env("LISLAM_LOG", "lislam=debug")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let scans: Vec<&str> = err.lines().filter(|l| l.contains(" scan line=")).collect();
+    assert_eq!(scans.len(), 40, "{err}");
+    // Plain text when written to a file, each line naming the log line and the outcome.
+    assert!(!err.contains('\u{1b}'), "{err}");
+    assert!(scans[0].contains("status=First"), "{}", scans[0]);
+    assert!(
+        scans[1..]
+            .iter()
+            .all(|l| l.contains("status=Inserted") && l.contains("quality=")),
+        "{err}"
+    );
+}
+
+#[test]
 fn simulates_a_map_server_floor_plan() {
     // The world written by one simulation is a map_server map: simulate inside it.
     let a = temp_dir("plan-src");
