@@ -110,7 +110,7 @@ impl Acquisition {
             .name("lislam-acquisition".into())
             .spawn(move || {
                 let mut clock = sync.map_or_else(ClockMapper::default, ClockMapper::seeded);
-                let mut gaps = GapCounter::new(60_000.0 / f64::from(info.scan_rpm.max(1)));
+                let mut gaps = GapCounter::new(info.spec.period_ms());
                 while !stop_t.load(Ordering::Relaxed) {
                     let got = match acquire {
                         Acquire::Stream(_) => client.next_scan(),

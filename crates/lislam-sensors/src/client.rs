@@ -2,7 +2,7 @@
 //! sensor's geometry from `PP`, continuous `MD` scans with every checksum verified and
 //! the 24-bit millisecond clock unwrapped.
 
-use crate::scip::{Command, Encoding, Reply, ReplySplitter, ScipError};
+use crate::scip::{Command, Encoding, Reply, ReplySplitter, ScanSpec, ScipError, SpecError};
 use std::io::{ErrorKind, Read, Write};
 
 /// Errors talking to a sensor.
@@ -27,6 +27,9 @@ pub enum ClientError {
     /// The reply lacks a parameter the client needs.
     #[error("the sensor did not report {0} (is this a Hokuyo URG/UTM/UST?)")]
     MissingParameter(&'static str),
+    /// `PP` lacks a parameter of the scan, or gives one that describes no scan.
+    #[error(transparent)]
+    Parameters(#[from] SpecError),
     /// No reply in time.
     #[error("no reply from the sensor within {0} ms (is it a SCIP 2.0 device, and powered?)")]
     Timeout(u64),
@@ -66,28 +69,11 @@ pub struct SensorInfo {
     pub params: Vec<(String, String)>,
     /// `II` fields (LASR, SCSP, MESM, SBPS, TIME, STAT), empty if the unit has no `II`.
     pub state: Vec<(String, String)>,
-    /// Shortest range (mm).
-    pub dmin: u32,
-    /// Longest range (mm).
-    pub dmax: u32,
-    /// Steps per revolution.
-    pub ares: u32,
-    /// First step.
-    pub amin: u32,
-    /// Last step.
-    pub amax: u32,
-    /// Front step.
-    pub afrt: u32,
-    /// Motor speed (rpm).
-    pub scan_rpm: u32,
+    /// The scan, from `PP`.
+    pub spec: ScanSpec,
 }
 
 impl SensorInfo {
-    /// Angle of step `s` (rad, counter-clockwise from the front).
-    pub fn angle(&self, step: u32) -> f64 {
-        (f64::from(step) - f64::from(self.afrt)) * std::f64::consts::TAU / f64::from(self.ares)
-    }
-
     /// A `KEY` of `VV` or `PP`.
     pub fn get(&self, key: &str) -> Option<&str> {
         self.version
@@ -328,21 +314,14 @@ impl<T: Read + Write> ScipClient<T> {
             _ => Vec::new(),
         };
         self.expect_ok(&Command::Bm, &["00", "02"])?;
-        let get = |k: &'static str| -> Result<u32, ClientError> {
+        let spec = ScanSpec::from_fields(|k| {
             params
                 .iter()
                 .find(|(key, _)| key == k)
                 .and_then(|(_, v)| v.parse().ok())
-                .ok_or(ClientError::MissingParameter(k))
-        };
+        })?;
         Ok(SensorInfo {
-            dmin: get("DMIN")?,
-            dmax: get("DMAX")?,
-            ares: get("ARES")?,
-            amin: get("AMIN")?,
-            amax: get("AMAX")?,
-            afrt: get("AFRT")?,
-            scan_rpm: get("SCAN")?,
+            spec,
             version,
             params,
             state,
@@ -389,8 +368,8 @@ impl<T: Read + Write> ScipClient<T> {
         encoding: Encoding,
     ) -> Result<(), ClientError> {
         let cmd = Command::Stream {
-            start: info.amin as u16,
-            end: info.amax as u16,
+            start: info.spec.amin as u16,
+            end: info.spec.amax as u16,
             cluster: 1,
             interval: 0,
             scans: 0,
@@ -447,8 +426,8 @@ impl<T: Read + Write> ScipClient<T> {
         encoding: Encoding,
     ) -> Result<SensorScan, ClientError> {
         let cmd = Command::Get {
-            start: info.amin as u16,
-            end: info.amax as u16,
+            start: info.spec.amin as u16,
+            end: info.spec.amax as u16,
             cluster: 1,
             encoding,
         };
@@ -537,11 +516,16 @@ mod tests {
         let mut c = client(Faults::default());
         let info = c.handshake().unwrap();
         assert_eq!(
-            (info.amin, info.amax, info.afrt, info.ares),
+            (
+                info.spec.amin,
+                info.spec.amax,
+                info.spec.afrt,
+                info.spec.ares
+            ),
             (44, 725, 384, 1024)
         );
-        assert!((info.angle(384)).abs() < 1e-12);
-        assert!((info.angle(44).to_degrees() + 119.53).abs() < 0.01);
+        assert!((info.spec.angle(384)).abs() < 1e-12);
+        assert!((info.spec.angle(44).to_degrees() + 119.53).abs() < 0.01);
         assert_eq!(info.get("PROT"), Some("SCIP 2.0"));
         c.start_stream(&info, Encoding::Three).unwrap();
         let a = c.next_scan().unwrap();
@@ -567,17 +551,30 @@ mod tests {
                 now: 0,
             };
             let info = ScipClient::new(lb, 2000).handshake().unwrap();
-            assert_eq!(
-                (info.amax - info.amin + 1) as usize,
-                beams,
-                "{}",
-                profile.model
-            );
-            let a = info.angle(info.amin).to_degrees();
+            assert_eq!(info.spec.steps(), beams, "{}", profile.model);
+            let a = info.spec.angle(info.spec.amin).to_degrees();
             assert!((a - first_deg).abs() < 0.01, "{}: {a}", profile.model);
             assert_eq!(info.get("MODL"), Some(profile.model.as_str()));
-            assert_eq!((info.dmin, info.dmax), (profile.dmin, profile.dmax));
+            assert_eq!(info.spec, profile.spec, "{}", profile.model);
         }
+    }
+
+    #[test]
+    fn parameters_that_describe_no_scan_fail_the_handshake() {
+        let mut profile = SensorProfile::urg_04lx();
+        profile.spec.ares = 0;
+        let lb = Loopback {
+            emu: Emulator::new(profile, || Some(vec![1500u32; 682]), Faults::default()),
+            inbox: Vec::new(),
+            outbox: VecDeque::new(),
+            now: 0,
+        };
+        let e = ScipClient::new(lb, 2000).handshake().unwrap_err();
+        assert!(
+            matches!(e, ClientError::Parameters(SpecError::Invalid("ARES", 0))),
+            "{e}"
+        );
+        assert!(e.to_string().contains("ARES = 0"), "{e}");
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! reply bytes out, the clock passed in); [`serve_tcp`] puts it on a TCP port and
 //! [`crate::pty::serve_pty`] on a pseudo-terminal, as a USB unit appears.
 
-use crate::scip::{checksum, encode, Encoding};
+use crate::scip::{checksum, encode, Encoding, ScanSpec};
 use std::io::{ErrorKind, Read, Write};
 use std::net::TcpListener;
 use std::time::{Duration, Instant};
@@ -21,20 +21,8 @@ pub struct SensorProfile {
     pub serial: String,
     /// Model (`MODL` of `PP`).
     pub model: String,
-    /// Shortest range (mm).
-    pub dmin: u32,
-    /// Longest range (mm).
-    pub dmax: u32,
-    /// Steps per revolution.
-    pub ares: u32,
-    /// First measurable step.
-    pub amin: u32,
-    /// Last measurable step.
-    pub amax: u32,
-    /// Step straight ahead.
-    pub afrt: u32,
-    /// Motor speed (rpm): one scan every 60000 / `scan_rpm` ms.
-    pub scan_rpm: u32,
+    /// The scan it makes (`PP`).
+    pub spec: ScanSpec,
 }
 
 impl SensorProfile {
@@ -46,13 +34,15 @@ impl SensorProfile {
             firmware: "3.4.03(lislam emulator)".into(),
             serial: "H0000000".into(),
             model: "URG-04LX-UG01(Simple-URG)(Hokuyo Automatic Co.,Ltd.)".into(),
-            dmin: 20,
-            dmax: 5600,
-            ares: 1024,
-            amin: 44,
-            amax: 725,
-            afrt: 384,
-            scan_rpm: 600,
+            spec: ScanSpec {
+                dmin: 20,
+                dmax: 5600,
+                ares: 1024,
+                amin: 44,
+                amax: 725,
+                afrt: 384,
+                scan_rpm: 600,
+            },
         }
     }
 
@@ -64,36 +54,32 @@ impl SensorProfile {
             firmware: "1.1.6(lislam emulator)".into(),
             serial: "H0000001".into(),
             model: "UTM-30LX".into(),
-            dmin: 100,
-            dmax: 30000,
-            ares: 1440,
-            amin: 0,
-            amax: 1080,
-            afrt: 540,
-            scan_rpm: 2400,
+            spec: ScanSpec {
+                dmin: 100,
+                dmax: 30000,
+                ares: 1440,
+                amin: 0,
+                amax: 1080,
+                afrt: 540,
+                scan_rpm: 2400,
+            },
         }
     }
 
     /// A UST-10LX: the UTM-30LX's 1081 steps of 0.25 deg at 40 Hz, from 0.02 m.
     pub fn ust_10lx() -> Self {
+        let utm = Self::utm_30lx();
         Self {
             product: "SOKUIKI Sensor UST-10LX".into(),
             firmware: "1.0.0(lislam emulator)".into(),
             serial: "H0000002".into(),
             model: "UST-10LX".into(),
-            dmin: 20,
-            ..Self::utm_30lx()
+            spec: ScanSpec {
+                dmin: 20,
+                ..utm.spec
+            },
+            ..utm
         }
-    }
-
-    /// Steps per scan.
-    pub fn steps(&self) -> usize {
-        (self.amax - self.amin + 1) as usize
-    }
-
-    /// Milliseconds per scan.
-    pub fn period_ms(&self) -> u32 {
-        60_000 / self.scan_rpm.max(1)
     }
 }
 
@@ -263,7 +249,7 @@ impl<F: ScanFeed> Emulator<F> {
         while step <= w.end {
             let group_end = (step + cluster - 1).min(w.end);
             let v = (step..=group_end)
-                .filter_map(|s| scan.get((s - self.profile.amin) as usize).copied())
+                .filter_map(|s| scan.get((s - self.profile.spec.amin) as usize).copied())
                 .min()
                 .unwrap_or(0);
             chars.extend(encode(v.min(max), width));
@@ -314,13 +300,9 @@ impl<F: ScanFeed> Emulator<F> {
                 Self::status(out, cmd, b"00");
                 let p = self.profile.clone();
                 param(out, "MODL", &p.model);
-                param(out, "DMIN", &p.dmin.to_string());
-                param(out, "DMAX", &p.dmax.to_string());
-                param(out, "ARES", &p.ares.to_string());
-                param(out, "AMIN", &p.amin.to_string());
-                param(out, "AMAX", &p.amax.to_string());
-                param(out, "AFRT", &p.afrt.to_string());
-                param(out, "SCAN", &p.scan_rpm.to_string());
+                for (key, value) in p.spec.fields() {
+                    param(out, key, &value.to_string());
+                }
                 out.push(b'\n');
             }
             b"II" => {
@@ -328,7 +310,11 @@ impl<F: ScanFeed> Emulator<F> {
                 let p = self.profile.clone();
                 param(out, "MODL", &p.model);
                 param(out, "LASR", if self.laser_on { "ON" } else { "OFF" });
-                param(out, "SCSP", &format!("Initial(Normal):{}[rpm]", p.scan_rpm));
+                param(
+                    out,
+                    "SCSP",
+                    &format!("Initial(Normal):{}[rpm]", p.spec.scan_rpm),
+                );
                 param(out, "MESM", "Measuring by Normal Mode");
                 param(out, "SBPS", "Ethernet");
                 param(
@@ -447,7 +433,7 @@ impl<F: ScanFeed> Emulator<F> {
                             echo_len: 13,
                             // The first scan follows a full turn of the mirror, as on
                             // a real unit (never in the same packet as the ack).
-                            next_due: now_ms + self.profile.period_ms(),
+                            next_due: now_ms + self.profile.spec.period_ms() as u32,
                             sent: 0,
                         });
                     }
@@ -469,7 +455,11 @@ impl<F: ScanFeed> Emulator<F> {
         let end = num(cmd.get(6..10)?)?;
         let cluster = num(cmd.get(10..12)?)?;
         let p = &self.profile;
-        (start >= p.amin && end <= p.amax && start <= end).then_some((start, end, cluster.max(1)))
+        (start >= p.spec.amin && end <= p.spec.amax && start <= end).then_some((
+            start,
+            end,
+            cluster.max(1),
+        ))
     }
 
     /// Whether the injected fault says the connection should drop now.
@@ -499,7 +489,10 @@ impl<F: ScanFeed> Emulator<F> {
                 encoding: s.encoding,
             };
             self.data(out, &scan, w, s.next_due, corrupt);
-            let turn = self.feed.gap_ms().unwrap_or(self.profile.period_ms());
+            let turn = self
+                .feed
+                .gap_ms()
+                .unwrap_or(self.profile.spec.period_ms() as u32);
             s.next_due += turn * (s.skip + 1);
             s.remaining = remaining_after;
             if s.remaining == Some(0) {

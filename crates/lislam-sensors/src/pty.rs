@@ -120,7 +120,7 @@ mod tests {
             );
             let mut c = ScipClient::new(dev, 2000);
             let info = c.handshake().unwrap();
-            assert_eq!(info.amax, 725);
+            assert_eq!(info.spec.amax, 725);
             c.start_stream(&info, Encoding::Three).unwrap();
             let a = c.next_scan().unwrap();
             let b = c.next_scan().unwrap();

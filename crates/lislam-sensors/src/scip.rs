@@ -307,6 +307,105 @@ pub struct ScanData {
     pub values: Vec<u32>,
 }
 
+/// The scan a unit makes, as its `PP` reply gives it: the one description of a scan
+/// that the client reads and the emulator writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScanSpec {
+    /// Shortest range (mm), `DMIN`.
+    pub dmin: u32,
+    /// Longest range (mm), `DMAX`.
+    pub dmax: u32,
+    /// Steps per revolution, `ARES`.
+    pub ares: u32,
+    /// First measurable step, `AMIN`.
+    pub amin: u32,
+    /// Last measurable step, `AMAX`.
+    pub amax: u32,
+    /// Step straight ahead, `AFRT`.
+    pub afrt: u32,
+    /// Motor speed (rpm), `SCAN`: one scan every 60000 / `scan_rpm` ms.
+    pub scan_rpm: u32,
+}
+
+impl ScanSpec {
+    /// The `PP` keys and values, in the order a unit sends them.
+    pub fn fields(&self) -> [(&'static str, u32); 7] {
+        [
+            ("DMIN", self.dmin),
+            ("DMAX", self.dmax),
+            ("ARES", self.ares),
+            ("AMIN", self.amin),
+            ("AMAX", self.amax),
+            ("AFRT", self.afrt),
+            ("SCAN", self.scan_rpm),
+        ]
+    }
+
+    /// Reads the fields through `get` (a `PP` key to its number). `Err` names the first
+    /// key missing, or the first value that describes no scan: no steps per
+    /// revolution, a first step after the last or a last past the revolution, a
+    /// shortest range not below the longest, a motor that does not turn.
+    pub fn from_fields(
+        mut get: impl FnMut(&'static str) -> Option<u32>,
+    ) -> Result<Self, SpecError> {
+        let mut field = |k| get(k).ok_or(SpecError::Missing(k));
+        let spec = Self {
+            dmin: field("DMIN")?,
+            dmax: field("DMAX")?,
+            ares: field("ARES")?,
+            amin: field("AMIN")?,
+            amax: field("AMAX")?,
+            afrt: field("AFRT")?,
+            scan_rpm: field("SCAN")?,
+        };
+        let bad = |k: &'static str, v: u32| Err(SpecError::Invalid(k, v));
+        if spec.ares == 0 {
+            bad("ARES", spec.ares)
+        } else if spec.amin > spec.amax {
+            bad("AMIN", spec.amin)
+        } else if spec.amax >= spec.ares {
+            bad("AMAX", spec.amax)
+        } else if spec.dmin >= spec.dmax {
+            bad("DMIN", spec.dmin)
+        } else if spec.scan_rpm == 0 {
+            bad("SCAN", spec.scan_rpm)
+        } else {
+            Ok(spec)
+        }
+    }
+
+    /// Steps per scan, `AMIN..=AMAX`.
+    pub fn steps(&self) -> usize {
+        self.amax.saturating_sub(self.amin) as usize + 1
+    }
+
+    /// Milliseconds per scan (one turn of the mirror).
+    pub fn period_ms(&self) -> f64 {
+        60_000.0 / f64::from(self.scan_rpm.max(1))
+    }
+
+    /// Angle between neighbouring steps (rad).
+    pub fn angle_increment(&self) -> f64 {
+        std::f64::consts::TAU / f64::from(self.ares.max(1))
+    }
+
+    /// Angle of step `step` (rad, counter-clockwise from the front).
+    pub fn angle(&self, step: u32) -> f64 {
+        (f64::from(step) - f64::from(self.afrt)) * self.angle_increment()
+    }
+}
+
+/// Why `PP` fields do not make a [`ScanSpec`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum SpecError {
+    /// A key is missing or not a number.
+    #[error("the sensor did not report {0} (is this a Hokuyo URG/UTM/UST?)")]
+    Missing(&'static str),
+    /// A value describes no scan.
+    #[error("the sensor reported {0} = {1}, which describes no scan")]
+    Invalid(&'static str, u32),
+}
+
 /// Splits a byte stream into replies: feed bytes as they arrive, take whole replies.
 /// Bytes before a reply's echo that cannot start one (garbage, a partial reply after a
 /// reconnect) are dropped at the next empty line.
@@ -414,7 +513,70 @@ mod tests {
         assert!(s.next_reply().is_none());
     }
 
+    fn urg() -> ScanSpec {
+        ScanSpec {
+            dmin: 20,
+            dmax: 5600,
+            ares: 1024,
+            amin: 44,
+            amax: 725,
+            afrt: 384,
+            scan_rpm: 600,
+        }
+    }
+
+    #[test]
+    fn a_scan_spec_gives_steps_angles_and_period() {
+        let s = urg();
+        assert_eq!(s.steps(), 682);
+        assert_eq!(s.period_ms(), 100.0);
+        assert_eq!(s.angle(384), 0.0);
+        // The URG-04LX's 240 deg field of view, half to either side.
+        assert!((s.angle(725).to_degrees() - 119.88).abs() < 0.01);
+        assert!((s.angle(44).to_degrees() + 119.53).abs() < 0.01);
+    }
+
+    #[test]
+    fn parameters_that_describe_no_scan_are_named() {
+        let with = |key: &str, value: u32| {
+            let fields = urg().fields();
+            ScanSpec::from_fields(|k| {
+                if k == key {
+                    (value != u32::MAX).then_some(value)
+                } else {
+                    fields.iter().find(|(f, _)| *f == k).map(|(_, v)| *v)
+                }
+            })
+        };
+        assert_eq!(with("SCAN", u32::MAX), Err(SpecError::Missing("SCAN")));
+        assert_eq!(with("ARES", 0), Err(SpecError::Invalid("ARES", 0)));
+        assert_eq!(with("AMIN", 800), Err(SpecError::Invalid("AMIN", 800)));
+        assert_eq!(with("AMAX", 1024), Err(SpecError::Invalid("AMAX", 1024)));
+        assert_eq!(with("DMIN", 5600), Err(SpecError::Invalid("DMIN", 5600)));
+        assert_eq!(with("SCAN", 0), Err(SpecError::Invalid("SCAN", 0)));
+        assert_eq!(with("AFRT", 0), Ok(ScanSpec { afrt: 0, ..urg() }));
+    }
+
     proptest! {
+        #[test]
+        fn a_valid_scan_spec_reads_back_from_its_fields(
+            ares in 1u32..100_000,
+            a in 0u32..100_000,
+            b in 0u32..100_000,
+            afrt in 0u32..100_000,
+            dmin in 0u32..60_000,
+            span in 1u32..60_000,
+            scan_rpm in 1u32..10_000,
+        ) {
+            let (amin, amax) = (a.min(b) % ares, a.max(b) % ares);
+            let (amin, amax) = (amin.min(amax), amin.max(amax));
+            let spec = ScanSpec { dmin, dmax: dmin + span, ares, amin, amax, afrt, scan_rpm };
+            let fields = spec.fields();
+            let read = ScanSpec::from_fields(|k| fields.iter().find(|(f, _)| *f == k).map(|(_, v)| *v));
+            prop_assert_eq!(read, Ok(spec));
+            prop_assert_eq!(spec.steps(), (amax - amin + 1) as usize);
+        }
+
         #[test]
         fn encode_decode_round_trip(v in 0u32..(1 << 24), w in 2usize..=4) {
             let v = v & ((1u32 << (6 * w)) - 1);

@@ -196,12 +196,13 @@ fn parse_mount(text: &str) -> Result<Pose2, String> {
 }
 
 fn geometry(info: &SensorInfo, robot_from_sensor: Pose2) -> ScanGeometry {
+    let s = info.spec;
     ScanGeometry {
-        angle_min: info.angle(info.amin),
-        angle_increment: std::f64::consts::TAU / f64::from(info.ares.max(1)),
-        beams: (info.amax.saturating_sub(info.amin) + 1) as usize,
-        range_min: f64::from(info.dmin) / 1000.0,
-        range_max: f64::from(info.dmax) / 1000.0,
+        angle_min: s.angle(s.amin),
+        angle_increment: s.angle_increment(),
+        beams: s.steps(),
+        range_min: f64::from(s.dmin) / 1000.0,
+        range_max: f64::from(s.dmax) / 1000.0,
         robot_from_sensor,
     }
 }
@@ -224,7 +225,7 @@ pub fn run_info(sensor: &SensorAddr) -> Result<()> {
         g.angle_max().to_degrees(),
         g.range_min,
         g.range_max,
-        f64::from(info.scan_rpm) / 60.0
+        1000.0 / info.spec.period_ms()
     );
     c.stop().ok();
     Ok(())

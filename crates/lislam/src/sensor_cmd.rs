@@ -236,13 +236,13 @@ fn emulate(a: &EmulateArgs) -> Result<()> {
             for r in LogReader::open(log, &ReaderOptions::default())? {
                 let r = r?;
                 anyhow::ensure!(
-                    r.scan.ranges.len() == profile.steps(),
+                    r.scan.ranges.len() == profile.spec.steps(),
                     "{}:{}: the scan has {} beams; the {} serves {} steps (choose another --model)",
                     log.display(),
                     r.line,
                     r.scan.ranges.len(),
                     profile.model,
-                    profile.steps()
+                    profile.spec.steps()
                 );
                 let ns = r.scan.stamp.0;
                 let t0 = *first.get_or_insert(ns);
