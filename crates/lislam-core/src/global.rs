@@ -145,6 +145,31 @@ pub struct LoopClosureOptions {
     /// with a reference (30-node submaps): 2.59 m at 0.93, 2.63 m at 0.95 (Acapulco
     /// 0.29 -> 0.32 m).
     pub min_quality: f32,
+    /// A candidate is refused when more than this share of the points its submap can
+    /// judge hit a surface from behind (see [`crate::matcher::seen_from_behind`]): a
+    /// scan from the far side of a wall, laid on the face the submap saw, a wall's
+    /// thickness off, while its other points fall where the submap saw nothing and so
+    /// cannot count against it. Above 1: never. Default 0.1. Measured: twin rooms
+    /// 3.6 m apart on the simulator (the integration test `twin_rooms_do_not_make_a_loop`),
+    /// of the loop edges the check lets through with it off, the 129 more than 0.1 m
+    /// off the truth had a median of 0.35 of their judged points hit from behind, the
+    /// 126 within 0.03 m 0.015; 0.1 refuses 120 of the former and 3 of the latter, and
+    /// the loop-closure ATE goes from 0.086 to 0.027 m (frontend: 0.021 m); 0.05
+    /// refuses 11 of the right ones. On the benchmark logs (`lislam bench datasets
+    /// --seeds 3`, and with `[synthetic_odometry] seed = 4` for seeds 4-6), against
+    /// the check off: the Intel relations 0.0195 against 0.0212 m on average over the
+    /// six seeds, lower on each, 0.52 deg either way; loop precision on Intel 0.99
+    /// against 0.98; ATE summed over the 11 logs lower on four seeds of six, mean 4.64
+    /// against 4.62 m (the campus, seed 2, 0.47 -> 0.77 m; two other changes measured
+    /// with it, not kept, moved that run to 0.78-0.81 m too). 0.05: the three sums
+    /// of seeds 1-3 add up to 12.0 m against 10.2 m (the campus, seed 3, 2.01 m).
+    pub max_seen_from_behind: f64,
+    /// How far before and beyond a point its beam is looked along for free space (m)
+    /// by `max_seen_from_behind`. Default 0.12: three 4 cm cells, past a wall's face
+    /// in a lateral-inhibition map, short of the free space behind most walls
+    /// between rooms (measured on the twin rooms: 0.06 separates right edges from wrong
+    /// ones worse, 0.2 and 0.3 no better).
+    pub behind_probe: f64,
     /// A candidate is ambiguous, and refused, when a pose at least
     /// `ambiguity_distance` away scores at least `max_ambiguity` times as well: along a
     /// corridor or between two alike doors a single scan cannot tell where it is.
@@ -361,6 +386,8 @@ impl Default for LoopClosureOptions {
             angular_window: 0.3,
             min_score: 0.4,
             min_quality: 0.95,
+            max_seen_from_behind: 0.1,
+            behind_probe: 0.12,
             max_ambiguity: 0.9,
             max_drift: 0.1,
             max_heading_drift: 0.05,
@@ -421,6 +448,9 @@ pub struct LoopStats {
     /// Candidates refused because the correction they imply exceeds the drift the
     /// frontend can have had.
     pub implausible: usize,
+    /// Candidates refused because too many of their points hit a surface of the
+    /// submap from behind (see [`LoopClosureOptions::max_seen_from_behind`]).
+    pub seen_from_behind: usize,
     /// Candidates that passed every check of their own, awaiting or given confirmation.
     pub candidates: usize,
     /// Optimisations run.
@@ -1289,6 +1319,17 @@ impl GlobalSlam {
         let min_known = self.frontend.options().matcher.min_known_points;
         if quality < o.min_quality || known < min_known || moved > 0.3 {
             self.stats.rejected += 1;
+            return Ok(());
+        }
+        let (behind, judged) = crate::matcher::seen_from_behind(
+            &frozen.submap.grid,
+            &n.points,
+            n.sensor,
+            pose,
+            o.behind_probe,
+        );
+        if behind as f64 > o.max_seen_from_behind * judged as f64 {
+            self.stats.seen_from_behind += 1;
             return Ok(());
         }
         let measurement = record.origin_local.between(pose);

@@ -907,6 +907,52 @@ const TANGENT_THINNESS: f64 = 0.15;
 /// `pose` (Kohlbrecher et al. 2011, eqs. 7-13). With `tangents` (one per point, see
 /// [`surface_tangents`]; empty for none) a point's map gradient keeps only its part
 /// across the point's surface.
+/// Cells below this existence probability are free: map_server's default
+/// `free_thresh`, which the export writes too.
+const FREE_BELOW: f32 = 0.196;
+
+/// Of a scan's points at `pose` (`grid_from_robot`; `sensor` is the sensor's origin in
+/// the robot frame), how many hit a surface of `grid` from behind, and how many the
+/// map can judge: `(behind, judged)`.
+///
+/// A point hits from behind when the map holds free space `probe` beyond it along its
+/// beam and none `probe` before it: the map saw that surface from its other side. A
+/// wall seen from one room is a face of hits with free space in front; a scan from
+/// the room behind that wall, matched against it, lays the wall's far face onto the
+/// near one, a wall's thickness off, and every other point of that scan falls on
+/// cells the map never saw, so the match scores as well as a right one. A point is
+/// judged when its cell is observed or the cell beyond it is free.
+pub fn seen_from_behind(
+    grid: &ProbabilityGrid,
+    points: &[Point2],
+    sensor: Point2,
+    pose: Pose2,
+    probe: f64,
+) -> (usize, usize) {
+    let limits = grid.limits();
+    let value = |p: Point2| grid.get(limits.cell_of(p));
+    let free = |p: Point2| (0.0..FREE_BELOW).contains(&value(p));
+    let origin = pose.transform(sensor);
+    let (mut behind, mut judged) = (0, 0);
+    for p in points.iter().map(|p| pose.transform(*p)) {
+        let (dx, dy) = (p.x - origin.x, p.y - origin.y);
+        let range = dx.hypot(dy);
+        if !range.is_finite() || range <= 1e-9 {
+            continue;
+        }
+        let (ux, uy) = (probe * dx / range, probe * dy / range);
+        let beyond = free(Point2::new(p.x + ux, p.y + uy));
+        if value(p) < 0.0 && !beyond {
+            continue;
+        }
+        judged += 1;
+        if beyond && !free(Point2::new(p.x - ux, p.y - uy)) {
+            behind += 1;
+        }
+    }
+    (behind, judged)
+}
+
 fn normal_equations(
     level: Level<'_>,
     points: &[Point2],
@@ -1049,6 +1095,46 @@ mod tests {
             }
         }
         pts
+    }
+
+    /// Room A, x in [-3, -0.1], and room B, x in [0.1, 3], with a 0.2 m wall between.
+    fn room(a: bool) -> Vec<(Point2, Point2)> {
+        let (x0, x1) = if a { (-3.0, -0.1) } else { (0.1, 3.0) };
+        let p = Point2::new;
+        vec![
+            (p(x0, -1.51), p(x1, -1.51)),
+            (p(x1, -1.51), p(x1, 1.49)),
+            (p(x1, 1.49), p(x0, 1.49)),
+            (p(x0, 1.49), p(x0, -1.51)),
+        ]
+    }
+
+    #[test]
+    fn a_wall_seen_from_its_other_side_is_hit_from_behind() {
+        let seen_from_a = Pose2::new(-1.5, 0.0, 0.3);
+        let (grid, _) = map_from(&[(seen_from_a, points_of(&room(true), seen_from_a))]);
+        let share = |(behind, judged): (usize, usize)| behind as f64 / judged.max(1) as f64;
+        let probe = 0.12;
+        // Room A's own scans, at their place, see its walls from the front.
+        let again = Pose2::new(-1.2, 0.3, -0.5);
+        let a = seen_from_behind(
+            &grid,
+            &points_of(&room(true), again),
+            Point2::new(0.0, 0.0),
+            again,
+            probe,
+        );
+        assert!(a.1 > 300 && share(a) < 0.02, "{a:?}");
+        // From room B, at its true place, its wall onto A falls behind A's face,
+        // where the map saw nothing: no point hits anything from behind.
+        let in_b = Pose2::new(1.5, 0.0, std::f64::consts::PI);
+        let scan_b = points_of(&room(false), in_b);
+        let right = seen_from_behind(&grid, &scan_b, Point2::new(0.0, 0.0), in_b, probe);
+        assert_eq!(right.0, 0, "{right:?}");
+        // Laid 0.2 m towards A, that wall is A's face, hit from behind.
+        let off = Pose2::new(1.3, 0.0, std::f64::consts::PI);
+        let wrong = seen_from_behind(&grid, &scan_b, Point2::new(0.0, 0.0), off, probe);
+        assert!(wrong.1 > 50 && share(wrong) > 0.8, "{wrong:?}");
     }
 
     fn build_map() -> (ProbabilityGrid, MatchPyramid) {

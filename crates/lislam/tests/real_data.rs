@@ -417,20 +417,24 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
     let (t1, r1) = intel_relations(&global.join("trajectory.tum"), &d);
     // The corrected poses score 0.0362 m / 0.678 deg (the test above). Measured with
     // odometry synthesised from them (2 % per step, 0.57 deg/m of drift, seed 1): the
-    // single map 0.0245 m / 0.646 deg, global SLAM 0.0213 m / 0.522 deg, below
-    // Cartographer's 0.0229 m on the whole log (its 0.453 deg is not reached). With
-    // the 11 relations through shared poses: 0.0453 m / 1.086 deg and 0.0423 m /
-    // 0.985 deg, against the corrected poses' 0.0557 m / 1.132 deg.
+    // single map 0.0245 m / 0.646 deg, global SLAM 0.0193 m / 0.514 deg (0.0213 m /
+    // 0.522 deg before loop candidates were checked for points hit from behind),
+    // below Cartographer's 0.0229 m on the whole log (its 0.453 deg is not reached).
+    // With the 11 relations through shared poses: 0.0453 m / 1.086 deg and 0.0405 m /
+    // 0.975 deg, against the corrected poses' 0.0557 m / 1.132 deg.
     assert!(t0 < 0.0362 && r0 < 0.678, "single map {t0} m {r0} deg");
     assert!(
-        t1 < 0.0215 && r1 < 0.53 && t1 < t0 && r1 < r0,
+        t1 < 0.0200 && r1 < 0.52 && t1 < t0 && r1 < r0,
         "with loop closure {t1} m {r1} deg (single map {t0} m {r0} deg)"
     );
     let (t1, r1) = intel_relations_counted(&global.join("trajectory.tum"), &d, Counted::WithShared);
-    assert!(t1 < 0.0435 && r1 < 1.0, "with shared poses {t1} m {r1} deg");
+    assert!(
+        t1 < 0.0415 && r1 < 0.99,
+        "with shared poses {t1} m {r1} deg"
+    );
     // On the 98 relations the log's scans do not refuse (`--log`; the corrected poses
     // 0.0360 m / 0.446 deg): measured 0.0243 m / 0.394 deg for the single map and
-    // 0.0203 m / 0.266 deg for global SLAM (0.260 to 0.275 deg over seeds 1-9), below
+    // 0.0188 m / 0.257 deg for global SLAM (0.26 to 0.27 deg over seeds 1-6), below
     // Cartographer's 0.453 deg on the whole log. Most of the 107's rotational error
     // is in the nine refused: the ICP from the relation's own pose lands within
     // 0.65 deg of this trajectory on each of the six largest.
@@ -441,7 +445,7 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
         "single map, not refused: {t0} m {r0} deg"
     );
     assert!(
-        t1 < 0.0215 && r1 < 0.30 && r1 < r0,
+        t1 < 0.0195 && r1 < 0.27 && r1 < r0,
         "with loop closure, not refused: {t1} m {r1} deg"
     );
     // The redrawn map is exported like the frontend's.
@@ -479,7 +483,7 @@ fn intel_keeps_to_the_odometry_where_the_whole_map_is_only_a_little_better() {
         "[slam.updater.lateral_inhibition]\nhit_gain = 0.30001\n",
     );
     let rep = eval_reference(&out.join("trajectory.tum"), &log);
-    // Measured: ATE 0.090 m (0.086 m at the default hit gain).
+    // Measured: ATE 0.070 m (0.079 m at the default hit gain).
     assert!(number_after(&rep, "RMSE") < 0.12, "{rep}");
 }
 
@@ -501,11 +505,8 @@ fn intel_keeps_a_scan_where_the_whole_map_places_it_against_the_submap() {
         let out = map_synthetic_with(&log, &dir, &format!("drop{drop}"), &toml);
         relations.push(intel_relations(&out.join("trajectory.tum"), &d).0);
     }
-    // Measured: 0.0228 m with the check, 0.0329 m without it.
-    assert!(
-        relations[0] < 0.0235 && relations[1] > 0.03,
-        "{relations:?}"
-    );
+    // Measured: 0.0213 m with the check, 0.0318 m without it.
+    assert!(relations[0] < 0.022 && relations[1] > 0.03, "{relations:?}");
 }
 
 /// With `odometry_jump_floor`, where odometry's pose fits, a scan that fits no better
@@ -537,9 +538,10 @@ fn intel_without_odometry_scores_below_the_corrected_poses() {
     let log = d.join("intel/intel.gfs.log");
     let out = temp_dir("intel-no-odometry");
     // The frontend alone. With loop closure this sparse log (a scan per metre or half
-    // radian, seconds apart) without odometry scores 0.794 m / 6.37 deg: scan 761,
-    // after two half-radian turns, is matched wrong on both the submap and the whole
-    // map, and the young submap then takes the scans after it at that place. The
+    // radian, seconds apart) without odometry scores 0.111 m / 1.04 deg; 0.794 m /
+    // 6.37 deg before loop candidates were checked for points hit from behind, when scan
+    // 761, after two half-radian turns, was matched wrong on both the submap and the
+    // whole map, and the young submap then took the scans after it at that place. The
     // single map matches scan 761 wrong too, but rejects the next three and is
     // found again; how such a run ends swings with the search itself (32 search
     // candidates instead of 16: the frontend 0.039 m, loop closure 1.34 m; 64: 0.705

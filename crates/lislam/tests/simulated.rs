@@ -371,15 +371,16 @@ fn walk_a_corridor(
         .map(|mode| {
             let mut args = vec![*mode];
             args.extend_from_slice(extra);
-            let (trajectory, ate) = map_against_truth(&d, mode.trim_start_matches('-'), &args);
+            let (trajectory, ate, _) = map_against_truth(&d, mode.trim_start_matches('-'), &args);
             (along(trajectory), truth, ate)
         })
         .collect()
 }
 
 /// Maps `d/scans.log` with `args` into `d/name` and scores it against `d/truth.tum`
-/// (both as `lislam sim` writes them): the trajectory written and its ATE (m).
-fn map_against_truth(d: &std::path::Path, name: &str, args: &[&str]) -> (PathBuf, f64) {
+/// (both as `lislam sim` writes them): the trajectory written, its ATE (m) and the
+/// run's summary.
+fn map_against_truth(d: &std::path::Path, name: &str, args: &[&str]) -> (PathBuf, f64, String) {
     let m = d.join(name);
     let log = d.join("scans.log");
     let mut all = vec![
@@ -390,8 +391,8 @@ fn map_against_truth(d: &std::path::Path, name: &str, args: &[&str]) -> (PathBuf
         "-q",
     ];
     all.extend_from_slice(args);
-    let (ok, s, err) = lislam(&all);
-    assert!(ok, "{s}{err}");
+    let (ok, summary, err) = lislam(&all);
+    assert!(ok, "{summary}{err}");
     let trajectory = m.join("trajectory.tum");
     let (ok, s, err) = lislam(&[
         "eval",
@@ -402,7 +403,7 @@ fn map_against_truth(d: &std::path::Path, name: &str, args: &[&str]) -> (PathBuf
         d.join("truth.tum").to_str().unwrap(),
     ]);
     assert!(ok, "{err}");
-    (trajectory, number_after(&s, "RMSE"))
+    (trajectory, number_after(&s, "RMSE"), summary)
 }
 
 /// A scan every 1.25 cm: far along a corridor the map's walls are blobs a beam's
@@ -619,7 +620,7 @@ fn a_scan_per_metre_falls_short_of_a_building_loop_unless_across_surfaces() {
         if let Some(c) = config {
             args.extend(["--config", c.to_str().unwrap()]);
         }
-        let (trajectory, ate) = map_against_truth(&d, name, &args);
+        let (trajectory, ate, _) = map_against_truth(&d, name, &args);
         runs.push((path_length(&trajectory) / truth, ate));
     }
     // Measured: the whole gradient 0.99805 of the length, ATE 0.0437 m; across
@@ -633,4 +634,65 @@ fn a_scan_per_metre_falls_short_of_a_building_loop_unless_across_surfaces() {
         "{runs:?}"
     );
     assert!(across_ate < whole_ate, "{runs:?}");
+}
+
+/// Two rooms alike to the last box, side by side (3.6 m apart, within the loop
+/// search's 4 m window), their doors onto one corridor: a map_server plan at 5 cm.
+fn twin_rooms_world(dir: &std::path::Path) -> PathBuf {
+    let (res, w, h) = (0.05, 180usize, 120usize);
+    let mut cells = vec![0u8; w * h];
+    let mut set = |x0: f64, y0: f64, x1: f64, y1: f64, v: u8| {
+        let (c0, c1) = ((x0 / res).round() as usize, (x1 / res).round() as usize);
+        let (r0, r1) = ((y0 / res).round() as usize, (y1 / res).round() as usize);
+        for row in r0..r1 {
+            for col in c0..c1 {
+                if let Some(c) = cells.get_mut((h - 1 - row) * w + col) {
+                    *c = v;
+                }
+            }
+        }
+    };
+    set(0.5, 3.6, 7.5, 5.4, 254);
+    for ox in [0.0, 3.6] {
+        set(0.5 + ox, 0.5, 3.9 + ox, 3.5, 254);
+        set(1.7 + ox, 3.5, 2.7 + ox, 3.6, 254);
+        set(1.9 + ox, 1.8, 2.5 + ox, 2.2, 0);
+        set(0.6 + ox, 0.6, 0.8 + ox, 1.0, 0);
+        set(3.5 + ox, 2.0, 3.8 + ox, 2.3, 0);
+    }
+    write_map_server(dir, "twins", w, h, &cells, res, [0.0, 0.0])
+}
+
+/// Round one room, along the corridor and round its twin, with wheel odometry and
+/// hand-held: the twin's scans fit the first room's submaps with the dividing wall's
+/// far face laid on its near one, 0.2 m off, and every other point where those
+/// submaps saw nothing; the check for points that hit a surface from behind
+/// (`[loop_closure] max_seen_from_behind`) refuses those matches. Measured, seed 1:
+/// ATE 0.027 m with odometry and 0.025 m without (the frontend alone 0.021 / 0.023
+/// m), against 0.086 / 0.085 m without the check; seeds 2-5 0.023-0.046 m against
+/// 0.077-0.093 m.
+#[test]
+fn twin_rooms_do_not_make_a_loop() {
+    let d = temp_dir("twins");
+    let world = twin_rooms_world(&d);
+    let path = "1.2,1.2;3.3,1.2;3.3,2.9;1.2,2.9;1.2,1.6;2.2,3.0;2.2,4.5;5.8,4.5;5.8,3.0;\
+                4.8,2.9;4.8,1.2;6.9,1.2;6.9,2.9;5.4,2.9";
+    let (ok, _, err) = lislam(&[
+        "sim",
+        "--world",
+        world.to_str().unwrap(),
+        "--path",
+        path,
+        "--odometry-drift",
+        "0.01",
+        "-o",
+        d.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    for (name, odometry) in [("odometry", &[][..]), ("hand-held", &["--no-odometry"][..])] {
+        let (_, ate, s) = map_against_truth(&d, name, odometry);
+        // "..., N implausible, M seen from behind)": the check refused candidates.
+        assert!(number_after(&s, "implausible,") > 0.0, "{s}");
+        assert!(ate < 0.04, "{name}: ATE {ate} m\n{s}");
+    }
 }
