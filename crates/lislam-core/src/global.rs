@@ -232,8 +232,9 @@ pub struct LoopClosureOptions {
     /// laps (89 min) kept 17 submaps (9.1 MB held, 47 MB peak, 930 of 25,559 nodes in
     /// the graph, ATE 0.49 m) against 54 with 0 (20.6 MB, 69 MB, 2175 nodes, 0.48 m),
     /// 40 laps 16 against 18. It costs accuracy where it acts: in the unit test of a
-    /// room and a corridor with odometry 2 % long, the worst scan is 0.80 m off
-    /// against 0.36 m.
+    /// room and a corridor with odometry 2 % long, the worst scan is 0.27 m off
+    /// against 0.22 m (0.80 against 0.36 m before loop candidates were checked for
+    /// points hit from behind, `max_seen_from_behind`).
     pub untied_trim_depth: usize,
     /// A submap kept when finished is checked for trimming again after each of the
     /// next this many optimisations, unless submaps were trimmed against it (their
@@ -1889,12 +1890,14 @@ mod tests {
         };
         let (off, w0) = kept(0);
         let (on, w1) = kept(3);
-        // Measured: 22 kept (12.0 MB) against 105 (18.8 MB; 14.2 against 26.7 MB
-        // with f32 cells, 15.1 against 40.5 MB while every kept submap held its
-        // matching pyramid, which is now dropped with its max-grids), 197 trimmed
-        // against 114. The price: the worst scan
-        // 0.80 m off against 0.36 m, the corridor's nodes hanging where odometry 2 %
-        // long put them, with fewer submaps there to close loops on.
+        // Measured: 25 kept (12.6 MB) against 107 (19.2 MB), 194 trimmed against 112;
+        // before loop candidates were checked for points hit from behind, 22 (12.0
+        // MB) against 105 (18.8 MB; 14.2 against 26.7 MB with f32 cells, 15.1
+        // against 40.5 MB while every kept submap held its matching pyramid, which is
+        // now dropped with its max-grids), 197 trimmed against 114. The price: the
+        // worst scan 0.27 m off against 0.22 m (0.80 against 0.36 m before the
+        // check), the corridor's nodes hanging where odometry 2 % long put them, with
+        // fewer submaps there to close loops on.
         assert!(
             on.submaps * 3 < off.submaps && 3 * on.submap_bytes < 2 * off.submap_bytes,
             "{on:?} {off:?}"
@@ -1923,8 +1926,10 @@ mod tests {
         };
         let (on, w1) = trimmed(true);
         let (off, w0) = trimmed(false);
-        // Measured: 93 trimmed against 90, the kept holding 16.1 against 16.9 MB (in
-        // 16-bit cells); the worst scan 0.368 m off against 0.464 m (in the
+        // Measured: 93 trimmed against 88, the kept holding 15.9 against 17.2 MB (in
+        // 16-bit cells); the worst scan 0.231 m off against 0.239 m (before loop
+        // candidates were checked for points hit from behind: 93 against 90, 16.1
+        // against 16.9 MB, 0.368 against 0.464 m in the
         // corridor, where odometry runs 2 % long; 0.355 against 0.395 m with f32
         // cells, when the run without was asserted under 0.42 m: the claim is the
         // comparison). Before trimmed runs were bridged from their hosts (see
@@ -2046,21 +2051,25 @@ mod tests {
         };
         let (with, w1) = loops(true);
         let (without, w0) = loops(false);
-        // Measured: 2529 loop edges against 1491, worst error 0.014 against 0.023 m,
-        // and no candidate refused as implausible against 26.
+        // Measured: 824 loop edges against 570, worst error 0.0106 against 0.0156 m,
+        // and 60 candidates refused as implausible or hit from behind against 80.
+        // Before candidates were checked for points hit from behind: 2529 edges
+        // against 1491, worst 0.014 against 0.023 m.
+        let refused = |s: &LoopStats| s.implausible + s.seen_from_behind;
         assert!(
-            2 * with.loops > 3 * without.loops
-                && w1 < 0.02
+            10 * with.loops > 13 * without.loops
+                && w1 < 0.015
                 && w1 < w0
-                && with.implausible < without.implausible,
+                && refused(&with) < refused(&without),
             "{with:?} {w1} against {without:?} {w0}"
         );
     }
 
     /// Each node matched again in the map of the whole run: with noisy ranges, the
     /// trajectory is truer at the small scale and the large (measured with the
-    /// default 3 passes: 11.6 -> 11.0 mm mean error between scans a pose apart, the
-    /// worst scan 64 -> 47 mm).
+    /// default 3 passes: 11.0 -> 10.4 mm mean error between scans a pose apart, the
+    /// worst scan 63 -> 44 mm; 11.6 -> 11.0 and 64 -> 47 mm before loop candidates
+    /// were checked for points hit from behind).
     #[test]
     fn the_final_refinement_brings_the_nodes_closer_to_the_truth() {
         let truth = path(&lap_waypoints(2), 0.4);
@@ -2098,8 +2107,9 @@ mod tests {
     /// trimmed and their nodes leave the pose graph: what is kept, searched and
     /// optimised grows with the area, not the time, and the trajectory stays on the
     /// truth. Measured: 2 laps keep 6 submaps (13 trimmed), 4 laps keep 6 (32 trimmed);
-    /// the graph has 165 nodes and 785 edges after 2 laps (186 nodes made) and 176
-    /// and 851 after 4 (378 made): the nodes of `keep_nodes_of_passes` passes per
+    /// the graph has 154 nodes and 813 edges after 2 laps (186 nodes made) and the same
+    /// after 4 (378 made; 165 and 785, 176 and 851 before loop candidates were checked
+    /// for points hit from behind): the nodes of `keep_nodes_of_passes` passes per
     /// kept submap stay, later ones leave. Without trimming 4 laps keep 38 submaps.
     #[test]
     fn laps_in_one_area_keep_the_submaps_bounded() {
