@@ -75,12 +75,13 @@ pub fn degeneracy_aware_information(
 pub struct LoopClosureOptions {
     /// Run global SLAM; false maps with the frontend's single map, as the paper does
     /// (`--no-loop-closure`). Default true, on what each does where users map: with
-    /// odometry, `lislam bench datasets` ATE summed over the 11 logs with a reference
-    /// 2.61 m against the single map's 7.68 m (better on 7, worse on Acapulco, 0.283
-    /// against 0.118 m); hand-held without odometry, the README's 10-lap walk of a
-    /// room and a featureless corridor 0.46 m against 3.38 m. Without odometry on the
-    /// sparse benchmark logs (a scan a metre apart) both are poor and swing with the
-    /// matcher's settings (`--odometry none`: 146 m against 153 m summed). On the
+    /// odometry, `lislam bench datasets --seeds 3` ATE summed over the 11 logs with a
+    /// reference 3.46 m against the single map's 7.78 m on average (better on 7 logs,
+    /// worse on Acapulco, 0.222 against 0.143 m, and Orebro); hand-held without
+    /// odometry, the README's 10-lap walk of a room and a featureless corridor 0.41 m
+    /// against 3.38 m. Without odometry on the sparse benchmark logs (a scan a metre
+    /// apart) both are poor and swing with the matcher's settings (`--odometry none`:
+    /// 198.7 m against 175.9 m summed; 146 against 153 m some versions ago). On the
     /// simulated 22 s walk (`lislam sim`, then `lislam map` and `lislam eval
     /// reference`) loop closure tracks closer too: RMSE 0.016 m against 0.020 m
     /// (0.045 against 0.022 m some versions ago).
