@@ -514,15 +514,7 @@ mod tests {
     }
 
     fn urg() -> ScanSpec {
-        ScanSpec {
-            dmin: 20,
-            dmax: 5600,
-            ares: 1024,
-            amin: 44,
-            amax: 725,
-            afrt: 384,
-            scan_rpm: 600,
-        }
+        crate::emulator::SensorProfile::urg_04lx().spec
     }
 
     #[test]
