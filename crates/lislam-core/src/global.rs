@@ -211,7 +211,12 @@ pub struct LoopClosureOptions {
     /// stretch of a pass whose loop matches are refused as ambiguous (a featureless
     /// corridor) goes with the tied stretch before it, and memory would otherwise
     /// grow. On a first pass nothing before it was trimmed, so nothing unverified
-    /// is. Its own nodes stay in the graph (it has no host). Default true: on the
+    /// is. Its own nodes stay in the graph (it has no host): on the README's walk,
+    /// with loop candidates checked for points hit from behind, the graph grows by
+    /// about 11 nodes a lap so (1590 nodes after 80 laps); hanging them from the kept
+    /// submap covering most of them (a build that had it, not kept) held it at 690
+    /// but cost the corridor of `the_untied_submap_after_a_trimmed_pass_is_trimmed_too`
+    /// 0.264 against 0.239 m worst. Default true: on the
     /// README's walk with 30-node submaps, 10 laps kept 17 submaps (ATE 0.49 m)
     /// against 41 without it (0.41 m); after any trimmed submap instead (a build
     /// that had it, not kept), 13 (0.48 m), but then 40 laps scored 0.87 m and
