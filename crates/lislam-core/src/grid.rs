@@ -489,6 +489,11 @@ impl<T: Copy> TiledGrid<T> {
 /// Value of a cell never observed.
 pub const UNKNOWN: f32 = -1.0;
 
+/// Cells below this existence probability are free space: map_server's default
+/// `free_thresh`, the export's default too (a match's points hit from behind where
+/// the cell beyond them is free, see [`crate::matcher::seen_from_behind`]).
+pub const FREE_BELOW: f32 = 0.196;
+
 /// The stored code of a cell never observed in a frozen map (see
 /// [`encode_probability`]).
 pub const UNKNOWN_CODE: u16 = 0;

@@ -20,7 +20,7 @@ pub mod update;
 #[cfg(test)]
 mod test_world;
 
-pub use grid::{CellIndex, GridOptions, MapLimits, ProbabilityGrid, UNKNOWN};
+pub use grid::{CellIndex, GridOptions, MapLimits, ProbabilityGrid, FREE_BELOW, UNKNOWN};
 pub use matcher::{MatchResult, MatcherOptions, ScanMatcher};
 pub use pose::{normalize_angle, Point2, Pose2};
 pub use scan::{LaserScan, PreprocessOptions, Preprocessor, ScanGeometry};

@@ -9,7 +9,8 @@
 //! correlative search over a window around the prediction seeds a second refinement.
 
 use crate::grid::{
-    floor_i32, CellIndex, MapLimits, ProbabilityGrid, QuadReader, TiledGrid, ZeroUnknown, TILE_SIZE,
+    floor_i32, CellIndex, MapLimits, ProbabilityGrid, QuadReader, TiledGrid, ZeroUnknown,
+    FREE_BELOW, TILE_SIZE,
 };
 use crate::pose::{normalize_angle, Point2, Pose2};
 use crate::scan::far_range;
@@ -903,14 +904,6 @@ const TANGENT_MIN_LENGTH: f64 = 0.1;
 /// The most spread across a fitted line, as a fraction of the spread along it.
 const TANGENT_THINNESS: f64 = 0.15;
 
-/// Cost, Gauss-Newton Hessian approximation and gradient of the Hector objective at
-/// `pose` (Kohlbrecher et al. 2011, eqs. 7-13). With `tangents` (one per point, see
-/// [`surface_tangents`]; empty for none) a point's map gradient keeps only its part
-/// across the point's surface.
-/// Cells below this existence probability are free: map_server's default
-/// `free_thresh`, which the export writes too.
-const FREE_BELOW: f32 = 0.196;
-
 /// Of a scan's points at `pose` (`grid_from_robot`; `sensor` is the sensor's origin in
 /// the robot frame), how many hit a surface of `grid` from behind, and how many the
 /// map can judge: `(behind, judged)`.
@@ -953,6 +946,10 @@ pub fn seen_from_behind(
     (behind, judged)
 }
 
+/// Cost, Gauss-Newton Hessian approximation and gradient of the Hector objective at
+/// `pose` (Kohlbrecher et al. 2011, eqs. 7-13). With `tangents` (one per point, see
+/// [`surface_tangents`]; empty for none) a point's map gradient keeps only its part
+/// across the point's surface.
 fn normal_equations(
     level: Level<'_>,
     points: &[Point2],

@@ -24,7 +24,7 @@ impl Default for ExportOptions {
     fn default() -> Self {
         Self {
             occupied_threshold: 0.65,
-            free_threshold: 0.196,
+            free_threshold: lislam_core::FREE_BELOW,
         }
     }
 }

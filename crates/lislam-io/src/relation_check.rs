@@ -73,7 +73,7 @@ pub struct PointIndex {
 
 /// Neighbours within this distance (m) give a point its surface normal: three beams of
 /// a 1 deg scanner at 5 m.
-const NORMAL_RADIUS: f64 = 0.2;
+pub const NORMAL_RADIUS: f64 = 0.2;
 
 impl PointIndex {
     /// Indexes `points` in cells of `cell` metres, the largest distance

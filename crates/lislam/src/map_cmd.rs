@@ -243,7 +243,7 @@ pub struct RunSummary {
 
 /// A loop edge between two scans of the run, for judging against a reference: the
 /// matched scan's pose relative to the submap's scan nearest the match, as the edge
-/// implies (see [`lislam_core::LoopEdge::near_from_node`]).
+/// implies (see [`lislam_core::global::LoopEdge::near_from_node`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JudgedLoopEdge {
     /// The submap's scan: its index among the scans read (from 0) and its stamp.
