@@ -152,7 +152,8 @@ pub struct LoopClosureOptions {
     /// thickness off, while its other points fall where the submap saw nothing and so
     /// cannot count against it. Above 1: never. Default 0.1. Measured: twin rooms
     /// 3.6 m apart on the simulator (the integration test `twin_rooms_do_not_make_a_loop`),
-    /// of the loop edges the check lets through with it off, the 129 more than 0.1 m
+    /// of the loop edges taken with it off (printed by a build that had it, not kept,
+    /// and judged against the truth), the 129 more than 0.1 m
     /// off the truth had a median of 0.35 of their judged points hit from behind, the
     /// 126 within 0.03 m 0.015; 0.1 refuses 120 of the former and 3 of the latter, and
     /// the loop-closure ATE goes from 0.086 to 0.027 m (frontend: 0.021 m); 0.05
