@@ -368,8 +368,8 @@ impl<T: Read + Write> ScipClient<T> {
         encoding: Encoding,
     ) -> Result<(), ClientError> {
         let cmd = Command::Stream {
-            start: info.spec.amin as u16,
-            end: info.spec.amax as u16,
+            start: info.spec.first_step(),
+            end: info.spec.last_step(),
             cluster: 1,
             interval: 0,
             scans: 0,
@@ -426,8 +426,8 @@ impl<T: Read + Write> ScipClient<T> {
         encoding: Encoding,
     ) -> Result<SensorScan, ClientError> {
         let cmd = Command::Get {
-            start: info.spec.amin as u16,
-            end: info.spec.amax as u16,
+            start: info.spec.first_step(),
+            end: info.spec.last_step(),
             cluster: 1,
             encoding,
         };

@@ -344,7 +344,8 @@ impl ScanSpec {
     /// Reads the fields through `get` (a `PP` key to its number). `Err` names the first
     /// key missing, or the first value that describes no scan: no steps per
     /// revolution, a first step after the last or a last past the revolution, a
-    /// shortest range not below the longest, a motor that does not turn.
+    /// shortest range not below the longest, a motor that does not turn; or a last
+    /// step past [`MAX_STEP`], which no scan command can name.
     pub fn from_fields(
         mut get: impl FnMut(&'static str) -> Option<u32>,
     ) -> Result<Self, SpecError> {
@@ -369,9 +370,22 @@ impl ScanSpec {
             bad("DMIN", spec.dmin)
         } else if spec.scan_rpm == 0 {
             bad("SCAN", spec.scan_rpm)
+        } else if spec.amax > MAX_STEP {
+            Err(SpecError::Unaddressable("AMAX", spec.amax))
         } else {
             Ok(spec)
         }
+    }
+
+    /// `AMIN` as a scan command's first step (at most [`MAX_STEP`] once read by
+    /// [`Self::from_fields`]).
+    pub fn first_step(&self) -> u16 {
+        u16::try_from(self.amin.min(MAX_STEP)).unwrap_or(u16::MAX)
+    }
+
+    /// `AMAX` as a scan command's last step (see [`Self::first_step`]).
+    pub fn last_step(&self) -> u16 {
+        u16::try_from(self.amax.min(MAX_STEP)).unwrap_or(u16::MAX)
     }
 
     /// Steps per scan, `AMIN..=AMAX`.
@@ -404,7 +418,16 @@ pub enum SpecError {
     /// A value describes no scan.
     #[error("the sensor reported {0} = {1}, which describes no scan")]
     Invalid(&'static str, u32),
+    /// A step past [`MAX_STEP`]: the scan commands name steps in four digits.
+    #[error(
+        "the sensor reported {0} = {1}, past step 9999, the last a SCIP 2.0 scan command can name"
+    )]
+    Unaddressable(&'static str, u32),
 }
+
+/// The last step a `GD`/`MD` command can name: its start and end steps are four
+/// decimal digits.
+pub const MAX_STEP: u32 = 9999;
 
 /// Splits a byte stream into replies: feed bytes as they arrive, take whole replies.
 /// Bytes before a reply's echo that cannot start one (garbage, a partial reply after a
@@ -547,12 +570,26 @@ mod tests {
         assert_eq!(with("DMIN", 5600), Err(SpecError::Invalid("DMIN", 5600)));
         assert_eq!(with("SCAN", 0), Err(SpecError::Invalid("SCAN", 0)));
         assert_eq!(with("AFRT", 0), Ok(ScanSpec { afrt: 0, ..urg() }));
+        // A finer unit than any Hokuyo made so far: its steps cannot be named.
+        let fine = |k: &str| match k {
+            "ARES" => Some(20_000),
+            "AMAX" => Some(10_000),
+            _ => urg()
+                .fields()
+                .iter()
+                .find(|(f, _)| *f == k)
+                .map(|(_, v)| *v),
+        };
+        assert_eq!(
+            ScanSpec::from_fields(fine),
+            Err(SpecError::Unaddressable("AMAX", 10_000))
+        );
     }
 
     proptest! {
         #[test]
         fn a_valid_scan_spec_reads_back_from_its_fields(
-            ares in 1u32..100_000,
+            ares in 1u32..=MAX_STEP + 1,
             a in 0u32..100_000,
             b in 0u32..100_000,
             afrt in 0u32..100_000,
@@ -563,6 +600,8 @@ mod tests {
             let (amin, amax) = (a.min(b) % ares, a.max(b) % ares);
             let (amin, amax) = (amin.min(amax), amin.max(amax));
             let spec = ScanSpec { dmin, dmax: dmin + span, ares, amin, amax, afrt, scan_rpm };
+            prop_assert_eq!(spec.first_step(), amin as u16);
+            prop_assert_eq!(spec.last_step(), amax as u16);
             let fields = spec.fields();
             let read = ScanSpec::from_fields(|k| fields.iter().find(|(f, _)| *f == k).map(|(_, v)| *v));
             prop_assert_eq!(read, Ok(spec));
