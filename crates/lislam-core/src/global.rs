@@ -212,12 +212,10 @@ pub struct LoopClosureOptions {
     /// stretch of a pass whose loop matches are refused as ambiguous (a featureless
     /// corridor) goes with the tied stretch before it, and memory would otherwise
     /// grow. On a first pass nothing before it was trimmed, so nothing unverified
-    /// is. Its own nodes stay in the graph (it has no host): on the README's walk,
-    /// with loop candidates checked for points hit from behind, the graph grows by
-    /// about 11 nodes a lap so (1590 nodes after 80 laps); hanging them from the kept
-    /// submap covering most of them (a build that had it, not kept) held it at 690
-    /// but cost the corridor of `the_untied_submap_after_a_trimmed_pass_is_trimmed_too`
-    /// 0.264 against 0.239 m worst. Default true: on the
+    /// is. It has no host: its own nodes stay in the graph until `hang_untied_after`
+    /// submaps later (on the README's walk, with loop candidates checked for points
+    /// hit from behind, the graph grew by about 11 nodes a lap while they stayed for
+    /// good, 1590 nodes after 80 laps). Default true: on the
     /// README's walk with 30-node submaps, 10 laps kept 17 submaps (ATE 0.49 m)
     /// against 41 without it (0.41 m); after any trimmed submap instead (a build
     /// that had it, not kept), 13 (0.48 m), but then 40 laps scored 0.87 m and
@@ -243,6 +241,21 @@ pub struct LoopClosureOptions {
     /// against 0.22 m (0.80 against 0.36 m before loop candidates were checked for
     /// points hit from behind, `max_seen_from_behind`).
     pub untied_trim_depth: usize,
+    /// An untied submap trimmed after a trimmed one (`trim_after_trimmed`) has no
+    /// host, and its nodes stay in the graph; this many submaps later they leave it
+    /// all the same, hanging from the kept submap that covers most of it, where they
+    /// are then: by then the loop edges of the submaps after it have been optimised
+    /// into the frontend edges that hold them. 0: never. Default 3, measured on the
+    /// README's simulated walk (`lislam map`, ATE against the truth): 10 / 40 / 80
+    /// laps with 510 / 540 / 585 nodes in the graph against 720 / 1155 / 1590 with 0
+    /// (about 1 node a lap against 11), ATE 0.393 / 0.444 / 0.455 m against 0.409 /
+    /// 0.46 / 0.47 m, 80 laps 40.4 MB peak against 42.5 MB; over simulator seeds 1-3
+    /// of the 10 laps (`lislam sim --seed`), ATE 0.393 / 0.448 / 0.538 m against 0.409
+    /// / 0.492 / 0.451 m (mean 0.460 against 0.451 m), with 1 0.438 / 0.575 / 0.488 m
+    /// and 10 0.410 / 0.529 / 0.507 m. Hanging them at once (a build that had it, not
+    /// kept) cost the corridor of `the_untied_submap_after_a_trimmed_pass_is_trimmed_too`
+    /// 0.264 against 0.239 m worst; after 3 submaps, 0.193 m (0.231 m with 0).
+    pub hang_untied_after: usize,
     /// A submap kept when finished is checked for trimming again after each of the
     /// next this many optimisations, unless submaps were trimmed against it (their
     /// nodes may hang from it): at its finish the graph has not yet been optimised
@@ -404,6 +417,7 @@ impl Default for LoopClosureOptions {
             trim_coverage: 0.9,
             trim_min_loops: 2,
             trim_after_trimmed: true,
+            hang_untied_after: 3,
             untied_trim_depth: 3,
             recheck_optimizations: 3,
             keep_nodes_of_passes: 2,
@@ -593,6 +607,8 @@ struct Trim {
     /// [`LoopClosureOptions::untied_trim_depth`]); `None`, the one its loop edges tie
     /// it to most, if any.
     host: Option<usize>,
+    /// The kept submap covering most of it, when no loop edge ties it to one.
+    cover: Option<usize>,
 }
 
 #[derive(Debug)]
@@ -644,6 +660,9 @@ pub struct GlobalSlam {
     /// Submaps kept when finished, with the optimisations left in which to check
     /// them again (see [`LoopClosureOptions::recheck_optimizations`]).
     probation: Vec<(usize, usize)>,
+    /// Untied submaps trimmed with their nodes left in the graph, and the kept
+    /// submap covering most of each (see [`LoopClosureOptions::hang_untied_after`]).
+    untied: Vec<(usize, usize)>,
     /// The submaps kept (finished, frozen and not trimmed), in order: what the
     /// per-node work walks, so that its cost follows what is kept, not every submap
     /// ever made.
@@ -685,6 +704,7 @@ impl GlobalSlam {
             search_clock: 0,
             pending: Vec::new(),
             probation: Vec::new(),
+            untied: Vec::new(),
             kept: Vec::new(),
             searchable: Vec::new(),
             nodes_since_optimization: 0,
@@ -875,7 +895,7 @@ impl GlobalSlam {
                     self.kept.retain(|k| k != sid);
                 }
                 self.stats.submaps = self.kept.len();
-                self.trim(*sid, verdict.host);
+                self.trim(*sid, verdict);
                 return false;
             }
             *left -= 1;
@@ -1215,6 +1235,7 @@ impl GlobalSlam {
 
     fn freeze(&mut self, mut submap: Submap) -> Result<(), GlobalError> {
         let sid = submap.id;
+        self.hang_untied(sid);
         let Some(Some(record)) = self.submaps.get_mut(sid) else {
             return Ok(());
         };
@@ -1230,7 +1251,7 @@ impl GlobalSlam {
             None => record.origin_local.translation(),
         };
         if let Some(verdict) = self.redundant(sid, &submap.grid) {
-            self.trim(sid, verdict.host);
+            self.trim(sid, verdict);
             return Ok(());
         }
         // Kept, it is only read from here: 16-bit cells, and its pyramid and max-grids
@@ -1551,7 +1572,10 @@ impl GlobalSlam {
             return None;
         }
         if tied {
-            return Some(Trim { host: None });
+            return Some(Trim {
+                host: None,
+                cover: None,
+            });
         }
         let host = seen
             .iter()
@@ -1561,6 +1585,7 @@ impl GlobalSlam {
         // After a trimmed submap it has no host, as before the depth rule.
         Some(Trim {
             host: host.filter(|_| depth > 1),
+            cover: host,
         })
     }
 
@@ -1572,14 +1597,15 @@ impl GlobalSlam {
     /// chain of frontend edges through removed nodes is replaced by one edge between
     /// the nodes either side, its measurement the frontend's and its standard
     /// deviation grown with the square root of the nodes it spans. The graph then
-    /// grows with the area mapped, not with the time spent in it.
-    fn trim(&mut self, sid: usize, host: Option<usize>) {
+    /// grows with the area mapped, not with the time spent in it. A submap with no
+    /// host at all (untied, after a trimmed one) waits for `hang_untied_after`.
+    fn trim(&mut self, sid: usize, verdict: Trim) {
+        let host = verdict.host;
         let Some(Some(record)) = self.submaps.get_mut(sid) else {
             return;
         };
         record.trimmed = true;
         let ties = std::mem::take(&mut record.ties);
-        let (range, submap_vertex) = (record.first_node..=record.last_node, record.vertex);
         self.stats.trimmed += 1;
         // The host: the kept submap most loop edges tie `sid` to, counting this pass
         // (or, untied, the one `redundant` names).
@@ -1591,6 +1617,22 @@ impl GlobalSlam {
                 (r.hosted > self.options.keep_nodes_of_passes).then_some(r.vertex)
             });
         let host = host_vertex.and_then(|v| Some((v, self.graph.pose(v)?)));
+        if verdict.host.is_none() && ties.is_empty() && self.options.hang_untied_after > 0 {
+            if let Some(cover) = verdict.cover {
+                self.untied.push((sid, cover));
+            }
+        }
+        self.leave_graph(sid, host);
+    }
+
+    /// Drops the points of `sid`'s nodes no kept or active submap holds and, given
+    /// `host` (a vertex and its pose), takes them and `sid`'s vertex out of the graph
+    /// to hang from it where they are now.
+    fn leave_graph(&mut self, sid: usize, host: Option<(usize, Pose2)>) {
+        let Some(Some(record)) = self.submaps.get(sid) else {
+            return;
+        };
+        let (range, submap_vertex) = (record.first_node..=record.last_node, record.vertex);
         let mut removed = if host.is_some() {
             vec![submap_vertex]
         } else {
@@ -1618,6 +1660,33 @@ impl GlobalSlam {
         }
         self.bridge(range, &removed);
         self.graph.remove_nodes(&removed);
+    }
+
+    /// The untied submaps trimmed `hang_untied_after` submaps before `sid` leave the
+    /// graph (see [`LoopClosureOptions::hang_untied_after`]).
+    fn hang_untied(&mut self, sid: usize) {
+        let lag = self.options.hang_untied_after;
+        while let Some(&(untied, cover)) = self.untied.first() {
+            if untied + lag > sid {
+                break;
+            }
+            self.untied.remove(0);
+            let host = self
+                .submaps
+                .get_mut(cover)
+                .and_then(|r| r.as_mut())
+                .filter(|r| !r.trimmed)
+                .map(|r| {
+                    r.hosted += 1;
+                    r.vertex
+                });
+            let host = host
+                .filter(|v| !self.graph.is_removed(*v))
+                .and_then(|v| Some((v, self.graph.pose(v)?)));
+            if host.is_some() {
+                self.leave_graph(untied, host);
+            }
+        }
     }
 
     /// Frontend edges over each run of nodes of `range` about to leave the graph
@@ -1933,8 +2002,11 @@ mod tests {
         };
         let (on, w1) = trimmed(true);
         let (off, w0) = trimmed(false);
-        // Measured: 93 trimmed against 88, the kept holding 15.9 against 17.2 MB (in
-        // 16-bit cells); the worst scan 0.231 m off against 0.239 m (before loop
+        // Measured: 103 trimmed against 88, the kept holding 15.2 against 17.2 MB (in
+        // 16-bit cells); the worst scan 0.193 m off against 0.239 m (before the
+        // untied submap's nodes left the graph after three submaps,
+        // `hang_untied_after`, 93 trimmed, 15.9 MB, 0.231 m; hanging them at once, in
+        // a build that had it, not kept, 0.264 m; before loop
         // candidates were checked for points hit from behind: 93 against 90, 16.1
         // against 16.9 MB, 0.368 against 0.464 m in the
         // corridor, where odometry runs 2 % long; 0.355 against 0.395 m with f32
@@ -1948,6 +2020,40 @@ mod tests {
             "{on:?} {off:?}"
         );
         assert!(w1 < 0.37 && w1 <= w0, "worst {w1} m with, {w0} m without");
+    }
+
+    /// The nodes of an untied submap trimmed after a trimmed pass leave the graph a
+    /// few submaps later (`hang_untied_after`), so that the graph stops growing lap
+    /// by lap; the corridor, where they hang as they were, pays a little for it.
+    #[test]
+    fn untied_trimmed_submaps_leave_the_graph_a_few_submaps_later() {
+        let (world, truth) = room_and_corridor_laps(5);
+        let graph = |after: usize| {
+            let options = LoopClosureOptions {
+                submap_nodes: 10,
+                min_travel_gap: 6.0,
+                keep_nodes_of_passes: 0,
+                untied_trim_depth: 0,
+                hang_untied_after: after,
+                ..LoopClosureOptions::default()
+            };
+            let (slam, per_scan) = run(&world, 8.0, &truth, options, Some(1.02));
+            assert!(connected(&slam.graph), "the graph fell apart");
+            (*slam.stats(), worst_error(&slam, &per_scan))
+        };
+        let (on, w1) = graph(3);
+        let (off, w0) = graph(0);
+        let in_graph = |s: &LoopStats| s.nodes - s.removed;
+        // Measured: 460 of 1094 nodes in the graph against 570, 87 submaps kept
+        // against 100 (132 trimmed against 119: with those nodes gone, the ones
+        // after them are trimmed more often); the worst scan 0.275 m off against
+        // 0.241 m. With 1, 5, 10 and 20 submaps' wait: 145, 485, 485 and 510 nodes,
+        // worst 0.257, 0.323, 0.373 and 0.256 m.
+        assert!(
+            6 * in_graph(&on) < 5 * in_graph(&off) && on.submaps < off.submaps,
+            "{on:?} {off:?}"
+        );
+        assert!(w1 < 0.3 && w0 < 0.3, "worst {w1} m with, {w0} m without");
     }
 
     /// Whether every vertex still in the graph is joined to the first by edges.
@@ -2004,7 +2110,13 @@ mod tests {
         assert!(connected(&slam.graph));
         // Submap 0 hosts; 3 and 4 go, then 2 (whose nodes shared with 3 leave now).
         for sid in [3, 4, 2] {
-            slam.trim(sid, Some(0));
+            slam.trim(
+                sid,
+                Trim {
+                    host: Some(0),
+                    cover: None,
+                },
+            );
         }
         assert!(slam.stats.removed > 0, "{:?}", slam.stats);
         assert!(connected(&slam.graph), "the graph fell in two");
@@ -2021,7 +2133,13 @@ mod tests {
         let finished = slam.stats().submaps;
         assert!(finished >= 10, "{finished} finished submaps");
         for sid in 3..=8 {
-            slam.trim(sid, Some(0));
+            slam.trim(
+                sid,
+                Trim {
+                    host: Some(0),
+                    cover: None,
+                },
+            );
         }
         assert!(slam.stats.removed >= 20, "{:?}", slam.stats);
         assert!(connected(&slam.graph));
