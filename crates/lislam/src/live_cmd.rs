@@ -231,17 +231,12 @@ pub fn run_info(sensor: &SensorAddr) -> Result<()> {
     Ok(())
 }
 
-fn save(
-    out: &Path,
-    slam: &Mapper,
-    trajectory: &[(Stamp, Pose2)],
-    config: &RunConfig,
-) -> Result<()> {
+fn save(out: &Path, slam: &Mapper, config: &RunConfig) -> Result<()> {
     if slam.stats().inserted == 0 {
         return Ok(());
     }
     // With loop closure: the map redrawn and the trajectory as optimised so far.
-    let (map, trajectory) = slam.snapshot(trajectory)?;
+    let (map, trajectory) = slam.snapshot()?;
     write_map(out, &map, &config.export)?;
     write_tum(&out.join("trajectory.tum"), &trajectory)?;
     write_atomic(&out.join("config.toml"), config.to_toml()?.as_bytes())?;
@@ -301,7 +296,9 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
         )?),
         None => None,
     };
-    let mut trajectory: Vec<(Stamp, Pose2)> = Vec::new();
+    // Scans mapped, and the stamp of the last.
+    let mut scans = 0usize;
+    let mut last_stamp: Option<Stamp> = None;
     let mut last_save = Instant::now();
     let started = Instant::now();
     // Checksum drops of finished connections (the current one's are added at its end).
@@ -329,7 +326,7 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
                 continue;
             }
             Err(e) => {
-                save(&a.output, &slam, &trajectory, &config)?;
+                save(&a.output, &slam, &config)?;
                 return Err(e);
             }
         };
@@ -340,7 +337,7 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
         let acquisition = Acquisition::start(client, &info, acquire)
             .with_context(|| format!("{}: could not start scanning", a.sensor.name()))?;
         loop {
-            if stop.load(Ordering::Relaxed) || a.max_scans.is_some_and(|m| trajectory.len() >= m) {
+            if stop.load(Ordering::Relaxed) || a.max_scans.is_some_and(|m| scans >= m) {
                 dropped_total += acquisition.checksum_errors();
                 acquisition.stop();
                 break 'connection;
@@ -350,7 +347,7 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
                 Ok(None) => continue,
                 Err(e @ (ClientError::Io(_) | ClientError::Timeout(_))) => {
                     dropped_total += acquisition.checksum_errors();
-                    save(&a.output, &slam, &trajectory, &config)?;
+                    save(&a.output, &slam, &config)?;
                     bar.suspend(|| {
                         eprintln!(
                             "warning: {}: {e}; the map so far is saved, reconnecting",
@@ -379,9 +376,7 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
             // Whole milliseconds (the sensor's own resolution), increasing across
             // reconnects.
             let mapped_ms = (taken_s * 1000.0).round() as i64;
-            let after_last = trajectory
-                .last()
-                .map_or(i64::MIN, |(t, _)| t.0 / 1_000_000 + 1);
+            let after_last = last_stamp.map_or(i64::MIN, |t| t.0 / 1_000_000 + 1);
             let scan = LaserScan {
                 stamp: Stamp::from_nanos(mapped_ms.max(after_last) * 1_000_000),
                 geometry: g,
@@ -397,23 +392,24 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
                 writeln!(f, "{}", robotlaser1_line(&scan, None))?;
             }
             let o = slam.process(&scan)?;
-            trajectory.push((o.stamp, o.pose));
+            scans += 1;
+            last_stamp = Some(o.stamp);
             max_lag = max_lag.max(got.received.elapsed());
             if let Some(v) = view.as_mut() {
                 let lost = (dropped + missed) as usize + slam.stats().rejected;
                 if slam.optimizations() != seen_optimizations {
                     seen_optimizations = slam.optimizations();
-                    let (map, t) = slam.view_redrawn(&trajectory)?;
+                    let (map, t) = slam.view_redrawn()?;
                     v.replace(map, t.iter().map(|(_, p)| *p));
                 }
                 let (map, changed, points) = slam.view_scan(&scan, &o);
                 v.scan(map, changed, points, &o, lost);
                 if v.command() == Some(lislam_viewer::Command::Save) {
-                    save(&a.output, &slam, &trajectory, &config)?;
+                    save(&a.output, &slam, &config)?;
                     bar.suspend(|| eprintln!("saved to {}", a.output.display()));
                 }
             }
-            let n = trajectory.len();
+            let n = scans;
             if n.is_multiple_of(5) {
                 let el = started.elapsed().as_secs_f64().max(1e-9);
                 bar.set_message(format!(
@@ -443,7 +439,7 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
                 });
             }
             if last_save.elapsed().as_secs_f64() >= a.save_every {
-                save(&a.output, &slam, &trajectory, &config)?;
+                save(&a.output, &slam, &config)?;
                 last_save = Instant::now();
             }
         }
@@ -453,9 +449,8 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
         f.flush()?;
     }
     let st = *slam.stats();
-    let scans = trajectory.len();
     if st.inserted > 0 {
-        let (map, trajectory) = slam.finish(trajectory)?;
+        let (map, trajectory) = slam.finish()?;
         write_map(&a.output, &map, &config.export)?;
         write_tum(&a.output.join("trajectory.tum"), &trajectory)?;
         write_atomic(&a.output.join("config.toml"), config.to_toml()?.as_bytes())?;

@@ -299,7 +299,9 @@ pub fn read_log_reference(log: &Path, options: &ReaderOptions) -> Result<LogRefe
 
 /// The frontend alone or global SLAM over it.
 pub(crate) enum Mapper {
-    Frontend(Box<Slam>),
+    /// The frontend alone, with every scan's `(stamp, pose)` so far: its trajectory,
+    /// which global SLAM keeps itself (see [`GlobalSlam::trajectory`]).
+    Frontend(Box<Slam>, Vec<(Stamp, Pose2)>),
     Global(Box<GlobalSlam>, Box<GlobalView>),
 }
 
@@ -362,15 +364,20 @@ impl Mapper {
                 Box::new(GlobalView::new(&config.slam)?),
             )
         } else {
-            Mapper::Frontend(Box::new(
-                Slam::new(config.slam).context("invalid SLAM configuration")?,
-            ))
+            Mapper::Frontend(
+                Box::new(Slam::new(config.slam).context("invalid SLAM configuration")?),
+                Vec::new(),
+            )
         })
     }
 
     pub(crate) fn process(&mut self, scan: &LaserScan) -> Result<ScanOutcome> {
         match self {
-            Mapper::Frontend(s) => Ok(s.process(scan)),
+            Mapper::Frontend(s, trajectory) => {
+                let o = s.process(scan);
+                trajectory.push((o.stamp, o.pose));
+                Ok(o)
+            }
             Mapper::Global(g, _) => g.process(scan).context("pose graph failure"),
         }
     }
@@ -384,7 +391,7 @@ impl Mapper {
         outcome: &ScanOutcome,
     ) -> (&ProbabilityGrid, &[CellIndex], &[Point2]) {
         match self {
-            Mapper::Frontend(s) => (s.map(), s.last_changed(), s.last_points()),
+            Mapper::Frontend(s, _) => (s.map(), s.last_changed(), s.last_points()),
             Mapper::Global(g, view) => {
                 let points = g.frontend().last_points();
                 view.draw(scan, points, outcome);
@@ -396,20 +403,17 @@ impl Mapper {
     /// The map a viewer shows now (see [`Self::view_scan`]).
     pub(crate) fn view_map(&self) -> &ProbabilityGrid {
         match self {
-            Mapper::Frontend(s) => s.map(),
+            Mapper::Frontend(s, _) => s.map(),
             Mapper::Global(_, view) => &view.grid,
         }
     }
 
     /// After an optimisation landed: the map redrawn from the optimised poses and the
     /// optimised trajectory, for the viewer, whose map then grows from this one.
-    pub(crate) fn view_redrawn(
-        &mut self,
-        trajectory: &[(Stamp, Pose2)],
-    ) -> Result<(&ProbabilityGrid, Vec<(Stamp, Pose2)>)> {
-        let (map, t) = self.snapshot(trajectory)?;
+    pub(crate) fn view_redrawn(&mut self) -> Result<(&ProbabilityGrid, Vec<(Stamp, Pose2)>)> {
+        let (map, t) = self.snapshot()?;
         Ok(match self {
-            Mapper::Frontend(s) => (s.map(), t),
+            Mapper::Frontend(s, _) => (s.map(), t),
             Mapper::Global(_, view) => {
                 view.replace(map);
                 (&view.grid, t)
@@ -420,7 +424,7 @@ impl Mapper {
     /// Backend totals, with loop closure.
     pub(crate) fn loop_stats(&self) -> Option<LoopStats> {
         match self {
-            Mapper::Frontend(_) => None,
+            Mapper::Frontend(..) => None,
             Mapper::Global(g, _) => Some(*g.stats()),
         }
     }
@@ -428,18 +432,15 @@ impl Mapper {
     /// Global SLAM's optimisations so far.
     pub(crate) fn optimizations(&self) -> usize {
         match self {
-            Mapper::Frontend(_) => 0,
+            Mapper::Frontend(..) => 0,
             Mapper::Global(g, _) => g.stats().optimizations,
         }
     }
 
     /// The current best map and trajectory, without ending the run.
-    pub(crate) fn snapshot(
-        &self,
-        trajectory: &[(Stamp, Pose2)],
-    ) -> Result<(ProbabilityGrid, Vec<(Stamp, Pose2)>)> {
+    pub(crate) fn snapshot(&self) -> Result<(ProbabilityGrid, Vec<(Stamp, Pose2)>)> {
         match self {
-            Mapper::Frontend(s) => Ok((s.map().clone(), trajectory.to_vec())),
+            Mapper::Frontend(s, trajectory) => Ok((s.map().clone(), trajectory.clone())),
             Mapper::Global(g, _) => {
                 Ok((g.render().context("cannot redraw the map")?, g.trajectory()))
             }
@@ -448,20 +449,17 @@ impl Mapper {
 
     pub(crate) fn stats(&self) -> &SlamStats {
         match self {
-            Mapper::Frontend(s) => s.stats(),
+            Mapper::Frontend(s, _) => s.stats(),
             Mapper::Global(g, _) => g.frontend().stats(),
         }
     }
 
     /// Final map and trajectory (global SLAM optimises once more first).
-    pub(crate) fn finish(
-        &mut self,
-        trajectory: Vec<(Stamp, Pose2)>,
-    ) -> Result<(ProbabilityGrid, Vec<(Stamp, Pose2)>)> {
+    pub(crate) fn finish(&mut self) -> Result<(ProbabilityGrid, Vec<(Stamp, Pose2)>)> {
         if let Mapper::Global(g, _) = self {
             g.finish().context("final pose graph optimisation failed")?;
         }
-        self.snapshot(&trajectory)
+        self.snapshot()
     }
 }
 
@@ -504,7 +502,7 @@ pub fn map_log(
         ProgressBar::hidden()
     };
     let started = Instant::now();
-    let mut trajectory = Vec::new();
+    let mut scans = 0usize;
     let mut quality_sum = 0.0f64;
     let mut matched = 0usize;
     // See `log_time_between`: a log whose clock jumps reports no real-time factor
@@ -553,7 +551,7 @@ pub fn map_log(
             loop {
                 match view.command() {
                     Some(Command::Save) => {
-                        let (map, t) = slam.snapshot(&trajectory)?;
+                        let (map, t) = slam.snapshot()?;
                         write_outputs(out, config, &map, &t)?;
                         eprintln!("saved the map of {} scans to {}", t.len(), out.display());
                     }
@@ -641,7 +639,7 @@ pub fn map_log(
             let optimizations = slam.optimizations();
             if optimizations != seen_optimizations {
                 seen_optimizations = optimizations;
-                let (map, t) = slam.view_redrawn(&trajectory)?;
+                let (map, t) = slam.view_redrawn()?;
                 view.replace(map, t.iter().map(|(_, p)| *p));
             }
             let rejected = slam.stats().rejected;
@@ -650,8 +648,8 @@ pub fn map_log(
         }
         log_seconds += log_time_between(last_stamp, outcome.stamp);
         last_stamp = Some(outcome.stamp);
-        trajectory.push((outcome.stamp, outcome.pose));
-        if trajectory.len() % 16 == 0 {
+        scans += 1;
+        if scans.is_multiple_of(16) {
             bar.set_position(bytes.load(Ordering::Relaxed));
             let s = slam.stats();
             bar.set_message(format!(
@@ -659,7 +657,7 @@ pub fn map_log(
                 s.scans, s.rejected, outcome.quality
             ));
         }
-        if max_scans.is_some_and(|m| trajectory.len() >= m) {
+        if max_scans.is_some_and(|m| scans >= m) {
             break;
         }
     }
@@ -679,7 +677,6 @@ pub fn map_log(
             eprintln!("  line {}: {}", x.line, x.message);
         }
     }
-    let scans = trajectory.len();
     let odometry_is_ref = odometry_is_ref && scans > 0;
     if odometry_is_ref && config.slam.motion.use_odometry && config.synthetic_odometry.is_none() {
         eprintln!(
@@ -689,7 +686,7 @@ pub fn map_log(
     }
     let mut finished = None;
     if slam.stats().scans > 0 {
-        let (map, trajectory) = slam.finish(trajectory)?;
+        let (map, trajectory) = slam.finish()?;
         wall = started.elapsed().as_secs_f64();
         write_outputs(out, config, &map, &trajectory)?;
         finished = Some((map, trajectory));
@@ -722,14 +719,14 @@ pub fn map_log(
                 })
                 .collect()
         }
-        Mapper::Frontend(_) => Vec::new(),
+        Mapper::Frontend(..) => Vec::new(),
     };
     Ok(RunSummary {
         loop_edges,
         result: final_map,
         loops: match &slam {
             Mapper::Global(g, _) => Some(*g.stats()),
-            Mapper::Frontend(_) => None,
+            Mapper::Frontend(..) => None,
         },
         scans,
         wall,
@@ -972,26 +969,22 @@ mod tests {
         )
         .unwrap();
         let sim = lislam_sim::Simulator::new(walk, 1, None);
-        let mut trajectory = Vec::new();
+        let mut scans = 0;
         let mut redrawn = 0;
         let mut last_optimizations = 0;
         for s in sim {
             let o = mapper.process(&s.scan).unwrap();
-            trajectory.push((o.stamp, o.pose));
+            scans += 1;
             if mapper.optimizations() != last_optimizations {
                 last_optimizations = mapper.optimizations();
-                let (map, t) = mapper.view_redrawn(&trajectory).unwrap();
-                assert!(!occupied(map).is_empty() && t.len() == trajectory.len());
+                let (map, t) = mapper.view_redrawn().unwrap();
+                assert!(!occupied(map).is_empty() && t.len() == scans);
                 redrawn += 1;
             }
             let (map, changed, points) = mapper.view_scan(&s.scan, &o);
             assert!(!points.is_empty());
             if o.status == ScanStatus::Inserted && o.drawn {
-                assert!(
-                    !changed.is_empty(),
-                    "scan {} changed nothing",
-                    trajectory.len()
-                );
+                assert!(!changed.is_empty(), "scan {scans} changed nothing");
                 // Where the scan's points land, at its pose in the graph's frame, the
                 // view has seen something.
                 let seen = points
@@ -1004,7 +997,7 @@ mod tests {
         assert!(redrawn >= 1, "the walk is optimised at least once");
         // The view, drawn scan by scan, and the map redrawn from the final poses
         // agree: their occupied cells coincide within a cell.
-        let (final_map, _) = mapper.finish(trajectory).unwrap();
+        let (final_map, _) = mapper.finish().unwrap();
         let view: std::collections::HashSet<(i32, i32)> = occupied(mapper.view_map())
             .iter()
             .map(|c| (c.x, c.y))
