@@ -1946,23 +1946,36 @@ mod tests {
         (world, path(&wp, 0.4))
     }
 
+    /// `laps` of [`room_and_corridor_laps`] in 10-node submaps, odometry 2 % long,
+    /// the nodes of every pass trimmed against a kept submap leaving the graph
+    /// (`keep_nodes_of_passes` 0), with `options` as set: the run's stats, the worst
+    /// scan's error (m), and whether the graph is still in one piece.
+    fn corridor_run(laps: usize, options: LoopClosureOptions) -> (LoopStats, f64, bool) {
+        let (world, truth) = room_and_corridor_laps(laps);
+        let options = LoopClosureOptions {
+            submap_nodes: 10,
+            min_travel_gap: 6.0,
+            keep_nodes_of_passes: 0,
+            ..options
+        };
+        let (slam, per_scan) = run(&world, 8.0, &truth, options, Some(1.02));
+        let worst = worst_error(&slam, &per_scan);
+        (*slam.stats(), worst, connected(&slam.graph))
+    }
+
     /// Without `trim_after_trimmed`, the corridor submaps no loop edge ties are
     /// trimmed once `untied_trim_depth` kept submaps cover them: the corridor has been
     /// kept that often already.
     #[test]
     fn an_untied_submap_kept_often_enough_already_is_trimmed() {
-        let (world, truth) = room_and_corridor_laps(5);
         let kept = |depth: usize| {
             let options = LoopClosureOptions {
-                submap_nodes: 10,
-                min_travel_gap: 6.0,
-                keep_nodes_of_passes: 0,
                 trim_after_trimmed: false,
                 untied_trim_depth: depth,
                 ..LoopClosureOptions::default()
             };
-            let (slam, per_scan) = run(&world, 8.0, &truth, options, Some(1.02));
-            (*slam.stats(), worst_error(&slam, &per_scan))
+            let (stats, worst, _) = corridor_run(5, options);
+            (stats, worst)
         };
         let (off, w0) = kept(0);
         let (on, w1) = kept(3);
@@ -1987,18 +2000,14 @@ mod tests {
     /// `trim_after_trimmed`, and is kept without.
     #[test]
     fn the_untied_submap_after_a_trimmed_pass_is_trimmed_too() {
-        let (world, truth) = room_and_corridor_laps(4);
         let trimmed = |on: bool| {
             let options = LoopClosureOptions {
-                submap_nodes: 10,
-                min_travel_gap: 6.0,
-                keep_nodes_of_passes: 0,
                 trim_after_trimmed: on,
                 untied_trim_depth: 0,
                 ..LoopClosureOptions::default()
             };
-            let (slam, per_scan) = run(&world, 8.0, &truth, options, Some(1.02));
-            (*slam.stats(), worst_error(&slam, &per_scan))
+            let (stats, worst, _) = corridor_run(4, options);
+            (stats, worst)
         };
         let (on, w1) = trimmed(true);
         let (off, w0) = trimmed(false);
@@ -2027,19 +2036,15 @@ mod tests {
     /// by lap; the corridor, where they hang as they were, pays a little for it.
     #[test]
     fn untied_trimmed_submaps_leave_the_graph_a_few_submaps_later() {
-        let (world, truth) = room_and_corridor_laps(5);
         let graph = |after: usize| {
             let options = LoopClosureOptions {
-                submap_nodes: 10,
-                min_travel_gap: 6.0,
-                keep_nodes_of_passes: 0,
                 untied_trim_depth: 0,
                 hang_untied_after: after,
                 ..LoopClosureOptions::default()
             };
-            let (slam, per_scan) = run(&world, 8.0, &truth, options, Some(1.02));
-            assert!(connected(&slam.graph), "the graph fell apart");
-            (*slam.stats(), worst_error(&slam, &per_scan))
+            let (stats, worst, connected) = corridor_run(5, options);
+            assert!(connected, "the graph fell apart");
+            (stats, worst)
         };
         let (on, w1) = graph(3);
         let (off, w0) = graph(0);
