@@ -244,8 +244,8 @@ pub struct LoopClosureOptions {
     /// An untied submap trimmed after a trimmed one (`trim_after_trimmed`) has no
     /// host, and its nodes stay in the graph; this many submaps later they leave it
     /// all the same, hanging from the kept submap that covers most of it, where they
-    /// are then: by then the loop edges of the submaps after it have been optimised
-    /// into the frontend edges that hold them. 0: never. Default 3, measured on the
+    /// are then: the wait lets the submaps after it, to which frontend edges tie its
+    /// nodes, close their loops and be optimised first. 0: never. Default 3, measured on the
     /// README's simulated walk (`lislam map`, ATE against the truth): 10 / 40 / 80
     /// laps with 510 / 540 / 585 nodes in the graph against 720 / 1155 / 1590 with 0
     /// (about 1 node a lap against 11), ATE 0.393 / 0.444 / 0.455 m against 0.409 /
@@ -1600,7 +1600,6 @@ impl GlobalSlam {
     /// grows with the area mapped, not with the time spent in it. A submap with no
     /// host at all (untied, after a trimmed one) waits for `hang_untied_after`.
     fn trim(&mut self, sid: usize, verdict: Trim) {
-        let host = verdict.host;
         let Some(Some(record)) = self.submaps.get_mut(sid) else {
             return;
         };
@@ -1609,7 +1608,8 @@ impl GlobalSlam {
         self.stats.trimmed += 1;
         // The host: the kept submap most loop edges tie `sid` to, counting this pass
         // (or, untied, the one `redundant` names).
-        let host_vertex = host
+        let host_vertex = verdict
+            .host
             .or_else(|| ties.iter().max_by_key(|(_, n)| *n).map(|(k, _)| *k))
             .and_then(|k| self.submaps.get_mut(k)?.as_mut())
             .and_then(|r| {

@@ -409,12 +409,11 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
                     bar.suspend(|| eprintln!("saved to {}", a.output.display()));
                 }
             }
-            let n = scans;
-            if n.is_multiple_of(5) {
+            if scans.is_multiple_of(5) {
                 let el = started.elapsed().as_secs_f64().max(1e-9);
                 bar.set_message(format!(
-                    "{n} scans, {:.1} scans/s, {} dropped (checksum), {} missed, {} rejected, lag {} ms, q {:.2}, pose {:+.2} {:+.2} {:+.1} deg",
-                    n as f64 / el,
+                    "{scans} scans, {:.1} scans/s, {} dropped (checksum), {} missed, {} rejected, lag {} ms, q {:.2}, pose {:+.2} {:+.2} {:+.1} deg",
+                    scans as f64 / el,
                     dropped,
                     missed,
                     slam.stats().rejected,
@@ -426,12 +425,12 @@ pub fn run_live(a: &LiveArgs) -> Result<()> {
                 ));
             }
             if o.relocalized && slam.stats().relocalized <= 3 {
-                bar.suspend(|| eprintln!("note: scan {n} {}", crate::map_cmd::found_again(&o)));
+                bar.suspend(|| eprintln!("note: scan {scans} {}", crate::map_cmd::found_again(&o)));
             }
             if o.status == ScanStatus::Rejected && slam.stats().rejected <= 3 {
                 bar.suspend(|| {
                     eprintln!(
-                        "warning: scan {n} could not be matched (quality {:.2} from {} of {} points on mapped cells); not merged",
+                        "warning: scan {scans} could not be matched (quality {:.2} from {} of {} points on mapped cells); not merged",
                         o.quality,
                         o.known_points,
                         o.points
