@@ -545,13 +545,30 @@ struct Node {
     vertex: usize,
     /// Once taken out of the graph: the vertex it hangs from and `vertex_from_node`.
     anchor: Option<(usize, Pose2)>,
-    stamp: Stamp,
-    /// Its index among the scans processed.
+    /// Its index among the scans processed (its stamp is the scan's).
     scan: usize,
     local: Pose2,
     /// Path length travelled by the frontend up to this node (m).
     path: f64,
+    /// What it saw, while a kept or active submap holds it; dropped when its submaps
+    /// are trimmed. Boxed, so that a node without it (most of them, over an hour in
+    /// one area) is 96 bytes of the run's record, not 136.
+    seen: Option<Box<Seen>>,
+}
+
+impl Node {
+    /// Its points in the robot's frame, none once dropped.
+    fn points(&self) -> &[Point2] {
+        self.seen.as_deref().map_or(&[], |s| &s.points)
+    }
+}
+
+/// A node's scan as loop search and drawing the map need it.
+#[derive(Debug, Clone)]
+struct Seen {
+    /// The points, in the robot's frame.
     points: Vec<Point2>,
+    /// `robot_from_sensor`'s translation: where its beams start.
     sensor: Point2,
 }
 
@@ -620,7 +637,9 @@ struct SubmapRecord {
     origin_local: Pose2,
     first_node: usize,
     last_node: usize,
-    frozen: Option<Frozen>,
+    /// Its grids, while kept. Boxed: every submap made stays in the record, and a
+    /// trimmed one, without them, is then 104 bytes, not 408.
+    frozen: Option<Box<Frozen>>,
     /// Loop edges from this submap's nodes, per kept submap they reach.
     ties: Vec<(usize, usize)>,
     /// Trimmed when finished (see [`LoopClosureOptions::trim_coverage`]).
@@ -650,7 +669,9 @@ pub struct GlobalSlam {
     /// Every scan: its stamp, the node it hangs from and `node_from_robot`, or its
     /// frontend pose before the first node.
     scans: Vec<(Stamp, Option<usize>, Pose2)>,
+    /// Every loop edge found, while [`Self::record_loop_edges`] asks for them.
     loop_edges: Vec<LoopEdge>,
+    record_loop_edges: bool,
     /// The points of a node searched in a submap (see
     /// [`LoopClosureOptions::search_known_points`]).
     search_buffer: Vec<Point2>,
@@ -700,6 +721,7 @@ impl GlobalSlam {
             relocalizer,
             scans: Vec::new(),
             loop_edges: Vec::new(),
+            record_loop_edges: false,
             search_buffer: Vec::new(),
             search_clock: 0,
             pending: Vec::new(),
@@ -730,14 +752,27 @@ impl GlobalSlam {
         &self.last_report
     }
 
-    /// The loop edges accepted so far.
+    /// Keeps every loop edge accepted from now on, for [`Self::loop_edges`]: what
+    /// judging them against ground truth needs (`lislam bench datasets`). Off by
+    /// default, because the list grows with every loop closed for as long as the run
+    /// lasts: 80 bytes an edge, 2.6 MB of the 25 MB peak heap after 40 laps of the
+    /// README's hour-long walk (heaptrack), where the graph itself holds the edges
+    /// of the nodes still in it and drops those of the nodes it trims.
+    pub fn record_loop_edges(&mut self, on: bool) {
+        self.record_loop_edges = on;
+    }
+
+    /// The loop edges accepted since [`Self::record_loop_edges`] turned recording on.
     pub fn loop_edges(&self) -> &[LoopEdge] {
         &self.loop_edges
     }
 
     /// Stamps of the nodes, by node index.
     pub fn node_stamps(&self) -> impl Iterator<Item = Stamp> + '_ {
-        self.nodes.iter().map(|n| n.stamp)
+        // A node's scan is recorded in the same call that adds the node.
+        self.nodes
+            .iter()
+            .map(|n| self.scans.get(n.scan).map_or(Stamp::default(), |s| s.0))
     }
 
     /// Of each node, by node index: which scan it is, counting the scans given to
@@ -960,14 +995,15 @@ impl GlobalSlam {
         let o = self.options;
         let mut found = Vec::new();
         for node in &self.nodes {
-            if node.anchor.is_some() || node.points.is_empty() {
+            if node.anchor.is_some() || node.points().is_empty() {
                 continue;
             }
             let Some(pose) = self.graph.pose(node.vertex) else {
                 continue;
             };
             let (refined, quality, known) =
-                self.frontend.refine_on(&grid, &pyramid, &node.points, pose);
+                self.frontend
+                    .refine_on(&grid, &pyramid, node.points(), pose);
             let d = pose.between(refined);
             if quality < o.min_quality
                 || known < min_known
@@ -979,7 +1015,7 @@ impl GlobalSlam {
             }
             // Weak along a corridor, as a loop edge is: the map pins only what it
             // constrains.
-            let hessian = self.frontend.hessian_on(&grid, &node.points, refined);
+            let hessian = self.frontend.hessian_on(&grid, node.points(), refined);
             let information = degeneracy_aware_information(&hessian, refined.theta, o.loop_sigma);
             found.push((node.vertex, refined, information));
         }
@@ -1024,12 +1060,12 @@ impl GlobalSlam {
         let mut hits = Vec::new();
         let mut changed = Vec::new();
         for node in &self.nodes {
-            let Some(pose) = self.node_pose(node) else {
+            let (Some(pose), Some(seen)) = (self.node_pose(node), node.seen.as_deref()) else {
                 continue;
             };
             hits.clear();
-            hits.extend(node.points.iter().map(|p| pose.transform(*p)));
-            updater.insert(&mut grid, pose.transform(node.sensor), &hits);
+            hits.extend(seen.points.iter().map(|p| pose.transform(*p)));
+            updater.insert(&mut grid, pose.transform(seen.sensor), &hits);
             grid.take_changed(&mut changed);
         }
         Ok(grid)
@@ -1074,11 +1110,12 @@ impl GlobalSlam {
         self.nodes.push(Node {
             vertex: g,
             anchor: None,
-            stamp: scan.stamp,
             scan: self.scans.len(),
             local,
-            points: self.frontend.last_points().to_vec(),
-            sensor: scan.geometry.robot_from_sensor.translation(),
+            seen: Some(Box::new(Seen {
+                points: self.frontend.last_points().to_vec(),
+                sensor: scan.geometry.robot_from_sensor.translation(),
+            })),
             path: self.nodes.last().map_or(0.0, |p| {
                 p.path + p.local.translation().distance(local.translation())
             }),
@@ -1168,7 +1205,7 @@ impl GlobalSlam {
         }
         let g_origin = self.graph.pose(record.vertex)?;
         let n = self.nodes.get(node)?;
-        if n.points.is_empty() {
+        if n.points().is_empty() {
             return None;
         }
         let g_node = self.node_pose(n)?;
@@ -1227,7 +1264,7 @@ impl GlobalSlam {
             let freed = self
                 .submaps
                 .get_mut(k)
-                .and_then(|r| r.as_mut()?.frozen.as_mut())
+                .and_then(|r| r.as_mut()?.frozen.as_deref_mut())
                 .map_or(0, Frozen::drop_search);
             self.stats.submap_bytes = self.stats.submap_bytes.saturating_sub(freed);
         }
@@ -1272,7 +1309,7 @@ impl GlobalSlam {
             centre,
         };
         self.stats.submap_bytes += frozen.memory_bytes();
-        record.frozen = Some(frozen);
+        record.frozen = Some(Box::new(frozen));
         self.kept.push(sid);
         self.stats.submaps = self.kept.len();
         self.evict_grids(sid);
@@ -1283,7 +1320,7 @@ impl GlobalSlam {
         // Older nodes that pass through this submap's area, the nearest first.
         let nodes = &self.nodes;
         self.searchable
-            .retain(|k| nodes.get(*k).is_some_and(|n| !n.points.is_empty()));
+            .retain(|k| nodes.get(*k).is_some_and(|n| !n.points().is_empty()));
         let pairs = self.searchable.iter().map(|node| (sid, *node));
         for (sid, node, guess) in self.nearest(pairs, self.options.max_searches_per_submap) {
             self.try_loop(sid, node, guess)?;
@@ -1306,7 +1343,7 @@ impl GlobalSlam {
         ) else {
             return Ok(());
         };
-        let Some(grids) = &frozen.grids else {
+        let (Some(grids), Some(seen)) = (&frozen.grids, n.seen.as_deref()) else {
             return Ok(());
         };
         self.stats.searches += 1;
@@ -1322,14 +1359,14 @@ impl GlobalSlam {
             let g = &frozen.submap.grid;
             self.search_buffer.clear();
             self.search_buffer.extend(
-                n.points
+                seen.points
                     .iter()
                     .filter(|p| g.get(g.limits().cell_of(guess.transform(**p))) >= 0.0)
                     .copied(),
             );
             &self.search_buffer
         } else {
-            &n.points
+            &seen.points
         };
         let Some(found) =
             self.bnb
@@ -1341,9 +1378,9 @@ impl GlobalSlam {
             self.stats.ambiguous += 1;
             return Ok(());
         }
-        let (pose, quality, known) = self
-            .frontend
-            .refine_in(&frozen.submap, &n.points, found.pose);
+        let (pose, quality, known) =
+            self.frontend
+                .refine_in(&frozen.submap, &seen.points, found.pose);
         let moved = pose.translation().distance(found.pose.translation());
         let min_known = self.frontend.options().matcher.min_known_points;
         if quality < o.min_quality || known < min_known || moved > 0.3 {
@@ -1352,8 +1389,8 @@ impl GlobalSlam {
         }
         let (behind, judged) = crate::matcher::seen_from_behind(
             &frozen.submap.grid,
-            &n.points,
-            n.sensor,
+            &seen.points,
+            seen.sensor,
             pose,
             o.behind_probe,
         );
@@ -1363,7 +1400,7 @@ impl GlobalSlam {
         }
         let measurement = record.origin_local.between(pose);
         let (from, to) = (record.vertex, n.vertex);
-        let hessian = self.frontend.hessian_in(&frozen.submap, &n.points, pose);
+        let hessian = self.frontend.hessian_in(&frozen.submap, &seen.points, pose);
         let information = degeneracy_aware_information(&hessian, pose.theta, o.loop_sigma);
         let edge = Edge::with_information(from, to, measurement, information, true)
             .unwrap_or_else(|| Edge::with_sigma(from, to, measurement, o.loop_sigma, true));
@@ -1457,11 +1494,19 @@ impl GlobalSlam {
             return Ok(());
         }
         self.graph.add_edge(edge)?;
-        self.loop_edges.push(found);
+        if self.record_loop_edges {
+            self.loop_edges.push(found);
+        }
         self.stats.loops += 1;
         self.loops_since_optimization += 1;
-        // The node's own submaps, still being built, are now tied to `sid`.
-        for record in self.submaps.iter_mut().flatten() {
+        // The node's own submaps, still being built, are now tied to `sid`. They are
+        // the newest: submaps are made in order, and each ends no earlier than the
+        // one before, so the walk back stops at the first that ends before the node
+        // (its cost that of the submaps in reach, not of every submap made).
+        for record in self.submaps.iter_mut().rev().flatten() {
+            if record.last_node < found.to {
+                break;
+            }
             let holds = (record.first_node..=record.last_node).contains(&found.to);
             if holds && record.frozen.is_none() && !record.trimmed {
                 match record.ties.iter_mut().find(|(k, _)| *k == sid) {
@@ -1638,12 +1683,28 @@ impl GlobalSlam {
         } else {
             Vec::new()
         };
+        // The other submaps that can hold its nodes: the neighbours whose nodes reach
+        // into its range (submaps are made in order, each starting and ending no
+        // earlier than the one before).
+        let (before, after) = self.submaps.split_at(sid.min(self.submaps.len()));
+        let (start, end) = (*range.start(), *range.end());
+        let earlier = before
+            .iter()
+            .rev()
+            .flatten()
+            .take_while(|r| r.last_node >= start);
+        let later = after
+            .iter()
+            .skip(1)
+            .flatten()
+            .take_while(|r| r.first_node <= end);
+        let overlapping: Vec<_> = earlier
+            .chain(later)
+            .filter(|r| !r.trimmed)
+            .map(|r| r.first_node..=r.last_node)
+            .collect();
         for node in range.clone() {
-            let elsewhere = self.submaps.iter().enumerate().any(|(k, r)| {
-                r.as_ref().is_some_and(|r| {
-                    k != sid && !r.trimmed && (r.first_node..=r.last_node).contains(&node)
-                })
-            });
+            let elsewhere = overlapping.iter().any(|r| r.contains(&node));
             if elsewhere {
                 continue;
             }
@@ -1651,7 +1712,7 @@ impl GlobalSlam {
             let Some(n) = self.nodes.get_mut(node) else {
                 continue;
             };
-            n.points = Vec::new();
+            n.seen = None;
             if let (Some((v, world_from_host)), Some(pose), None) = (host, pose, n.anchor) {
                 n.anchor = Some((v, world_from_host.between(pose)));
                 removed.push(n.vertex);
@@ -1788,7 +1849,7 @@ impl KeptSubmaps<'_> {
             .iter()
             .filter_map(|k| self.submaps.get(*k)?.as_ref())
             .filter_map(|record| {
-                let frozen = record.frozen.as_ref()?;
+                let frozen = record.frozen.as_deref()?;
                 let world_from_grid = record.world_from_grid(self.graph)?;
                 let d = world_from_grid
                     .inverse()
@@ -1891,6 +1952,7 @@ mod tests {
         let (slam, per_scan) = two_laps(false);
         let stats = *slam.stats();
         assert!(stats.loops >= 10, "{stats:?}");
+        assert_eq!(slam.loop_edges().len(), stats.loops);
         for (e, err) in loop_errors(&slam, &per_scan) {
             assert!(
                 err.translation().norm() < 0.1 && err.theta.abs() < 0.02,
@@ -2251,7 +2313,7 @@ mod tests {
             b.trimmed > a.trimmed && b.submaps <= a.submaps + 1,
             "{a:?} {b:?}"
         );
-        let kept = |s: &GlobalSlam| s.nodes.iter().filter(|n| !n.points.is_empty()).count();
+        let kept = |s: &GlobalSlam| s.nodes.iter().filter(|n| !n.points().is_empty()).count();
         let (g2, g4) = (&two.graph, &four.graph);
         assert!(
             b.removed > a.removed && b.removed > b.nodes / 2,
@@ -2330,6 +2392,8 @@ mod tests {
         noise: f32,
     ) -> (GlobalSlam, Vec<Pose2>) {
         let mut slam = GlobalSlam::new(SlamOptions::default(), options).unwrap();
+        // The tests judge every loop edge against the truth.
+        slam.record_loop_edges(true);
         let mut per_scan = Vec::new();
         // xorshift64: the same noise on every run.
         let mut state = 0x2545_f491_4f6c_dd1d_u64;
@@ -2358,7 +2422,7 @@ mod tests {
             s.submaps
                 .iter()
                 .flatten()
-                .filter_map(|r| r.frozen.as_ref())
+                .filter_map(|r| r.frozen.as_deref())
                 .map(Frozen::memory_bytes)
                 .sum()
         };
@@ -2615,6 +2679,8 @@ mod tests {
             back.relocalization_searches > 0 && back.loops > 0,
             "{back:?}"
         );
+        // Loops closed, but no list of them kept, unless asked for.
+        assert!(slam.loop_edges().is_empty());
     }
 
     /// With the max-grids of all but one submap dropped, every search builds the ones

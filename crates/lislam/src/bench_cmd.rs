@@ -293,7 +293,10 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                 None,
                 false,
                 &stop,
-                &mut Replay::default(),
+                &mut Replay {
+                    judge_loops: true,
+                    ..Replay::default()
+                },
             )
             .with_context(|| format!("mapping {} failed", log.display()))?;
             let trajectory = read_tum(&out.join("trajectory.tum"))?;

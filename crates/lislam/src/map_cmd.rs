@@ -235,7 +235,7 @@ pub struct RunSummary {
     /// Backend totals, with loop closure.
     pub loops: Option<LoopStats>,
     /// Loop edges accepted, each as seen from the submap's node nearest the match
-    /// (for judging against a reference).
+    /// (for judging against a reference); empty unless [`Replay::judge_loops`].
     pub loop_edges: Vec<JudgedLoopEdge>,
     /// The final map and trajectory, when any scan was processed.
     pub result: Option<(ProbabilityGrid, Vec<(Stamp, Pose2)>)>,
@@ -470,11 +470,15 @@ pub struct Replay {
     pub view: Option<LiveView>,
     /// Pace scans by their stamps at this speed.
     pub realtime: Option<f64>,
+    /// Keep every loop edge found, for [`RunSummary::loop_edges`] (see
+    /// [`GlobalSlam::record_loop_edges`]): what `lislam bench datasets` judges
+    /// against the corrected poses. `lislam map` has nothing to judge them against.
+    pub judge_loops: bool,
 }
 
 /// Maps a whole log; writes outputs into `out`. The map built so far is written even
 /// when reading fails part-way or the user interrupts. `replay` adds a viewer and
-/// pacing (`Replay::default()` for neither).
+/// pacing, and keeps the loop edges for judging (`Replay::default()` for none).
 pub fn map_log(
     log: &Path,
     out: &Path,
@@ -488,6 +492,9 @@ pub fn map_log(
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create output folder {}", out.display()))?;
     let mut slam = Mapper::new(config)?;
+    if let (Mapper::Global(g, _), true) = (&mut slam, replay.judge_loops) {
+        g.record_loop_edges(true);
+    }
     let (_, total) = reader.progress();
     let bar = if progress {
         let b = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr_with_hz(10));
@@ -809,6 +816,7 @@ pub fn run(args: &MapArgs) -> Result<()> {
             None => None,
         },
         realtime: args.realtime.then_some(args.speed),
+        judge_loops: false,
     };
     let s = map_log(
         &args.log,
