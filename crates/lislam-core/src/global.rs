@@ -18,6 +18,7 @@ use crate::loop_search::{
 };
 use crate::matcher::{MatchPyramid, ScanMatcher};
 use crate::pose::{Point2, Pose2};
+use crate::record::Record;
 use crate::scan::LaserScan;
 use crate::slam::{
     wide_search, Placement, RelocalizationOptions, ScanOutcome, ScanStatus, Slam, SlamError,
@@ -661,14 +662,15 @@ pub struct GlobalSlam {
     frontend: Slam,
     options: LoopClosureOptions,
     graph: PoseGraph,
-    nodes: Vec<Node>,
+    /// Every node made, in the run's record (see [`crate::record`]).
+    nodes: Record<Node>,
     submaps: Vec<Option<SubmapRecord>>,
     bnb: BranchAndBound,
     /// The wide search for a lost sensor, with the frontend's relocalisation options.
     relocalizer: BranchAndBound,
     /// Every scan: its stamp, the node it hangs from and `node_from_robot`, or its
     /// frontend pose before the first node.
-    scans: Vec<(Stamp, Option<usize>, Pose2)>,
+    scans: Record<(Stamp, Option<usize>, Pose2)>,
     /// Every loop edge found, while [`Self::record_loop_edges`] asks for them.
     loop_edges: Vec<LoopEdge>,
     record_loop_edges: bool,
@@ -715,11 +717,11 @@ impl GlobalSlam {
             frontend: Slam::new(frontend)?,
             options,
             graph: PoseGraph::new(),
-            nodes: Vec::new(),
+            nodes: Record::new(),
             submaps: Vec::new(),
             bnb: BranchAndBound::new(options.search),
             relocalizer,
-            scans: Vec::new(),
+            scans: Record::new(),
             loop_edges: Vec::new(),
             record_loop_edges: false,
             search_buffer: Vec::new(),
@@ -815,7 +817,10 @@ impl GlobalSlam {
         }
         let anchor = self.nodes.len().checked_sub(1);
         let relative = match anchor {
-            Some(n) => self.nodes[n].local.between(out.pose),
+            Some(n) => self
+                .nodes
+                .get(n)
+                .map_or(out.pose, |n| n.local.between(out.pose)),
             None => out.pose,
         };
         self.scans.push((scan.stamp, anchor, relative));
@@ -1782,11 +1787,7 @@ impl GlobalSlam {
             // it was trimmed): the edge bridging those hung from this run's last node
             // and leaves with it, so this one must reach past them too, or the graph
             // falls in two.
-            let Some(a) = self
-                .nodes
-                .get(k..)
-                .and_then(|rest| rest.iter().position(|n| n.anchor.is_none()))
-            else {
+            let Some(a) = self.nodes.iter_from(k).position(|n| n.anchor.is_none()) else {
                 continue;
             };
             let a = a + k;

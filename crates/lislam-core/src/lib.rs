@@ -12,6 +12,7 @@ pub mod grid;
 pub mod loop_search;
 pub mod matcher;
 pub mod pose;
+pub mod record;
 pub mod scan;
 pub mod slam;
 pub mod stamp;
