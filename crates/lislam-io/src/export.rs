@@ -284,12 +284,15 @@ pub fn tum_line(stamp: Stamp, pose: Pose2) -> String {
 
 /// Writes a TUM trajectory file.
 pub fn write_tum(path: &Path, poses: &[(Stamp, Pose2)]) -> Result<(), WriteError> {
-    let mut s = String::with_capacity(poses.len() * 64);
-    for (t, p) in poses {
-        s.push_str(&tum_line(*t, *p));
-        s.push('\n');
-    }
-    write_atomic(path, s.as_bytes())
+    // A line at a time through the file's buffer: the text of an hour's trajectory
+    // (64 bytes a scan, 3.4 MB for the README's 80-lap walk) would otherwise be
+    // built whole at the end of the run, beside the map, where the run peaks.
+    write_atomic_with(path, |w| {
+        for (t, p) in poses {
+            writeln!(w, "{}", tum_line(*t, *p))?;
+        }
+        Ok(())
+    })
 }
 
 #[cfg(test)]
@@ -353,6 +356,33 @@ mod tests {
             (frame.width, frame.height)
         );
         assert_eq!(&pixels[..info.buffer_size()], r.rgb().as_slice());
+    }
+
+    /// The trajectory file holds one TUM line per pose, in order, and nothing is
+    /// left beside it.
+    #[test]
+    fn a_trajectory_is_written_a_line_per_pose() {
+        let poses: Vec<(Stamp, Pose2)> = (0..300)
+            .map(|k| {
+                let p = Pose2::new(k as f64 * 0.1, -(k as f64) * 0.05, k as f64 * 0.01);
+                (Stamp::from_micros(k * 100_000), p)
+            })
+            .collect();
+        let scratch = tempfile::Builder::new()
+            .prefix("lislam-export-")
+            .tempdir()
+            .unwrap();
+        let path = scratch.path().join("trajectory.tum");
+        write_tum(&path, &poses).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), poses.len());
+        for (line, (t, p)) in lines.iter().zip(&poses) {
+            assert_eq!(*line, tum_line(*t, *p));
+        }
+        assert!(text.ends_with('\n'));
+        let files = std::fs::read_dir(scratch.path()).unwrap().count();
+        assert_eq!(files, 1);
     }
 
     #[test]
