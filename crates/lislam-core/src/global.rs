@@ -757,7 +757,7 @@ impl GlobalSlam {
     /// Keeps every loop edge accepted from now on, for [`Self::loop_edges`]: what
     /// judging them against ground truth needs (`lislam bench datasets`). Off by
     /// default, because the list grows with every loop closed for as long as the run
-    /// lasts: 80 bytes an edge, 2.6 MB of the 25 MB peak heap after 40 laps of the
+    /// lasts: 80 bytes an edge, 2.6 MB of the 23.7 MB peak heap after 40 laps of the
     /// README's hour-long walk (heaptrack), where the graph itself holds the edges
     /// of the nodes still in it and drops those of the nodes it trims.
     pub fn record_loop_edges(&mut self, on: bool) {
@@ -815,13 +815,9 @@ impl GlobalSlam {
         if inserted && out.node {
             self.add_node(scan, out.pose)?;
         }
-        let anchor = self.nodes.len().checked_sub(1);
-        let relative = match anchor {
-            Some(n) => self
-                .nodes
-                .get(n)
-                .map_or(out.pose, |n| n.local.between(out.pose)),
-            None => out.pose,
+        let (anchor, relative) = match self.nodes.last() {
+            Some(n) => (Some(self.nodes.len() - 1), n.local.between(out.pose)),
+            None => (None, out.pose),
         };
         self.scans.push((scan.stamp, anchor, relative));
         for finished in self.frontend.take_finished() {

@@ -4,8 +4,8 @@
 //! A doubling vector grows by copying everything it holds into one allocation twice
 //! the size: over an hour in one area the copy lands on the per-scan path (megabytes
 //! moved in the middle of a scan), and up to half of what it holds is spare capacity
-//! (the peak heap of the README's 80-lap walk jumped by 3 MB where the nodes' and the
-//! scans' vectors doubled together). [`Record`] appends into chunks of
+//! (the peak heap of the README's 80-lap walk rose 4 MB within 40 s where the nodes'
+//! and the scans' vectors, 1.5 MB each, doubled together; heaptrack). [`Record`] appends into chunks of
 //! [`Record::CHUNK`] elements that never move, so it grows by one chunk at a time.
 
 /// An append-only list in chunks of [`Self::CHUNK`] elements that never move.
