@@ -5,22 +5,20 @@
 //! the size: over an hour in one area the copy lands on the per-scan path (megabytes
 //! moved in the middle of a scan), and up to half of what it holds is spare capacity
 //! (the peak heap of the README's 80-lap walk rose 4 MB within 40 s where the nodes'
-//! and the scans' vectors, 1.5 MB each, doubled together; heaptrack). [`Record`] appends into chunks of
-//! [`Record::CHUNK`] elements that never move, so it grows by one chunk at a time.
+//! and the scans' vectors, 1.5 MB each, doubled together; heaptrack). [`Record`]
+//! appends into chunks of [`Record::CHUNK`] elements that never move, so it grows by
+//! one chunk at a time.
 
 /// An append-only list in chunks of [`Self::CHUNK`] elements that never move.
 #[derive(Debug, Clone)]
 pub struct Record<T> {
+    /// Every chunk but the last is full.
     chunks: Vec<Vec<T>>,
-    len: usize,
 }
 
 impl<T> Default for Record<T> {
     fn default() -> Self {
-        Self {
-            chunks: Vec::new(),
-            len: 0,
-        }
+        Self { chunks: Vec::new() }
     }
 }
 
@@ -44,17 +42,18 @@ impl<T> Record<T> {
                 self.chunks.push(chunk);
             }
         }
-        self.len += 1;
     }
 
     /// Number of elements.
     pub fn len(&self) -> usize {
-        self.len
+        self.chunks
+            .last()
+            .map_or(0, |last| (self.chunks.len() - 1) * Self::CHUNK + last.len())
     }
 
     /// Whether nothing was pushed.
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.chunks.is_empty()
     }
 
     /// The element at `index`, if there is one.
@@ -78,7 +77,7 @@ impl<T> Record<T> {
 
     /// The elements in order.
     pub fn iter(&self) -> impl DoubleEndedIterator<Item = &T> + '_ {
-        self.chunks.iter().flatten()
+        self.into_iter()
     }
 
     /// The elements from `start` on, in order; none past the end.
