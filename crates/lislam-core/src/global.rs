@@ -318,6 +318,9 @@ pub struct LoopClosureOptions {
     /// Standard deviations of the frontend's relative pose between consecutive nodes
     /// (x, y in m, heading in rad). Default (0.05, 0.05, 0.01).
     pub frontend_sigma: [f64; 3],
+    /// Odometry edges between consecutive nodes, where both scans carry odometry.
+    /// Default off (see [`OdometryEdgeOptions`] for why and what they measured).
+    pub odometry: OdometryEdgeOptions,
     /// Standard deviations of a node's pose in its submap as the frontend put it.
     /// Default (0.05, 0.05, 0.01).
     pub submap_sigma: [f64; 3],
@@ -430,6 +433,7 @@ impl Default for LoopClosureOptions {
             background: false,
             sample_every: 2,
             frontend_sigma: [0.05, 0.05, 0.01],
+            odometry: OdometryEdgeOptions::default(),
             submap_sigma: [0.05, 0.05, 0.01],
             loop_sigma: [0.02, 0.02, 0.005],
             relocalization_submaps: 6,
@@ -439,6 +443,74 @@ impl Default for LoopClosureOptions {
             search: LoopSearchOptions::default(),
             optimizer: OptimizerOptions::default(),
         }
+    }
+}
+
+/// Options of the odometry edges: each node tied to the one before by the odometry
+/// between their scans (Kuemmerle et al. 2009's odometry constraints; Cartographer's
+/// `odometry_translation_weight`), with noise growing with the distance and the turn
+/// between them, under the robust loss, so that a wheel slip or an odometry reset
+/// costs linearly. Only where both scans carry odometry and the frontend uses it
+/// ([`crate::slam::MotionOptions::use_odometry`]).
+///
+/// Off by default. The frontend's match already starts from the odometry and is
+/// pulled towards it ([`crate::slam::MotionOptions::odometry_prior_weight`]), so its
+/// edge holds most of what the odometry knows, and an odometry edge counts that
+/// again. Measured with `lislam bench datasets --seeds 3` (synthetic odometry, seeds
+/// 1-3 and, with `[synthetic_odometry] seed = 4` in `--config`, 4-6), loop-closure
+/// ATE summed over the 11 logs, mean of each three, off against on with these
+/// defaults: 3.463 / 5.881 m against 3.471 / 5.802 m, lower on 8 and 9 of the 11
+/// logs (Edmonton 0.331 -> 0.322 and 0.262 -> 0.251 m), higher on the Freiburg campus
+/// (0.496 -> 0.518 m, seeds 1-3) and Orebro (0.378 -> 0.380, 0.228 -> 0.229 m); but
+/// the Intel relations 0.019-0.020 m against 0.020-0.021 m (0.51-0.53 deg either
+/// way), and the README's 10 laps of a room and a corridor with wheel odometry
+/// (`lislam sim ... --odometry-drift 0.01`) 0.2455 m against 0.2502 m. With a floor
+/// of (0.01, 0.01, 0.005), tighter than the frontend's edge over a short step, the
+/// Intel relations went to 0.029-0.030 m (the synthetic odometry's 2 % a step then
+/// outweighing the scans) and the sum over seeds 1-3 to 3.480 m (3.449 m without the
+/// robust loss). Worth turning on where the odometry is better than the scans over
+/// a stretch and the frontend's pull towards it is weak.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OdometryEdgeOptions {
+    /// Add them. Default false.
+    pub enabled: bool,
+    /// Translation noise per metre travelled (standard deviation, m/m). Default 0.05.
+    pub per_metre: f64,
+    /// Heading noise per radian turned (rad/rad). Default 0.05.
+    pub per_radian: f64,
+    /// Heading noise per metre travelled (rad/m). Default 0.02.
+    pub heading_per_metre: f64,
+    /// Floor of the standard deviations (x, y in m, heading in rad): never tighter
+    /// than the frontend's edge over the same step. Default (0.05, 0.05, 0.01), as
+    /// [`LoopClosureOptions::frontend_sigma`].
+    pub floor: [f64; 3],
+}
+
+impl Default for OdometryEdgeOptions {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            per_metre: 0.05,
+            per_radian: 0.05,
+            heading_per_metre: 0.02,
+            floor: [0.05, 0.05, 0.01],
+        }
+    }
+}
+
+impl OdometryEdgeOptions {
+    /// Standard deviations of an odometry step: `per_metre` of its length in x and
+    /// y, `per_radian` of its turn plus `heading_per_metre` of its length in heading,
+    /// none below `floor`.
+    fn sigma(&self, step: Pose2) -> [f64; 3] {
+        let d = step.translation().norm();
+        let [x, y, heading] = self.floor;
+        [
+            x.max(self.per_metre * d),
+            y.max(self.per_metre * d),
+            heading.max(self.per_radian * step.theta.abs() + self.heading_per_metre * d),
+        ]
     }
 }
 
@@ -698,6 +770,8 @@ pub struct GlobalSlam {
     loops_since_optimization: usize,
     stats: LoopStats,
     last_report: OptimizeReport,
+    /// The newest node's vertex and its scan's odometry, for the next odometry edge.
+    last_odometry: Option<(usize, Pose2)>,
     /// A background optimisation and the number of vertices it covers.
     job: Option<(BackgroundJob, usize)>,
 }
@@ -735,6 +809,7 @@ impl GlobalSlam {
             loops_since_optimization: 0,
             stats: LoopStats::default(),
             last_report: OptimizeReport::default(),
+            last_odometry: None,
             job: None,
         })
     }
@@ -1108,6 +1183,18 @@ impl GlobalSlam {
         } else {
             self.graph.set_fixed(g, true);
         }
+        let o = self.options.odometry;
+        let odometry = scan
+            .odometry
+            .filter(|_| o.enabled && self.frontend.options().motion.use_odometry);
+        if let (Some((v, before)), Some(now)) = (self.last_odometry, odometry) {
+            if !self.graph.is_removed(v) {
+                let step = before.between(now);
+                self.graph
+                    .add_edge(Edge::with_sigma(v, g, step, o.sigma(step), true))?;
+            }
+        }
+        self.last_odometry = odometry.map(|p| (g, p));
         self.nodes.push(Node {
             vertex: g,
             anchor: None,
@@ -2481,6 +2568,94 @@ mod tests {
             .zip(truth)
             .map(|((_, p), t)| (first * *p).translation().distance(t.translation()))
             .fold(0.0, f64::max)
+    }
+
+    /// Each node is tied to the one before by the odometry between their scans, with
+    /// the robust loss and noise that grows with the step; not when the odometry is
+    /// not to be used.
+    #[test]
+    fn odometry_ties_each_node_to_the_one_before() {
+        let truth = path(&lap_waypoints(1), 0.4);
+        let options = LoopClosureOptions {
+            submap_nodes: 20,
+            min_travel_gap: 8.0,
+            sample_every: 1,
+            odometry: OdometryEdgeOptions {
+                enabled: true,
+                ..OdometryEdgeOptions::default()
+            },
+            ..LoopClosureOptions::default()
+        };
+        let odometry_edges = |slam: &GlobalSlam| -> Vec<(usize, usize, Edge)> {
+            let nodes: Vec<&Node> = slam.nodes.iter().collect();
+            slam.graph
+                .edges()
+                .iter()
+                .filter_map(|e| {
+                    let k = nodes
+                        .windows(2)
+                        .position(|w| e.robust && w[0].vertex == e.from && w[1].vertex == e.to)?;
+                    Some((nodes[k].scan, nodes[k + 1].scan, *e))
+                })
+                .collect()
+        };
+        // Exact odometry (three scans per pose, the truth of each in `per_scan`).
+        let (slam, per_scan) = run(&walls(), 20.0, &truth, options, Some(1.0));
+        let edges = odometry_edges(&slam);
+        // Nodes trimmed out of the graph take their edges with them.
+        let nodes: Vec<&Node> = slam.nodes.iter().collect();
+        let in_graph = nodes
+            .windows(2)
+            .filter(|w| w[0].anchor.is_none() && w[1].anchor.is_none())
+            .count();
+        assert!(in_graph > 50, "{in_graph}");
+        assert_eq!(edges.len(), in_graph);
+        for (a, b, e) in &edges {
+            let step = per_scan[*a].between(per_scan[*b]);
+            let d = step.between(e.measurement);
+            assert!(
+                d.translation().norm() < 1e-9 && d.theta.abs() < 1e-9,
+                "{d:?}"
+            );
+            let sigma = options.odometry.sigma(step);
+            for (k, s) in sigma.iter().enumerate() {
+                assert!((e.sqrt_information[(k, k)] * s - 1.0).abs() < 1e-9);
+            }
+        }
+        let off = LoopClosureOptions {
+            odometry: OdometryEdgeOptions {
+                enabled: false,
+                ..options.odometry
+            },
+            ..options
+        };
+        let (without, _) = run(&walls(), 20.0, &truth, off, Some(1.0));
+        assert!(odometry_edges(&without).is_empty());
+        // The frontend told to ignore the odometry: so is the graph.
+        let mut frontend = SlamOptions::default();
+        frontend.motion.use_odometry = false;
+        let mut ignoring = GlobalSlam::new(frontend, options).unwrap();
+        for (k, p) in truth.iter().take(40).enumerate() {
+            let mut scan = scan_in(&walls(), 20.0, *p, Stamp::from_micros(k as i64 * 300_000));
+            scan.odometry = Some(*p);
+            ignoring.process(&scan).unwrap();
+        }
+        assert!(ignoring.nodes.len() > 10);
+        assert!(odometry_edges(&ignoring).is_empty());
+    }
+
+    /// The odometry's noise: the floor when standing still, growing with the distance
+    /// travelled and the angle turned.
+    #[test]
+    fn odometry_noise_grows_with_the_step() {
+        let o = OdometryEdgeOptions::default();
+        assert_eq!(o.sigma(Pose2::IDENTITY), o.floor);
+        let metre = o.sigma(Pose2::new(1.0, 0.0, 0.0));
+        assert_eq!(metre, [o.per_metre, o.per_metre, o.heading_per_metre]);
+        let turn = o.sigma(Pose2::new(0.0, 0.0, -1.0));
+        assert_eq!(turn, [o.floor[0], o.floor[1], o.per_radian]);
+        let both = o.sigma(Pose2::new(2.0, 0.0, 1.0));
+        assert!(both[2] > metre[2] && both[2] > turn[2] && both[0] > metre[0]);
     }
 
     /// Two identical furnished rooms off one corridor: scans in the second room match
