@@ -119,6 +119,35 @@ pub struct LoopClosureOptions {
     pub linear_window: f64,
     /// Half-width of the search window in heading (rad). Default 0.3 (17 deg).
     pub angular_window: f64,
+    /// Every this many nodes, a node is searched in a window that grows with the
+    /// path travelled since the last loop edge (`wide_per_m` of it, at most
+    /// `wide_window`), when that is wider than `linear_window`, in the submaps whose
+    /// centre is within `max_distance` plus the extra width: the longer the run goes
+    /// without a loop edge, the farther its estimate may have drifted from the place
+    /// it is re-entering (the "less often, in a wide window"). The checks
+    /// are those of every candidate, the drift bound of `max_drift` included. 0:
+    /// never.
+    ///
+    /// Default 5. On the infinite corridor (`lislam bench datasets --seeds 3`,
+    /// synthetic odometry seeds 1-6, from `[synthetic_odometry] seed` 1 and 4), the
+    /// second pass down the main corridor came back metres to the side of the first
+    /// and the 4 m window never reached it: seed 6 loop-closure ATE 5.321 -> 1.163 m,
+    /// seed 4 3.384 -> 0.733 m, seed 2 2.363 -> 0.996 m, the corridor's mean over
+    /// seeds 1-3 1.438 -> 0.990 m and over 4-6 4.112 -> 1.810 m; summed over the 11
+    /// logs, mean of each three seeds, 3.463 -> 3.016 m and 5.881 -> 3.577 m. Every
+    /// other run gave the same figures but the Freiburg campus on seed 6 (0.340 ->
+    /// 0.337 m): the window grows beyond 4 m only after 80 m without a loop edge. The README's 10-lap walk came out byte for byte the same. A wider
+    /// window for every node (`linear_window` 8, with the reach left at
+    /// `max_distance`) had not joined the corridor's passes (an earlier version, seed
+    /// 3: 4.88 against 5.03 m).
+    pub wide_every: usize,
+    /// See `wide_every` (m of half-width per m of path). Default 0.05: half the
+    /// drift `max_drift` allows a candidate, so that a match at the edge of the window
+    /// still passes that check.
+    pub wide_per_m: f64,
+    /// See `wide_every`: the widest half-width (m). Default 10, as the
+    /// relocalisation's window.
+    pub wide_window: f64,
     /// Least branch-and-bound score (mean dilated map value under the points) for a
     /// candidate. Default 0.4, with `min_quality` 0.95 behind it: over nine seeds of
     /// synthetic odometry (`lislam bench datasets --seeds 3 --config C` with
@@ -409,6 +438,9 @@ impl Default for LoopClosureOptions {
             max_distance: 15.0,
             linear_window: 4.0,
             angular_window: 0.3,
+            wide_every: 5,
+            wide_per_m: 0.05,
+            wide_window: 10.0,
             min_score: 0.4,
             min_quality: 0.95,
             max_seen_from_behind: 0.1,
@@ -442,6 +474,19 @@ impl Default for LoopClosureOptions {
             final_passes: 3,
             search: LoopSearchOptions::default(),
             optimizer: OptimizerOptions::default(),
+        }
+    }
+}
+
+impl LoopClosureOptions {
+    /// The half-width (m) of the window node `node` is searched in, `since_loop` m of
+    /// path after the last loop edge (see [`Self::wide_every`]).
+    fn node_window(&self, node: usize, since_loop: f64) -> f64 {
+        if self.wide_every > 0 && node.is_multiple_of(self.wide_every) {
+            let wide = (self.wide_per_m * since_loop).min(self.wide_window);
+            self.linear_window.max(wide)
+        } else {
+            self.linear_window
         }
     }
 }
@@ -770,6 +815,8 @@ pub struct GlobalSlam {
     loops_since_optimization: usize,
     stats: LoopStats,
     last_report: OptimizeReport,
+    /// The path travelled (m) when the last loop edge was added.
+    last_loop_path: f64,
     /// The newest node's vertex and its scan's odometry, for the next odometry edge.
     last_odometry: Option<(usize, Pose2)>,
     /// A background optimisation and the number of vertices it covers.
@@ -810,6 +857,7 @@ impl GlobalSlam {
             stats: LoopStats::default(),
             last_report: OptimizeReport::default(),
             last_odometry: None,
+            last_loop_path: 0.0,
             job: None,
         })
     }
@@ -1247,9 +1295,13 @@ impl GlobalSlam {
         self.nodes_since_optimization += 1;
         self.searchable.push(id);
         // Search the new node in the finished submaps nearest it.
+        let o = self.options;
+        let path = self.nodes.last().map_or(0.0, |n| n.path);
+        let window = o.node_window(id, path - self.last_loop_path);
         let pairs = self.kept.iter().map(|sid| (*sid, id));
-        for (sid, node, guess) in self.nearest(pairs, self.options.max_searches_per_node) {
-            self.try_loop(sid, node, guess)?;
+        let reach = o.max_distance + (window - o.linear_window);
+        for (sid, node, guess) in self.nearest(pairs, o.max_searches_per_node, reach) {
+            self.try_loop(sid, node, guess, window)?;
         }
         Ok(())
     }
@@ -1260,10 +1312,11 @@ impl GlobalSlam {
         &self,
         pairs: impl Iterator<Item = (usize, usize)>,
         cap: usize,
+        reach: f64,
     ) -> Vec<(usize, usize, Pose2)> {
         let mut near: Vec<(f64, (usize, usize, Pose2))> = pairs
             .filter_map(|(sid, node)| {
-                let (d, guess) = self.loop_guess(sid, node)?;
+                let (d, guess) = self.loop_guess(sid, node, reach)?;
                 Some((d, (sid, node, guess)))
             })
             .collect();
@@ -1275,7 +1328,7 @@ impl GlobalSlam {
     /// Whether `node` is to be searched in submap `sid` (finished, sampled, not its own
     /// neighbour, within reach): the distance from the submap's centre and the guess,
     /// `submap_from_node`.
-    fn loop_guess(&self, sid: usize, node: usize) -> Option<(f64, Pose2)> {
+    fn loop_guess(&self, sid: usize, node: usize, reach: f64) -> Option<(f64, Pose2)> {
         let o = &self.options;
         let record = self.submaps.get(sid)?.as_ref()?;
         let frozen = record.frozen.as_ref()?;
@@ -1299,7 +1352,7 @@ impl GlobalSlam {
         let g_node = self.node_pose(n)?;
         let guess = record.origin_local * g_origin.between(g_node);
         let d = guess.translation().distance(frozen.centre);
-        (d <= o.max_distance).then_some((d, guess))
+        (d <= reach).then_some((d, guess))
     }
 
     /// Builds submap `sid`'s max-grids again if they were dropped, marks them used,
@@ -1410,15 +1463,25 @@ impl GlobalSlam {
         self.searchable
             .retain(|k| nodes.get(*k).is_some_and(|n| !n.points().is_empty()));
         let pairs = self.searchable.iter().map(|node| (sid, *node));
-        for (sid, node, guess) in self.nearest(pairs, self.options.max_searches_per_submap) {
-            self.try_loop(sid, node, guess)?;
+        let (cap, reach) = (
+            self.options.max_searches_per_submap,
+            self.options.max_distance,
+        );
+        for (sid, node, guess) in self.nearest(pairs, cap, reach) {
+            self.try_loop(sid, node, guess, self.options.linear_window)?;
         }
         Ok(())
     }
 
     /// Searches `node` in submap `sid` around `guess` (`submap_from_node`, from
     /// [`Self::nearest`]); adds a loop edge when the match passes.
-    fn try_loop(&mut self, sid: usize, node: usize, guess: Pose2) -> Result<(), GlobalError> {
+    fn try_loop(
+        &mut self,
+        sid: usize,
+        node: usize,
+        guess: Pose2,
+        linear_window: f64,
+    ) -> Result<(), GlobalError> {
         let o = self.options;
         self.ensure_grids(sid);
         let (Some(Some(record)), Some(n)) = (self.submaps.get(sid), self.nodes.get(node)) else {
@@ -1436,7 +1499,7 @@ impl GlobalSlam {
         };
         self.stats.searches += 1;
         let window = SearchWindow {
-            linear: o.linear_window,
+            linear: linear_window,
             angular: o.angular_window,
         };
         let ambiguity = Ambiguity {
@@ -1582,6 +1645,7 @@ impl GlobalSlam {
             return Ok(());
         }
         self.graph.add_edge(edge)?;
+        self.last_loop_path = self.nodes.last().map_or(0.0, |n| n.path);
         if self.record_loop_edges {
             self.loop_edges.push(found);
         }
@@ -2642,6 +2706,27 @@ mod tests {
         }
         assert!(ignoring.nodes.len() > 10);
         assert!(odometry_edges(&ignoring).is_empty());
+    }
+
+    /// Every `wide_every`-th node's window grows with the path since the last loop
+    /// edge, up to `wide_window`, never below `linear_window`; the others' and, with
+    /// `wide_every` 0, every node's is `linear_window`.
+    #[test]
+    fn the_window_widens_with_the_path_since_the_last_loop() {
+        let o = LoopClosureOptions {
+            linear_window: 4.0,
+            wide_every: 5,
+            wide_per_m: 0.05,
+            wide_window: 10.0,
+            ..LoopClosureOptions::default()
+        };
+        assert_eq!(o.node_window(10, 0.0), 4.0);
+        assert_eq!(o.node_window(10, 40.0), 4.0);
+        assert!((o.node_window(10, 120.0) - 6.0).abs() < 1e-12);
+        assert_eq!(o.node_window(10, 1000.0), 10.0);
+        assert_eq!(o.node_window(11, 1000.0), 4.0);
+        let never = LoopClosureOptions { wide_every: 0, ..o };
+        assert_eq!(never.node_window(10, 1000.0), 4.0);
     }
 
     /// The odometry's noise: the floor when standing still, growing with the distance

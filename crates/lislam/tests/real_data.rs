@@ -532,6 +532,27 @@ fn orebro_keeps_a_scan_that_fits_nowhere_well_at_the_odometry_with_the_jump_floo
     assert!(ate[1] < 0.2 && ate[1] < ate[0], "{ate:?}");
 }
 
+/// A node far along a pass since the last loop edge is searched in a wider window
+/// (`[loop_closure] wide_every`): on the infinite corridor with synthetic odometry
+/// seed 6, the second pass down the main corridor came back metres to the side of
+/// the first, beyond the 4 m window, and was never joined to it.
+#[test]
+fn the_infinite_corridor_joins_a_pass_that_drifted_beyond_the_window() {
+    let Some(d) = data_dir() else { return };
+    let log = d.join("radish-corrected/infinite-corridor-corrected.log.gz");
+    let dir = temp_dir("corridor-wide");
+    let mut ate = Vec::new();
+    for every in [5, 0] {
+        let toml =
+            format!("[synthetic_odometry]\nseed = 6\n[loop_closure]\nwide_every = {every}\n");
+        let out = map_synthetic_with(&log, &dir, &format!("every{every}"), &toml);
+        let rep = eval_reference(&out.join("trajectory.tum"), &log);
+        ate.push(number_after(&rep, "RMSE"));
+    }
+    // Measured: ATE 1.163 m with the wider window, 5.321 m without it.
+    assert!(ate[0] < 1.5 && ate[1] > 4.0, "{ate:?}");
+}
+
 #[test]
 fn intel_without_odometry_scores_below_the_corrected_poses() {
     let Some(d) = data_dir() else { return };
