@@ -136,7 +136,9 @@ pub struct LoopClosureOptions {
     /// seeds 1-3 1.438 -> 0.990 m and over 4-6 4.112 -> 1.810 m; summed over the 11
     /// logs, mean of each three seeds, 3.463 -> 3.016 m and 5.881 -> 3.577 m. Every
     /// other run gave the same figures but the Freiburg campus on seed 6 (0.340 ->
-    /// 0.337 m): the window grows beyond 4 m only after 80 m without a loop edge. The README's 10-lap walk came out byte for byte the same. A wider
+    /// 0.337 m): the window grows beyond 4 m only after 80 m without a loop edge.
+    /// Seeds 7-9 were a wash (the corridor 2.924 -> 2.920 m on average, 6.776 ->
+    /// 6.673 m on seed 9, every other run the same). The README's 10-lap walk came out byte for byte the same. A wider
     /// window for every node (`linear_window` 8, with the reach left at
     /// `max_distance`) had not joined the corridor's passes (an earlier version, seed
     /// 3: 4.88 against 5.03 m).
@@ -146,7 +148,8 @@ pub struct LoopClosureOptions {
     /// still passes that check.
     pub wide_per_m: f64,
     /// See `wide_every`: the widest half-width (m). Default 10, as the
-    /// relocalisation's window.
+    /// relocalisation's window; at most 20 m, the corridor's mean over seeds 4-6 was
+    /// 3.178 m against 1.810 m, over 7-9 2.950 m against 2.920 m.
     pub wide_window: f64,
     /// Least branch-and-bound score (mean dilated map value under the points) for a
     /// candidate. Default 0.4, with `min_quality` 0.95 behind it: over nine seeds of
