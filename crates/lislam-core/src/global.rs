@@ -138,10 +138,10 @@ pub struct LoopClosureOptions {
     /// other run gave the same figures but the Freiburg campus on seed 6 (0.340 ->
     /// 0.337 m): the window grows beyond 4 m only after 80 m without a loop edge.
     /// Seeds 7-9 were a wash (the corridor 2.924 -> 2.920 m on average, 6.776 ->
-    /// 6.673 m on seed 9, every other run the same). The README's 10-lap walk came out byte for byte the same. A wider
-    /// window for every node (`linear_window` 8, with the reach left at
-    /// `max_distance`) had not joined the corridor's passes (an earlier version, seed
-    /// 3: 4.88 against 5.03 m).
+    /// 6.673 m on seed 9, every other run the same). The README's 10-lap walk came
+    /// out byte for byte the same. A wider window for every node (`linear_window` 8,
+    /// with the reach left at `max_distance`) had not joined the corridor's passes
+    /// (an earlier version, seed 3: 4.88 against 5.03 m).
     pub wide_every: usize,
     /// See `wide_every` (m of half-width per m of path). Default 0.05: half the
     /// drift `max_drift` allows a candidate, so that a match at the edge of the window
@@ -495,8 +495,8 @@ impl LoopClosureOptions {
 }
 
 /// Options of the odometry edges: each node tied to the one before by the odometry
-/// between their scans (Kuemmerle et al. 2009's odometry constraints; Cartographer's
-/// `odometry_translation_weight`), with noise growing with the distance and the turn
+/// between their scans (as Cartographer's optimisation problem weighs odometry with
+/// `odometry_translation_weight` and `odometry_rotation_weight`), with noise growing with the distance and the turn
 /// between them, under the robust loss, so that a wheel slip or an odometry reset
 /// costs linearly. Only where both scans carry odometry and the frontend uses it
 /// ([`crate::slam::MotionOptions::use_odometry`]).
@@ -1234,15 +1234,15 @@ impl GlobalSlam {
         } else {
             self.graph.set_fixed(g, true);
         }
-        let o = self.options.odometry;
+        let odo = self.options.odometry;
         let odometry = scan
             .odometry
-            .filter(|_| o.enabled && self.frontend.options().motion.use_odometry);
+            .filter(|_| odo.enabled && self.frontend.options().motion.use_odometry);
         if let (Some((v, before)), Some(now)) = (self.last_odometry, odometry) {
             if !self.graph.is_removed(v) {
                 let step = before.between(now);
                 self.graph
-                    .add_edge(Edge::with_sigma(v, g, step, o.sigma(step), true))?;
+                    .add_edge(Edge::with_sigma(v, g, step, odo.sigma(step), true))?;
             }
         }
         self.last_odometry = odometry.map(|p| (g, p));
