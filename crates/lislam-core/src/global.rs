@@ -128,28 +128,33 @@ pub struct LoopClosureOptions {
     /// are those of every candidate, the drift bound of `max_drift` included. 0:
     /// never.
     ///
-    /// Default 5. On the infinite corridor (`lislam bench datasets --seeds 3`,
-    /// synthetic odometry seeds 1-6, from `[synthetic_odometry] seed` 1 and 4), the
-    /// second pass down the main corridor came back metres to the side of the first
-    /// and the 4 m window never reached it: seed 6 loop-closure ATE 5.321 -> 1.163 m,
-    /// seed 4 3.384 -> 0.733 m, seed 2 2.363 -> 0.996 m, the corridor's mean over
-    /// seeds 1-3 1.438 -> 0.990 m and over 4-6 4.112 -> 1.810 m; summed over the 11
-    /// logs, mean of each three seeds, 3.463 -> 3.016 m and 5.881 -> 3.577 m. Every
-    /// other run gave the same figures but the Freiburg campus on seed 6 (0.340 ->
-    /// 0.337 m): the window grows beyond 4 m only after 80 m without a loop edge.
-    /// Seeds 7-9 were a wash (the corridor 2.924 -> 2.920 m on average, 6.776 ->
-    /// 6.673 m on seed 9, every other run the same). The README's 10-lap walk came
-    /// out byte for byte the same. A wider window for every node (`linear_window` 8,
-    /// with the reach left at `max_distance`) had not joined the corridor's passes
-    /// (an earlier version, seed 3: 4.88 against 5.03 m).
+    /// Default 2. On the infinite corridor (`lislam bench datasets --seeds 3`,
+    /// synthetic odometry seeds 1-9, from `[synthetic_odometry] seed` 1, 4 and 7),
+    /// the second pass down the main corridor came back metres to the side of the
+    /// first and the 4 m window never reached it (seed 6: ATE 5.321 m, the main
+    /// corridor twice in the map). Loop-closure ATE of the corridor, mean over seeds
+    /// 1-3 / 4-6 / 7-9: without, 1.438 / 4.112 / 2.924 m; every fifth node, 0.990 /
+    /// 1.810 / 2.920 m (seeds 5 and 9 still 3.533 and 6.673 m); every second node,
+    /// 1.019 / 0.925 / 1.175 m (at worst 1.374 m, seed 9). Summed over the 11 logs,
+    /// mean of each three seeds: 3.463 / 5.881 / 4.783 m without, 3.016 / 3.577 /
+    /// 4.779 m with every fifth, 3.107 / 2.669 / 3.040 m with every second. The
+    /// window grows beyond 4 m only after 80 m without a loop edge, so that only the
+    /// corridor and the Freiburg campus changed: the campus 0.496 / 0.451 / 0.294 m
+    /// without, 0.558 / 0.427 / 0.300 m with every second node (seed 3 0.498 ->
+    /// 0.628 m). The Intel relations and the README's 10-lap walk came out the same;
+    /// run alone, the campus took 27.6-28.8 s against 27.9-29.7 s with every fifth
+    /// node, the corridor 15.6 against 14.3 s.
+    /// A wider window for every node (`linear_window` 8, with the reach left at
+    /// `max_distance`) had not joined the corridor's passes (an earlier version, seed
+    /// 3: 4.88 against 5.03 m).
     pub wide_every: usize,
     /// See `wide_every` (m of half-width per m of path). Default 0.05: half the
     /// drift `max_drift` allows a candidate, so that a match at the edge of the window
     /// still passes that check.
     pub wide_per_m: f64,
     /// See `wide_every`: the widest half-width (m). Default 10, as the
-    /// relocalisation's window; at most 20 m, the corridor's mean over seeds 4-6 was
-    /// 3.178 m against 1.810 m, over 7-9 2.950 m against 2.920 m.
+    /// relocalisation's window; at most 20 m (every fifth node), the corridor's mean
+    /// over seeds 4-6 was 3.178 m against 1.810 m, over 7-9 2.950 m against 2.920 m.
     pub wide_window: f64,
     /// Least branch-and-bound score (mean dilated map value under the points) for a
     /// candidate. Default 0.4, with `min_quality` 0.95 behind it: over nine seeds of
@@ -441,7 +446,7 @@ impl Default for LoopClosureOptions {
             max_distance: 15.0,
             linear_window: 4.0,
             angular_window: 0.3,
-            wide_every: 5,
+            wide_every: 2,
             wide_per_m: 0.05,
             wide_window: 10.0,
             min_score: 0.4,

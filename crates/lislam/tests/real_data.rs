@@ -542,14 +542,14 @@ fn the_infinite_corridor_joins_a_pass_that_drifted_beyond_the_window() {
     let log = d.join("radish-corrected/infinite-corridor-corrected.log.gz");
     let dir = temp_dir("corridor-wide");
     let mut ate = Vec::new();
-    for every in [5, 0] {
+    for every in [2, 0] {
         let toml =
             format!("[synthetic_odometry]\nseed = 6\n[loop_closure]\nwide_every = {every}\n");
         let out = map_synthetic_with(&log, &dir, &format!("every{every}"), &toml);
         let rep = eval_reference(&out.join("trajectory.tum"), &log);
         ate.push(number_after(&rep, "RMSE"));
     }
-    // Measured: ATE 1.163 m with the wider window, 5.321 m without it.
+    // Measured: ATE 1.217 m with the wider window, 5.321 m without it.
     assert!(ate[0] < 1.5 && ate[1] > 4.0, "{ate:?}");
 }
 
