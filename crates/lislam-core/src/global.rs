@@ -149,8 +149,9 @@ pub struct LoopClosureOptions {
     /// 3: 4.88 against 5.03 m).
     pub wide_every: usize,
     /// See `wide_every` (m of half-width per m of path). Default 0.05: half the
-    /// drift `max_drift` allows a candidate, so that a match at the edge of the window
-    /// still passes that check.
+    /// drift `max_drift` allows a candidate per metre of path between the submap and
+    /// the node, so that a match at the edge of the window into a submap made before
+    /// the stretch without loop edges still passes that check.
     pub wide_per_m: f64,
     /// See `wide_every`: the widest half-width (m). Default 10, as the
     /// relocalisation's window; at most 20 m (every fifth node), the corridor's mean

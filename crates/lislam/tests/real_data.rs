@@ -74,6 +74,14 @@ fn map_synthetic_with(log: &Path, dir: &Path, name: &str, toml: &str) -> PathBuf
     out
 }
 
+/// [`map_synthetic_with`], then the ATE (RMSE, m) of its trajectory against the
+/// log's corrected poses.
+fn ate_synthetic_with(log: &Path, dir: &Path, name: &str, toml: &str) -> f64 {
+    let out = map_synthetic_with(log, dir, name, toml);
+    let rep = eval_reference(&out.join("trajectory.tum"), log);
+    number_after(&rep, "RMSE")
+}
+
 /// `lislam bench datasets` on Seattle alone into `dir`, with `extra` arguments: stdout.
 fn bench_seattle(d: &Path, dir: &Path, extra: &[&str]) -> String {
     let mut args = vec![
@@ -524,9 +532,12 @@ fn orebro_keeps_a_scan_that_fits_nowhere_well_at_the_odometry_with_the_jump_floo
         let toml = format!(
             "[synthetic_odometry]\nseed = 2\n[slam.motion]\nodometry_jump_floor = {floor}\n"
         );
-        let out = map_synthetic_with(&log, &dir, &format!("floor{floor}"), &toml);
-        let rep = eval_reference(&out.join("trajectory.tum"), &log);
-        ate.push(number_after(&rep, "RMSE"));
+        ate.push(ate_synthetic_with(
+            &log,
+            &dir,
+            &format!("floor{floor}"),
+            &toml,
+        ));
     }
     // Measured: ATE 0.637 m without the floor, 0.098 m with it.
     assert!(ate[1] < 0.2 && ate[1] < ate[0], "{ate:?}");
@@ -545,9 +556,12 @@ fn the_infinite_corridor_joins_a_pass_that_drifted_beyond_the_window() {
     for every in [2, 0] {
         let toml =
             format!("[synthetic_odometry]\nseed = 6\n[loop_closure]\nwide_every = {every}\n");
-        let out = map_synthetic_with(&log, &dir, &format!("every{every}"), &toml);
-        let rep = eval_reference(&out.join("trajectory.tum"), &log);
-        ate.push(number_after(&rep, "RMSE"));
+        ate.push(ate_synthetic_with(
+            &log,
+            &dir,
+            &format!("every{every}"),
+            &toml,
+        ));
     }
     // Measured: ATE 1.217 m with the wider window, 5.321 m without it.
     assert!(ate[0] < 1.5 && ate[1] > 4.0, "{ate:?}");
