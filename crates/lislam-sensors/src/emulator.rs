@@ -146,7 +146,11 @@ struct Stream {
     remaining: Option<u32>,
     encoding: Encoding,
     echo_len: usize,
-    next_due: u32,
+    /// When the next scan is due (sensor ms): kept fractional, so that a unit whose
+    /// turn is not a whole number of milliseconds (2880 rpm: 20.83 ms) streams at its
+    /// own rate; each scan is stamped with the whole millisecond, as a unit's clock
+    /// counts.
+    next_due: f64,
     sent: u32,
 }
 
@@ -433,7 +437,7 @@ impl<F: ScanFeed> Emulator<F> {
                             echo_len: 13,
                             // The first scan follows a full turn of the mirror, as on
                             // a real unit (never in the same packet as the ack).
-                            next_due: now_ms + self.profile.spec.period_ms() as u32,
+                            next_due: f64::from(now_ms) + self.profile.spec.period_ms(),
                             sent: 0,
                         });
                     }
@@ -472,7 +476,7 @@ impl<F: ScanFeed> Emulator<F> {
         let Some(mut s) = self.stream else {
             return false;
         };
-        while now_ms >= s.next_due && !self.stalled() {
+        while f64::from(now_ms) >= s.next_due && !self.stalled() {
             let remaining_after = s.remaining.map(|r| r.saturating_sub(1));
             let mut echo = self.stream_echo[..s.echo_len].to_vec();
             echo.extend_from_slice(format!("{:02}", remaining_after.unwrap_or(0)).as_bytes());
@@ -488,12 +492,13 @@ impl<F: ScanFeed> Emulator<F> {
                 cluster: s.cluster,
                 encoding: s.encoding,
             };
-            self.data(out, &scan, w, s.next_due, corrupt);
+            // Due times are below now_ms, a u32, so the cast only drops the fraction.
+            self.data(out, &scan, w, s.next_due as u32, corrupt);
             let turn = self
                 .feed
                 .gap_ms()
-                .unwrap_or(self.profile.spec.period_ms() as u32);
-            s.next_due += turn * (s.skip + 1);
+                .map_or(self.profile.spec.period_ms(), f64::from);
+            s.next_due += turn * f64::from(s.skip + 1);
             s.remaining = remaining_after;
             if s.remaining == Some(0) {
                 self.stream = None;
@@ -654,6 +659,28 @@ mod tests {
             .map(|s| s.scan(Encoding::Three).unwrap().timestamp)
             .collect();
         assert_eq!(ts, vec![100, 200, 300]);
+    }
+
+    #[test]
+    fn a_turn_of_a_fraction_of_a_millisecond_keeps_its_rate() {
+        // 2880 rpm: 20.83 ms a turn, 47 scans due in the first 990 ms. Rounded down to
+        // 20 ms a turn it would stream 49, stamped 20 ms apart.
+        let mut profile = SensorProfile::urg_04lx();
+        profile.spec.scan_rpm = 2880;
+        let feed = || Some(vec![1000u32; 682]);
+        let mut e = Emulator::new(profile, feed, Faults::default());
+        let mut out = Vec::new();
+        e.handle(b"MD0044072501000", 0, &mut out);
+        for now in 1..=990 {
+            e.poll(now, &mut out);
+        }
+        let ts: Vec<u32> = replies(&out)[1..]
+            .iter()
+            .map(|s| s.scan(Encoding::Three).unwrap().timestamp)
+            .collect();
+        assert_eq!(ts.len(), 47, "{ts:?}");
+        assert_eq!(&ts[..4], &[20, 41, 62, 83]);
+        assert_eq!(ts.last(), Some(&979));
     }
 
     #[test]
