@@ -185,6 +185,11 @@ pub struct SubmapOptions {
     /// it and the current defaults but `min_score` 0.4 (4.11 m at 0.45), 3.89 m with
     /// 1.01 (every scan, `min_score` 0.45) but at 45x real time on Acapulco; with
     /// 30-node submaps, otherwise alike, 2.85 -> 2.59 m (Orebro 0.50 -> 0.10 m).
+    /// Measured again with the wider loop window (`lislam bench datasets --seeds 3`,
+    /// seeds 1-3 and 4-6, `--config` with 0.95): summed 3.107 / 2.669 -> 3.055 /
+    /// 3.090 m, Acapulco 0.222 / 0.233 -> 0.183 / 0.202 m and the campus 0.558 /
+    /// 0.427 -> 0.384 / 0.329 m, but Orebro 0.378 / 0.228 -> 0.460 / 0.397 m and
+    /// Edmonton 0.331 / 0.262 -> 0.393 / 0.425 m: not taken.
     pub whole_map_fallback_below: f32,
     /// The whole map's answer replaces an accepted submap match only if the submap
     /// scores the whole map's place no more than this below its own match; 1 turns
@@ -195,7 +200,13 @@ pub struct SubmapOptions {
     /// 0.86, took the whole map's place 0.62 m off at 0.97, and the run kept the
     /// jump (the relations 0.033 m against 0.022 m on the other seeds). The submap
     /// holds the last few metres only, drawn consistently, and says whether the
-    /// place fits what the sensor just saw. Default 0.05.
+    /// place fits what the sensor just saw. Default 0.05. Redrawn instead from the
+    /// optimised node poses after each optimisation, in the frontend's frame as the
+    /// newest node has it (a build that had it, not kept; `lislam bench datasets
+    /// --seeds 3`, seeds 1-3 and 4-6), loop closure summed 3.630 / 3.399 m against
+    /// 3.107 / 2.669 m: Orebro better over seeds 1-3 (0.378 -> 0.225 m), Edmonton
+    /// (0.331 / 0.262 -> 0.506 / 0.414 m) and the infinite corridor worse, and the
+    /// redraws took Intel's wall time from 13 to 33 s.
     pub whole_map_fallback_max_drop: f32,
     /// A sensor whose scans come faster than this (s) draws only every k-th matched
     /// scan into its maps, k its mean scan period rounded into this (at most 10): a
