@@ -2,10 +2,11 @@
 //! closure, with speed and accuracy in one table beside the published figures.
 
 use crate::config::{RunConfig, SyntheticOdometry};
-use crate::eval_cmd::{read_scan_points, read_tum};
+use crate::eval_cmd::{place_scans, read_scan_points, read_tum};
 use crate::map_cmd::{map_log, read_log_reference, JudgedLoopEdge, LogReference, Replay};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
+use lislam_io::consistency::{revisit_consistency, ConsistencyOptions};
 use lislam_io::metrics::{
     parse_relations, reference_metric, relation_errors, relations_metric, relations_metric_with,
     Relation, SamePose, Trajectory,
@@ -186,6 +187,8 @@ struct Row {
     wall: f64,
     realtime: f64,
     relations: Option<String>,
+    /// Revisit consistency's median (m, see `lislam_io::consistency`).
+    revisits: Option<f64>,
     rpe: Option<f64>,
     ate: Option<f64>,
     loops: Option<usize>,
@@ -211,6 +214,8 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
     let mut rows = Vec::new();
     // Per log with relations: (dataset, relations checked against its scans, refused).
     let mut checks: Vec<(String, usize, usize)> = Vec::new();
+    // Per log with reference poses: (dataset, the revisit consistency of those poses).
+    let mut reference_revisits: Vec<(String, f64)> = Vec::new();
     for log in &logs {
         let name = log
             .file_name()
@@ -232,6 +237,18 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
         } = read_log_reference(log, &base.reader)
             .with_context(|| format!("cannot read {}", log.display()))?;
         let reference = Some(poses).filter(|t| t.len() >= 2);
+        // The log's scans, once: for the relations check and revisit consistency.
+        let scans = read_scan_points(log, &base.reader)?;
+        let scan_points: Vec<&[lislam_core::Point2]> =
+            scans.iter().map(|(_, p)| p.as_slice()).collect();
+        let revisits = |t: &Trajectory| {
+            let (poses, _) = place_scans(t, &scans, 0.01);
+            revisit_consistency(&scan_points, &poses, &ConsistencyOptions::default())
+                .map(|c| c.median)
+        };
+        if let Some(m) = reference.as_ref().and_then(revisits) {
+            reference_revisits.push((dataset.clone(), m));
+        }
         let relations = match relations_for(log) {
             Some(p) => {
                 let text = std::fs::read_to_string(&p)
@@ -302,7 +319,6 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             let trajectory = read_tum(&out.join("trajectory.tum"))?;
             if let (Some(r), None) = (&relations, &checked) {
                 let offset = guess_time_offset(&trajectory, r);
-                let scans = read_scan_points(log, &config.reader)?;
                 let c = check_relations(r, &scans, offset, 0.01, &RelationCheckOptions::default());
                 checks.push((dataset.clone(), c.fits.len(), c.refused()));
                 checked = Some(c);
@@ -357,6 +373,7 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                     0.0
                 },
                 relations: relations_text,
+                revisits: revisits(&trajectory),
                 rpe: reference_report.map(|r| r.rpe.translation.mean),
                 ate: reference_report.map(|r| r.ate_rmse),
                 loops: s.loops.map(|l| l.loops),
@@ -369,7 +386,12 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
     }
     let noise = base.synthetic_odometry.unwrap_or_default();
     let synthesised = rows.iter().any(|r| r.odometry == "synthetic");
-    let report = table(&rows, synthesised.then_some(&noise), &checks);
+    let report = table(
+        &rows,
+        synthesised.then_some(&noise),
+        &checks,
+        &reference_revisits,
+    );
     outln!("{report}");
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("cannot create {}", args.output.display()))?;
@@ -424,21 +446,22 @@ fn table(
     rows: &[Row],
     synthetic: Option<&SyntheticOdometry>,
     checks: &[(String, usize, usize)],
+    reference_revisits: &[(String, f64)],
 ) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
-        "| dataset | mode | odometry | scans | wall s | scans/s | x real time | loop edges | loop precision | relations (trans, rot, used) | RPE vs reference m | ATE vs reference m |"
+        "| dataset | mode | odometry | scans | wall s | scans/s | x real time | loop edges | loop precision | relations (trans, rot, used) | revisits median m | RPE vs reference m | ATE vs reference m |"
     );
     let _ = writeln!(
         t,
-        "|---|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|"
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|"
     );
     let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
     for r in rows {
         let _ = writeln!(
             t,
-            "| {} | {} | {} | {} | {:.2} | {:.0} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {:.2} | {:.0} | {} | {} | {} | {} | {} | {} | {} |",
             r.dataset,
             r.mode,
             match r.seed {
@@ -459,6 +482,7 @@ fn table(
                 _ => "-".to_string(),
             },
             r.relations.as_deref().unwrap_or("-"),
+            opt(r.revisits, 4),
             opt(r.rpe, 3),
             opt(r.ate, 3),
         );
@@ -486,6 +510,23 @@ fn table(
              (`lislam eval relations --log`); \"the scans do not refuse\" scores the others.",
             o.refused_gain * 100.0,
             o.inlier_distance
+        );
+    }
+    if !reference_revisits.is_empty() {
+        let o = ConsistencyOptions::default();
+        let list: Vec<String> = reference_revisits
+            .iter()
+            .map(|(d, m)| format!("{d} {m:.4}"))
+            .collect();
+        let _ = writeln!(
+            t,
+            "\nRevisits: the median distance (m) of a point to the nearest point of a scan at \
+             least {} scans away in the log (another pass over the place), within {} m, from \
+             the log's own scans (`lislam eval consistency`); it compares trajectories of one \
+             log without a reference. The reference poses score: {}.",
+            o.gap,
+            o.radius,
+            list.join(", ")
         );
     }
     t.push_str(&over_seeds(rows));
@@ -582,6 +623,7 @@ mod tests {
             wall: 1.0,
             realtime: 0.0,
             relations: None,
+            revisits: None,
             rpe: None,
             ate,
             loops: None,

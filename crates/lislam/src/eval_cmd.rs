@@ -3,6 +3,7 @@
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use lislam_core::{Point2, Stamp};
+use lislam_io::consistency::{revisit_consistency, ConsistencyOptions};
 use lislam_io::metrics::{
     parse_relations, reference_metric, relation_errors, Relation, RelationError, SamePose,
     ScoredRelations, Trajectory,
@@ -89,6 +90,25 @@ pub enum EvalCommand {
         #[arg(long)]
         truth: PathBuf,
     },
+    /// How closely a trajectory lays the scans of one pass over a place on those of
+    /// another, from the log's own scans, with no reference (see
+    /// `lislam_io::consistency`): the corrected poses of a benchmark log are an
+    /// estimate too, and this asks the scans instead.
+    Consistency {
+        /// Trajectory in TUM format, or a log whose scans carry reference poses (to score
+        /// those).
+        #[arg(long)]
+        trajectory: PathBuf,
+        /// The log the trajectory places.
+        #[arg(long)]
+        log: PathBuf,
+        /// Scans at least this many apart in the log count as different passes.
+        #[arg(long, default_value_t = ConsistencyOptions::default().gap)]
+        gap: usize,
+        /// Largest stamp difference (s) for a pose to place a scan.
+        #[arg(long, default_value_t = 0.01)]
+        tolerance: f64,
+    },
     /// Relative pose error and aligned absolute error against a reference trajectory.
     Reference {
         /// Trajectory in TUM format.
@@ -139,6 +159,36 @@ pub fn checked_report(checked: &CheckedRelations, scored: &ScoredRelations, log:
         kept.errors.len(),
         kept.summary().report()
     )
+}
+
+/// The pose of each scan of a log: the trajectory's at its stamp (within `tolerance`)
+/// when both have increasing stamps, else the one at its place in the log when both
+/// are as long (the Radish logs whose stamps are all 0); with the pairing used.
+pub fn place_scans(
+    trajectory: &Trajectory,
+    scans: &[(Stamp, Vec<Point2>)],
+    tolerance: f64,
+) -> (Vec<Option<lislam_core::Pose2>>, &'static str) {
+    let increasing = scans.windows(2).all(|w| match w {
+        [a, b] => b.0.seconds_since(a.0) > 0.0,
+        _ => true,
+    });
+    if increasing && trajectory.strictly_increasing() {
+        let poses: Vec<_> = scans
+            .iter()
+            .map(|(stamp, _)| trajectory.lookup(*stamp, tolerance).map(|(_, p)| p))
+            .collect();
+        if poses.iter().flatten().next().is_some() {
+            return (poses, "stamp");
+        }
+    }
+    if trajectory.len() == scans.len() {
+        return (
+            trajectory.poses.iter().copied().map(Some).collect(),
+            "index",
+        );
+    }
+    (vec![None; scans.len()], "stamp")
 }
 
 /// Reads a TUM trajectory file.
@@ -270,6 +320,40 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
             let m = reference_metric(&t, &r, *tolerance, *delta)?;
             outln!("{}", m.report());
         }
+        EvalCommand::Consistency {
+            trajectory,
+            log,
+            gap,
+            tolerance,
+        } => {
+            let t = read_reference(trajectory)?;
+            let scans = read_scan_points(log, &ReaderOptions::default())?;
+            let (poses, by) = place_scans(&t, &scans, *tolerance);
+            let placed = poses.iter().flatten().count();
+            anyhow::ensure!(
+                placed > 0,
+                "no scan of {} has a pose in {} (stamps differ by more than {tolerance} s, \
+                 and the two hold {} scans and {} poses)",
+                log.display(),
+                trajectory.display(),
+                scans.len(),
+                t.len()
+            );
+            outln!("Scans placed: {placed} of {} (by {by})", scans.len());
+            let o = ConsistencyOptions {
+                gap: *gap,
+                ..ConsistencyOptions::default()
+            };
+            let points: Vec<&[Point2]> = scans.iter().map(|(_, p)| p.as_slice()).collect();
+            match revisit_consistency(&points, &poses, &o) {
+                Some(c) => outln!("{}", c.report(&o)),
+                None => outln!(
+                    "Revisit consistency: no point has a point of a scan {gap} or more scans \
+                     away within {} m (the sensor never came back)",
+                    o.radius
+                ),
+            }
+        }
         EvalCommand::Pose { trajectory, truth } => {
             let e = read_tum(trajectory)?;
             let t = read_tum(truth)?;
@@ -372,6 +456,30 @@ fn worst_relations(
 mod tests {
     use super::*;
     use lislam_core::{Pose2, Stamp};
+
+    /// Scans take the trajectory's pose at their stamp, or at their place in the log
+    /// when the stamps cannot pair them and the two are as long.
+    #[test]
+    fn scans_are_placed_by_stamp_or_else_by_index() {
+        let at = |ms: i64| Stamp::from_micros(ms * 1000);
+        let pose = |x: f64| Pose2::new(x, 0.0, 0.0);
+        let t = Trajectory {
+            stamps: vec![at(100), at(200), at(300)],
+            poses: vec![pose(1.0), pose(2.0), pose(3.0)],
+        };
+        let scans = |stamps: &[i64]| -> Vec<(Stamp, Vec<Point2>)> {
+            stamps.iter().map(|s| (at(*s), Vec::new())).collect()
+        };
+        let (p, by) = place_scans(&t, &scans(&[200, 250, 300]), 0.01);
+        assert_eq!(by, "stamp");
+        assert_eq!(p, vec![Some(pose(2.0)), None, Some(pose(3.0))]);
+        // The Radish logs whose stamps are all 0.
+        let (p, by) = place_scans(&t, &scans(&[0, 0, 0]), 0.01);
+        assert_eq!(by, "index");
+        assert_eq!(p, vec![Some(pose(1.0)), Some(pose(2.0)), Some(pose(3.0))]);
+        let (p, _) = place_scans(&t, &scans(&[0, 0]), 0.01);
+        assert_eq!(p, vec![None, None]);
+    }
 
     /// The worst relations come first, named by their line in the file.
     #[test]

@@ -177,6 +177,84 @@ fn radish_logs_without_odometry_track_the_corrected_poses() {
     }
 }
 
+/// The corrected poses of the Intel log as a TUM file in `dir`, the second half of the
+/// trajectory turned by `bend_deg` about its first pose (a loop closed a little wrong;
+/// 0: as they are).
+fn intel_corrected_tum(d: &Path, dir: &Path, bend_deg: f64) -> PathBuf {
+    let text = std::fs::read_to_string(d.join("intel/intel.gfs.log")).unwrap();
+    let lines: Vec<&str> = text.lines().filter(|l| l.starts_with("FLASER")).collect();
+    let half = lines.len() / 2;
+    let mut about = (0.0, 0.0);
+    let mut tum = String::new();
+    for (i, l) in lines.iter().enumerate() {
+        let t: Vec<&str> = l.split_ascii_whitespace().collect();
+        let n: usize = t[1].parse().unwrap();
+        let (mut x, mut y, mut th): (f64, f64, f64) = (
+            t[n + 2].parse().unwrap(),
+            t[n + 3].parse().unwrap(),
+            t[n + 4].parse().unwrap(),
+        );
+        if i == half {
+            about = (x, y);
+        }
+        if i >= half {
+            let (s, c) = bend_deg.to_radians().sin_cos();
+            let (dx, dy) = (x - about.0, y - about.1);
+            (x, y) = (about.0 + c * dx - s * dy, about.1 + s * dx + c * dy);
+            th += bend_deg.to_radians();
+        }
+        tum += &format!(
+            "{} {x} {y} 0 0 0 {} {}\n",
+            t[n + 8],
+            (th / 2.0).sin(),
+            (th / 2.0).cos()
+        );
+    }
+    let p = dir.join(format!("corrected-bent-{bend_deg}.tum"));
+    std::fs::write(&p, tum).unwrap();
+    p
+}
+
+#[test]
+fn revisit_consistency_sees_a_loop_closed_a_degree_wrong() {
+    let Some(d) = data_dir() else { return };
+    let dir = temp_dir("intel-revisits");
+    let log = d.join("intel/intel.gfs.log");
+    // (median, share within 0.05 m) of the log's scans placed by `trajectory`.
+    let score = |trajectory: &Path| -> (f64, f64) {
+        let (ok, out, err) = lislam(&[
+            "eval",
+            "consistency",
+            "--trajectory",
+            trajectory.to_str().unwrap(),
+            "--log",
+            log.to_str().unwrap(),
+        ]);
+        assert!(ok && out.contains("Scans placed: 910 of 910"), "{out}{err}");
+        let share = out
+            .split(" within 0.05 m")
+            .next()
+            .and_then(|s| s.split_ascii_whitespace().last())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{out}"));
+        (number_after(&out, "median"), share)
+    };
+    // Measured: the corrected poses 0.0091 m, 89.3 % within 0.05 m, the same read from
+    // the log's own pose fields; their second half turned by 1 deg about its first
+    // pose 0.0123 m and 84.1 % (0.5 deg: 0.0116 m, 85.1 %).
+    let corrected = score(&intel_corrected_tum(&d, &dir, 0.0));
+    assert_eq!(score(&log), corrected);
+    let bent = score(&intel_corrected_tum(&d, &dir, 1.0));
+    assert!(
+        (corrected.0 - 0.0091).abs() < 0.0005 && corrected.1 > 0.88,
+        "{corrected:?}"
+    );
+    assert!(
+        bent.0 > corrected.0 + 0.002 && bent.1 < corrected.1 - 0.03,
+        "{bent:?} against {corrected:?}"
+    );
+}
+
 #[test]
 fn intel_relations_metric_of_the_corrected_poses() {
     let Some(d) = data_dir() else { return };
@@ -185,27 +263,8 @@ fn intel_relations_metric_of_the_corrected_poses() {
     // 1.13 deg with the 11 through those poses, and 0.103 m / 1.91 deg when the 28
     // relations on one pose are counted too. Published for GMapping (RBPF) on the
     // whole log: 0.031 +- 0.026 m (graph mapping) and 0.070 +- 0.083 m (RBPF).
-    let log = d.join("intel/intel.gfs.log");
-    let text = std::fs::read_to_string(&log).unwrap();
-    let mut tum = String::new();
-    for l in text.lines().filter(|l| l.starts_with("FLASER")) {
-        let t: Vec<&str> = l.split_ascii_whitespace().collect();
-        let n: usize = t[1].parse().unwrap();
-        let (x, y, th): (f64, f64, f64) = (
-            t[n + 2].parse().unwrap(),
-            t[n + 3].parse().unwrap(),
-            t[n + 4].parse().unwrap(),
-        );
-        tum += &format!(
-            "{} {x} {y} 0 0 0 {} {}\n",
-            t[n + 8],
-            (th / 2.0).sin(),
-            (th / 2.0).cos()
-        );
-    }
     let dir = temp_dir("intel-ref");
-    let p = dir.join("ref.tum");
-    std::fs::write(&p, tum).unwrap();
+    let p = intel_corrected_tum(&d, &dir, 0.0);
     let (t, r) = intel_relations(&p, &d);
     assert!(
         (t - 0.0362).abs() < 0.001 && (r - 0.678).abs() < 0.01,
@@ -699,7 +758,15 @@ fn bench_datasets_prints_both_modes_and_writes_the_maps() {
         assert_eq!((cells[3], cells[4]), ("synthetic", "241"), "{row}");
         let ate: f64 = cells[cells.len() - 2].parse().unwrap();
         assert!(ate < limit, "{row}");
+        // Revisit consistency, measured: frontend 0.0050 m, loop closure 0.0060 m,
+        // both below the corrected poses' 0.0071 m.
+        let revisits: f64 = cells[11].parse().unwrap();
+        assert!(revisits < 0.0071, "{row}");
     }
+    assert!(
+        out.contains("The reference poses score: seattle-corrected 0.0071."),
+        "{out}"
+    );
     // Loop precision against the corrected poses, measured 1.00 (122/122; 94/94 with
     // 60-node submaps); judged from each submap's first scan, as the bench once did,
     // it was 0.88.
