@@ -92,28 +92,24 @@ pub fn revisit_consistency<S: AsRef<[Point2]>>(
         ConsistencyOptions::default().radius
     };
     let key = |p: Point2| ((p.x / radius).floor() as i64, (p.y / radius).floor() as i64);
-    // Every kept point of every placed scan, hashed into cells of the radius.
-    let placed = || {
-        scans
-            .iter()
-            .zip(poses)
-            .enumerate()
-            .filter_map(|(i, (points, pose))| Some((i, points, (*pose)?)))
-    };
+    // Every kept point of every placed scan in the world, hashed into cells of the
+    // radius: the nearest within it lies in the 3 x 3 cells around a point.
     let mut cells: HashMap<(i64, i64), Vec<(Point2, usize)>> = HashMap::new();
     let mut world: Vec<Vec<Point2>> = vec![Vec::new(); scans.len()];
-    for (i, points, pose) in placed() {
-        let kept = points
-            .as_ref()
-            .iter()
-            .filter(|p| p.norm() <= options.max_range)
-            .map(|p| pose * *p)
-            .filter(|p| p.x.is_finite() && p.y.is_finite());
-        if let Some(w) = world.get_mut(i) {
-            w.extend(kept);
-            for p in w.iter() {
-                cells.entry(key(*p)).or_default().push((*p, i));
-            }
+    for (i, (points, pose)) in scans.iter().zip(poses).enumerate() {
+        let (Some(pose), Some(w)) = (pose, world.get_mut(i)) else {
+            continue;
+        };
+        w.extend(
+            points
+                .as_ref()
+                .iter()
+                .filter(|p| p.norm() <= options.max_range)
+                .map(|p| *pose * *p)
+                .filter(|p| p.x.is_finite() && p.y.is_finite()),
+        );
+        for p in w.iter() {
+            cells.entry(key(*p)).or_default().push((*p, i));
         }
     }
     let gap = options.gap.max(1);
@@ -176,21 +172,16 @@ mod tests {
             .filter_map(|k| {
                 let a = pose.theta + (f64::from(k) - 90.0).to_radians();
                 let (s, c) = a.sin_cos();
-                // The nearest wall of the box along the beam.
-                let tx = if c > 1e-9 {
-                    (hx - pose.x) / c
-                } else if c < -1e-9 {
-                    (-hx - pose.x) / c
-                } else {
-                    f64::INFINITY
+                // The nearest wall of the box along the beam: on each axis the one at
+                // +h or -h that the beam's direction d heads for.
+                let to_wall = |h: f64, from: f64, d: f64| {
+                    if d.abs() < 1e-9 {
+                        f64::INFINITY
+                    } else {
+                        (h.copysign(d) - from) / d
+                    }
                 };
-                let ty = if s > 1e-9 {
-                    (hy - pose.y) / s
-                } else if s < -1e-9 {
-                    (-hy - pose.y) / s
-                } else {
-                    f64::INFINITY
-                };
+                let (tx, ty) = (to_wall(hx, pose.x, c), to_wall(hy, pose.y, s));
                 let r = tx.min(ty);
                 r.is_finite().then(|| {
                     let (ls, lc) = (f64::from(k) - 90.0).to_radians().sin_cos();
