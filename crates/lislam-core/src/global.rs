@@ -176,6 +176,18 @@ pub struct LoopClosureOptions {
     /// test of this module took a loop edge 2 m off, to the parallel side of its
     /// block (score 0.46, refined quality 0.91): `min_quality` 0.95 keeps such
     /// edges out.
+    ///
+    /// Measured again with the wider loop window, 0.35 against 0.4 (`lislam bench
+    /// datasets --seeds 3`, seeds 1-3 / 4-6 / 7-9): summed 3.018 / 2.558 / 3.008 m
+    /// against 3.107 / 2.669 / 3.040 m, Acapulco 0.191 / 0.205 / 0.191 against
+    /// 0.222 / 0.233 / 0.247 m, the corridor over 7-9 1.218 against 1.175 m, no other
+    /// log worse by more than 6 mm on average, loop precision 0.987 against 0.988
+    /// over 10 % more edges, the Intel relations alike (0.018-0.021 m, 0.51-0.53 deg
+    /// over the nine seeds against 0.019-0.021 m, 0.51-0.54 deg), the README's 10-lap
+    /// walk 0.397 against 0.393 m. Not taken yet: at 0.35
+    /// the unit test `small_submaps_are_searched_with_the_points_they_can_explain`
+    /// came out the other way (all points worst 0.0082 m, the known points 0.0106
+    /// m), so whether `search_known_points` still pays at 0.35 wants measuring first.
     pub min_score: f32,
     /// Least frontend match quality (inlier fraction) after refinement for a loop
     /// edge. Default 0.95: on the Intel log nine in ten right loop matches scored 0.97
