@@ -187,7 +187,10 @@ pub struct LoopClosureOptions {
     /// walk 0.397 against 0.393 m. Not taken yet: at 0.35
     /// the unit test `small_submaps_are_searched_with_the_points_they_can_explain`
     /// came out the other way (all points worst 0.0082 m, the known points 0.0106
-    /// m), so whether `search_known_points` still pays at 0.35 wants measuring first.
+    /// m). On the logs the known points still pay at 0.35: with all points summed
+    /// 2.984 / 2.681 m over seeds 1-3 / 4-6 against 3.018 / 2.558 m, Acapulco 0.251 /
+    /// 0.270 against 0.191 / 0.205 m (fhw 0.170 / 0.169 against 0.199 / 0.190 m), so
+    /// the move waits on that test being settled at 0.35, not on the choice.
     pub min_score: f32,
     /// Least frontend match quality (inlier fraction) after refinement for a loop
     /// edge. Default 0.95: on the Intel log nine in ten right loop matches scored 0.97
