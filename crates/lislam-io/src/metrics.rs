@@ -57,6 +57,29 @@ impl Trajectory {
         best.and_then(|(j, _)| self.poses.get(j).map(|p| (j, *p)))
     }
 
+    /// The pose for each of `stamps` (a log's scans, in log order): the one at its
+    /// stamp (within `tolerance` s) when both have increasing stamps and any pairs,
+    /// else the one at its place when both are as long (the Radish logs whose stamps
+    /// are all 0), else none; with how they were paired.
+    pub fn poses_at(&self, stamps: &[Stamp], tolerance: f64) -> (Vec<Option<Pose2>>, Association) {
+        if self.strictly_increasing() && stamps.windows(2).all(|w| w[0] < w[1]) {
+            let poses: Vec<_> = stamps
+                .iter()
+                .map(|t| self.lookup(*t, tolerance).map(|(_, p)| p))
+                .collect();
+            if poses.iter().flatten().next().is_some() {
+                return (poses, Association::Stamp);
+            }
+        }
+        if self.len() == stamps.len() {
+            return (
+                self.poses.iter().copied().map(Some).collect(),
+                Association::Index,
+            );
+        }
+        (vec![None; stamps.len()], Association::Stamp)
+    }
+
     /// Parses a TUM trajectory (`stamp x y z qx qy qz qw`, `#` comments).
     pub fn parse_tum(text: &str, path: &Path) -> Result<Self, ReadError> {
         let mut t = Trajectory::default();
@@ -587,6 +610,23 @@ pub fn align_2d(pairs: &[(Pose2, Pose2)]) -> Pose2 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Scans take the trajectory's pose at their stamp, or at their place in the log
+    /// when the stamps cannot pair them and the two are as long.
+    #[test]
+    fn poses_are_found_by_stamp_or_else_by_index() {
+        let pose = |x: f64| Pose2::new(x, 0.0, 0.0);
+        let t = traj(&[(100, pose(1.0)), (200, pose(2.0)), (300, pose(3.0))]);
+        let at = |ms: &[i64]| -> Vec<Stamp> { ms.iter().map(|m| Stamp(m * 1_000_000)).collect() };
+        let (p, by) = t.poses_at(&at(&[200, 250, 300]), 0.01);
+        assert_eq!(by, Association::Stamp);
+        assert_eq!(p, vec![Some(pose(2.0)), None, Some(pose(3.0))]);
+        let (p, by) = t.poses_at(&at(&[0, 0, 0]), 0.01);
+        assert_eq!(by, Association::Index);
+        assert_eq!(p, vec![Some(pose(1.0)), Some(pose(2.0)), Some(pose(3.0))]);
+        let (p, _) = t.poses_at(&at(&[0, 0]), 0.01);
+        assert_eq!(p, vec![None, None]);
+    }
 
     fn traj(poses: &[(i64, Pose2)]) -> Trajectory {
         Trajectory {

@@ -2,7 +2,7 @@
 //! closure, with speed and accuracy in one table beside the published figures.
 
 use crate::config::{RunConfig, SyntheticOdometry};
-use crate::eval_cmd::{place_scans, read_scan_points, read_tum};
+use crate::eval_cmd::{read_scan_points, read_tum};
 use crate::map_cmd::{map_log, read_log_reference, JudgedLoopEdge, LogReference, Replay};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
@@ -241,8 +241,9 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
         let scans = read_scan_points(log, &base.reader)?;
         let scan_points: Vec<&[lislam_core::Point2]> =
             scans.iter().map(|(_, p)| p.as_slice()).collect();
+        let scan_stamps: Vec<lislam_core::Stamp> = scans.iter().map(|(s, _)| *s).collect();
         let revisits = |t: &Trajectory| {
-            let (poses, _) = place_scans(t, &scans, 0.01);
+            let (poses, _) = t.poses_at(&scan_stamps, 0.01);
             revisit_consistency(&scan_points, &poses, &ConsistencyOptions::default())
                 .map(|c| c.median)
         };

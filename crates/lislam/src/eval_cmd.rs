@@ -5,8 +5,8 @@ use clap::Subcommand;
 use lislam_core::{Point2, Stamp};
 use lislam_io::consistency::{revisit_consistency, ConsistencyOptions};
 use lislam_io::metrics::{
-    parse_relations, reference_metric, relation_errors, Relation, RelationError, SamePose,
-    ScoredRelations, Trajectory,
+    parse_relations, reference_metric, relation_errors, Association, Relation, RelationError,
+    SamePose, ScoredRelations, Trajectory,
 };
 use lislam_io::relation_check::{
     check_relations, scan_points, CheckedRelations, RelationCheckOptions,
@@ -161,36 +161,6 @@ pub fn checked_report(checked: &CheckedRelations, scored: &ScoredRelations, log:
     )
 }
 
-/// The pose of each scan of a log: the trajectory's at its stamp (within `tolerance`)
-/// when both have increasing stamps, else the one at its place in the log when both
-/// are as long (the Radish logs whose stamps are all 0); with the pairing used.
-pub fn place_scans(
-    trajectory: &Trajectory,
-    scans: &[(Stamp, Vec<Point2>)],
-    tolerance: f64,
-) -> (Vec<Option<lislam_core::Pose2>>, &'static str) {
-    let increasing = scans.windows(2).all(|w| match w {
-        [a, b] => b.0.seconds_since(a.0) > 0.0,
-        _ => true,
-    });
-    if increasing && trajectory.strictly_increasing() {
-        let poses: Vec<_> = scans
-            .iter()
-            .map(|(stamp, _)| trajectory.lookup(*stamp, tolerance).map(|(_, p)| p))
-            .collect();
-        if poses.iter().flatten().next().is_some() {
-            return (poses, "stamp");
-        }
-    }
-    if trajectory.len() == scans.len() {
-        return (
-            trajectory.poses.iter().copied().map(Some).collect(),
-            "index",
-        );
-    }
-    (vec![None; scans.len()], "stamp")
-}
-
 /// Reads a TUM trajectory file.
 pub fn read_tum(path: &Path) -> Result<Trajectory> {
     let text = std::fs::read_to_string(path)
@@ -328,7 +298,8 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
         } => {
             let t = read_reference(trajectory)?;
             let scans = read_scan_points(log, &ReaderOptions::default())?;
-            let (poses, by) = place_scans(&t, &scans, *tolerance);
+            let stamps: Vec<Stamp> = scans.iter().map(|(s, _)| *s).collect();
+            let (poses, by) = t.poses_at(&stamps, *tolerance);
             let placed = poses.iter().flatten().count();
             anyhow::ensure!(
                 placed > 0,
@@ -339,6 +310,10 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
                 scans.len(),
                 t.len()
             );
+            let by = match by {
+                Association::Stamp => "stamp",
+                Association::Index => "index",
+            };
             outln!("Scans placed: {placed} of {} (by {by})", scans.len());
             let o = ConsistencyOptions {
                 gap: *gap,
@@ -456,30 +431,6 @@ fn worst_relations(
 mod tests {
     use super::*;
     use lislam_core::{Pose2, Stamp};
-
-    /// Scans take the trajectory's pose at their stamp, or at their place in the log
-    /// when the stamps cannot pair them and the two are as long.
-    #[test]
-    fn scans_are_placed_by_stamp_or_else_by_index() {
-        let at = |ms: i64| Stamp::from_micros(ms * 1000);
-        let pose = |x: f64| Pose2::new(x, 0.0, 0.0);
-        let t = Trajectory {
-            stamps: vec![at(100), at(200), at(300)],
-            poses: vec![pose(1.0), pose(2.0), pose(3.0)],
-        };
-        let scans = |stamps: &[i64]| -> Vec<(Stamp, Vec<Point2>)> {
-            stamps.iter().map(|s| (at(*s), Vec::new())).collect()
-        };
-        let (p, by) = place_scans(&t, &scans(&[200, 250, 300]), 0.01);
-        assert_eq!(by, "stamp");
-        assert_eq!(p, vec![Some(pose(2.0)), None, Some(pose(3.0))]);
-        // The Radish logs whose stamps are all 0.
-        let (p, by) = place_scans(&t, &scans(&[0, 0, 0]), 0.01);
-        assert_eq!(by, "index");
-        assert_eq!(p, vec![Some(pose(1.0)), Some(pose(2.0)), Some(pose(3.0))]);
-        let (p, _) = place_scans(&t, &scans(&[0, 0]), 0.01);
-        assert_eq!(p, vec![None, None]);
-    }
 
     /// The worst relations come first, named by their line in the file.
     #[test]
