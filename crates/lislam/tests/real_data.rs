@@ -484,11 +484,12 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
     let (t1, r1) = intel_relations(&global.join("trajectory.tum"), &d);
     // The corrected poses score 0.0362 m / 0.678 deg (the test above). Measured with
     // odometry synthesised from them (2 % per step, 0.57 deg/m of drift, seed 1): the
-    // single map 0.0245 m / 0.646 deg, global SLAM 0.0193 m / 0.514 deg (0.0213 m /
-    // 0.522 deg before loop candidates were checked for points hit from behind),
-    // below Cartographer's 0.0229 m on the whole log (its 0.453 deg is not reached).
-    // With the 11 relations through shared poses: 0.0453 m / 1.086 deg and 0.0405 m /
-    // 0.975 deg, against the corrected poses' 0.0557 m / 1.132 deg.
+    // single map 0.0245 m / 0.646 deg, global SLAM 0.0185 m / 0.508 deg (0.0193 m /
+    // 0.514 deg at loop `min_score` 0.4, 0.0213 m / 0.522 deg before loop candidates
+    // were checked for points hit from behind), below Cartographer's 0.0229 m on the
+    // whole log (its 0.453 deg is not reached). With the 11 relations through shared
+    // poses: 0.0453 m / 1.086 deg and 0.040 m / 0.97 deg, against the corrected poses'
+    // 0.0557 m / 1.132 deg.
     assert!(t0 < 0.0362 && r0 < 0.678, "single map {t0} m {r0} deg");
     assert!(
         t1 < 0.0200 && r1 < 0.52 && t1 < t0 && r1 < r0,
@@ -501,10 +502,11 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
     );
     // On the 98 relations the log's scans do not refuse (`--log`; the corrected poses
     // 0.0360 m / 0.446 deg): measured 0.0243 m / 0.394 deg for the single map and
-    // 0.0188 m / 0.257 deg for global SLAM (0.26 to 0.27 deg over seeds 1-6), below
-    // Cartographer's 0.453 deg on the whole log. Most of the 107's rotational error
-    // is in the nine refused: the ICP from the relation's own pose lands within
-    // 0.65 deg of this trajectory on each of the six largest.
+    // 0.0178 m / 0.247 deg for global SLAM (0.25 to 0.27 deg over seeds 1-6; 0.0188 m
+    // / 0.257 deg at loop `min_score` 0.4), below Cartographer's 0.453 deg on the
+    // whole log. Most of the 107's rotational error is in the nine refused: the ICP
+    // from the relation's own pose lands within 0.68 deg of this trajectory on each of
+    // the six largest.
     let (t0, r0) = intel_relations_counted(&front.join("trajectory.tum"), &d, Counted::NotRefused);
     let (t1, r1) = intel_relations_counted(&global.join("trajectory.tum"), &d, Counted::NotRefused);
     assert!(
@@ -550,7 +552,8 @@ fn intel_keeps_to_the_odometry_where_the_whole_map_is_only_a_little_better() {
         "[slam.updater.lateral_inhibition]\nhit_gain = 0.30001\n",
     );
     let rep = eval_reference(&out.join("trajectory.tum"), &log);
-    // Measured: ATE 0.070 m (0.079 m at the default hit gain).
+    // Measured: ATE 0.069 m (0.079 m at the default hit gain; 0.070 m at loop
+    // `min_score` 0.4).
     assert!(number_after(&rep, "RMSE") < 0.12, "{rep}");
 }
 
@@ -572,7 +575,8 @@ fn intel_keeps_a_scan_where_the_whole_map_places_it_against_the_submap() {
         let out = map_synthetic_with(&log, &dir, &format!("drop{drop}"), &toml);
         relations.push(intel_relations(&out.join("trajectory.tum"), &d).0);
     }
-    // Measured: 0.0213 m with the check, 0.0318 m without it.
+    // Measured: 0.0212 m with the check, 0.0305 m without it (0.0213 and 0.0318 m at
+    // loop `min_score` 0.4).
     assert!(relations[0] < 0.022 && relations[1] > 0.03, "{relations:?}");
 }
 
@@ -580,7 +584,7 @@ fn intel_keeps_a_scan_where_the_whole_map_places_it_against_the_submap() {
 /// than middling anywhere stays there. On Orebro with synthetic odometry seed 2, scan
 /// 213's search found places at quality 0.63 (submap) and 0.72 (whole map) 5 and 9
 /// deg off the odometry, took one, and the run ended 10.8 deg turned there, at ATE
-/// 0.637 m (the default, no floor).
+/// 0.637 m (the default, no floor; 0.601 m at loop `min_score` 0.35).
 #[test]
 fn orebro_keeps_a_scan_that_fits_nowhere_well_at_the_odometry_with_the_jump_floor() {
     let Some(d) = data_dir() else { return };
@@ -598,7 +602,8 @@ fn orebro_keeps_a_scan_that_fits_nowhere_well_at_the_odometry_with_the_jump_floo
             &toml,
         ));
     }
-    // Measured: ATE 0.637 m without the floor, 0.098 m with it.
+    // Measured: ATE 0.601 m without the floor, 0.106 m with it (0.637 and 0.098 m at
+    // loop `min_score` 0.4).
     assert!(ate[1] < 0.2 && ate[1] < ate[0], "{ate:?}");
 }
 
@@ -622,7 +627,8 @@ fn the_infinite_corridor_joins_a_pass_that_drifted_beyond_the_window() {
             &toml,
         ));
     }
-    // Measured: ATE 1.217 m with the wider window, 5.321 m without it.
+    // Measured: ATE 1.091 m with the wider window, 5.362 m without it (1.217 and
+    // 5.321 m at loop `min_score` 0.4).
     assert!(ate[0] < 1.5 && ate[1] > 4.0, "{ate:?}");
 }
 
@@ -751,7 +757,7 @@ fn bench_datasets_prints_both_modes_and_writes_the_maps() {
         "{out}"
     );
     // ATE after alignment (the last cell), measured: frontend 0.042 m, global SLAM
-    // 0.046 m (0.040 m with 60-node submaps).
+    // 0.045 m (0.040 m with 60-node submaps).
     for (row, limit) in rows.iter().zip([0.07, 0.06]) {
         let cells: Vec<&str> = row.split('|').map(str::trim).collect();
         // Seattle's odometry is its corrected poses: the bench synthesises odometry.
@@ -767,7 +773,7 @@ fn bench_datasets_prints_both_modes_and_writes_the_maps() {
         out.contains("The reference poses score: seattle-corrected 0.0071."),
         "{out}"
     );
-    // Loop precision against the corrected poses, measured 1.00 (122/122; 94/94 with
+    // Loop precision against the corrected poses, measured 1.00 (114/114; 94/94 with
     // 60-node submaps); judged from each submap's first scan, as the bench once did,
     // it was 0.88.
     let cells: Vec<&str> = rows[1].split('|').map(str::trim).collect();
