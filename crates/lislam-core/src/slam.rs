@@ -42,7 +42,11 @@ pub struct MotionOptions {
     /// `lislam bench datasets --seeds 3`, Orebro with loop closure 0.226 against
     /// 0.301 m and the frontend summed over the 11 logs 7.56 against 9.78 m, but loop
     /// closure summed 5.74 against 4.62 m (Edmonton 0.476 against 0.295, the campus
-    /// 0.485 against 0.391, the infinite corridor 3.72 against 2.79 m).
+    /// 0.485 against 0.391, the infinite corridor 3.72 against 2.79 m). Measured again
+    /// with loop `min_score` 0.35 and the wider loop window: Orebro seed 3 0.466 ->
+    /// 0.100 m, but over seeds 4-6 loop closure summed 4.213 against 2.558 m (Orebro
+    /// 0.221 both, Edmonton 0.518 against 0.267, the infinite corridor 2.390 against
+    /// 0.881 m).
     pub odometry_margin_per_m: f32,
     /// Weight per point of the pull of the refinement from an odometry prediction
     /// towards it (see [`crate::matcher::Prediction::prior_weight`]): along a
