@@ -19,6 +19,8 @@ pub mod stamp;
 pub mod update;
 
 #[cfg(test)]
+mod box_room;
+#[cfg(test)]
 mod test_world;
 
 pub use grid::{CellIndex, GridOptions, MapLimits, ProbabilityGrid, FREE_BELOW, UNKNOWN};

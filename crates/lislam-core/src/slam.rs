@@ -1088,9 +1088,7 @@ mod tests {
     use crate::scan::ScanGeometry;
 
     fn box_scan(pose: Pose2, stamp: Stamp) -> LaserScan {
-        // A 6 x 4 m box with a pillar, 360 beams. The walls are off the cell borders,
-        // as real walls are (a wall exactly on a border is a two-cell plateau that
-        // bilinear interpolation cannot resolve to better than half a cell).
+        // The box of `crate::box_room`, 360 beams.
         let geometry = ScanGeometry {
             angle_min: -std::f64::consts::PI,
             angle_increment: 2.0 * std::f64::consts::PI / 360.0,
@@ -1100,29 +1098,7 @@ mod tests {
             robot_from_sensor: Pose2::IDENTITY,
         };
         let ranges = (0..360)
-            .map(|i| {
-                let a = pose.theta + geometry.angle(i);
-                let (dx, dy) = (a.cos(), a.sin());
-                let mut t = f64::INFINITY;
-                for (n, d) in [(dx, 3.013 - pose.x), (-dx, 2.987 + pose.x)] {
-                    if n > 1e-9 {
-                        t = t.min(d / n);
-                    }
-                }
-                for (n, d) in [(dy, 2.007 - pose.y), (-dy, 1.991 + pose.y)] {
-                    if n > 1e-9 {
-                        t = t.min(d / n);
-                    }
-                }
-                // Pillar: circle of radius 0.2 at (1, 0.5).
-                let (cx, cy) = (1.0 - pose.x, 0.5 - pose.y);
-                let b = cx * dx + cy * dy;
-                let disc = b * b - (cx * cx + cy * cy - 0.04);
-                if disc > 0.0 && b - disc.sqrt() > 0.0 {
-                    t = t.min(b - disc.sqrt());
-                }
-                t as f32
-            })
+            .map(|i| crate::box_room::range(pose.x, pose.y, pose.theta + geometry.angle(i)) as f32)
             .collect();
         LaserScan {
             stamp,
