@@ -87,7 +87,12 @@ pub struct MotionOptions {
     /// better on seven of them), loop closure is not (4.90 -> 5.48 m: on seeds 7-9
     /// the infinite corridor, the campus and Orebro came out at 7.33, 1.21 and 0.50
     /// m against 2.93, 0.46 and 0.28). Around 0.85 on seeds 1-3 loop closure swings
-    /// on the logs that fail: 5.32 m at 0.8, 6.54 m at 0.9.
+    /// on the logs that fail: 5.32 m at 0.8, 6.54 m at 0.9. Measured again with loop
+    /// `min_score` 0.35 and the wider loop window, seeds 1-3 / 4-6: loop closure
+    /// 4.085 / 2.385 m against 3.018 / 2.558 m, the frontend 7.668 / 6.793 against
+    /// 7.779 / 11.782 m; Orebro with loop closure 0.089 / 0.218 against 0.383 / 0.221
+    /// m (seeds 2 and 3 mended, seed 6 still 0.431 m), but the infinite corridor's
+    /// seed 1 4.834 against 0.885 m.
     pub odometry_jump_floor: f32,
     /// See `odometry_jump_floor`. Default 0.6. With the floor held wherever the
     /// refinement was accepted (0.45), seeds 1-3 gave 3.13 / 7.20 m and seeds 4-6
