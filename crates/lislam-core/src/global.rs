@@ -167,8 +167,9 @@ pub struct LoopClosureOptions {
     /// over seeds 7-9 1.218 against 1.175 m, no other log worse by more than 6 mm on
     /// average, loop precision 0.987 against 0.988 over 10 % more edges, the Intel
     /// relations alike (0.018-0.021 m, 0.51-0.53 deg over the nine seeds against
-    /// 0.019-0.021 m, 0.51-0.54 deg), the README's 10-lap walk 0.397 against 0.393 m.
-    /// At 0.35 `search_known_points` still pays on the logs (all points: 2.984 /
+    /// 0.019-0.021 m, 0.51-0.54 deg), the README's 10-lap walk 0.397 against 0.393 m;
+    /// Intel took 13.5-14.0 s against 12.2 s (`lislam map --synthetic-odometry`, back
+    /// to back), Acapulco's first 300 scans 0.7 % more instructions. At 0.35 `search_known_points` still pays on the logs (all points: 2.984 /
     /// 2.681 m over seeds 1-3 / 4-6, Acapulco 0.251 / 0.270 m), although in the toy of
     /// the unit test `small_submaps_are_searched_with_the_points_they_can_explain`
     /// the all-points search, with fewer edges, now holds the trajectory as well.
