@@ -92,7 +92,14 @@ pub struct MotionOptions {
     /// 4.085 / 2.385 m against 3.018 / 2.558 m, the frontend 7.668 / 6.793 against
     /// 7.779 / 11.782 m; Orebro with loop closure 0.089 / 0.218 against 0.383 / 0.221
     /// m (seeds 2 and 3 mended, seed 6 still 0.431 m), but the infinite corridor's
-    /// seed 1 4.834 against 0.885 m.
+    /// seed 1 4.834 against 0.885 m. What the floor refused there (printed by a
+    /// build that had it, not kept) were small jumps: on the corridor's seed 1 two,
+    /// 6 mm / 0.4 deg at scan 156 and 6 cm / 0.9 deg at scan 619; on Orebro's seeds
+    /// 2, 3 and 6 jumps of 1 mm to 0.14 m and 0.02 to 1.9 deg (scan 213 on seeds 2
+    /// and 6, scans 8 and 36 on seed 3). Held only for jumps beyond 0.1 m or 2 deg, it
+    /// refused nothing on the corridor (0.885 m) and left Orebro at 0.485 / 0.175 /
+    /// 0.449 m on seeds 2 / 3 / 6. So its gains and losses on these logs come from
+    /// small differences that grow, not from the large jumps it is meant for.
     pub odometry_jump_floor: f32,
     /// See `odometry_jump_floor`. Default 0.6. With the floor held wherever the
     /// refinement was accepted (0.45), seeds 1-3 gave 3.13 / 7.20 m and seeds 4-6
