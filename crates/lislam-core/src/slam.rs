@@ -187,7 +187,13 @@ pub struct SubmapOptions {
     /// loop-closure failures are the submap tracker's, but ACES 0.376 against 0.133
     /// m, the campus 0.637 against 0.391 m, the infinite corridor 4.80 against 2.79
     /// m and the Intel relations 0.026 against 0.021 m; summed over the 11 logs
-    /// 6.99 against 4.62 m.
+    /// 6.99 against 4.62 m. And again with loop `min_score` 0.35 and the wider loop
+    /// window, seeds 1-3 / 4-6: loop closure summed 3.578 / 8.360 m against 3.018 /
+    /// 2.558 m; Acapulco 0.148 / 0.164 against 0.191 / 0.205 m and Orebro 0.106 /
+    /// 0.152 against 0.383 / 0.221 m, each level with the frontend alone, but ACES
+    /// 0.325 / 0.421 against 0.128 / 0.134 m, the campus 0.651 / 0.556 against 0.502 /
+    /// 0.396 m and the infinite corridor 1.389 / 6.260 against 1.017 / 0.881 m (seed 5
+    /// 16.8 m).
     pub match_whole_map: bool,
     /// With submaps (and not `match_whole_map`), a scan whose submap match is rejected
     /// or below this quality is matched against the whole map as well, and the better
