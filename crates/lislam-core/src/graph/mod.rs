@@ -135,6 +135,12 @@ pub struct PoseGraph {
     poses: Vec<Pose2>,
     fixed: Vec<bool>,
     removed: Vec<bool>,
+    /// The nodes optimised (neither fixed nor removed), ascending: their place in
+    /// this list is their variable index, so that an optimisation costs what the
+    /// free nodes and edges do, not a pass over every node ever added.
+    free: Vec<usize>,
+    /// How many nodes were removed.
+    removed_count: usize,
     edges: Vec<Edge>,
 }
 
@@ -149,7 +155,9 @@ impl PoseGraph {
         self.poses.push(pose);
         self.fixed.push(false);
         self.removed.push(false);
-        self.poses.len() - 1
+        let id = self.poses.len() - 1;
+        self.free.push(id);
+        id
     }
 
     /// Takes nodes out of the graph: their edges go and they are no longer optimised
@@ -158,11 +166,15 @@ impl PoseGraph {
     pub fn remove_nodes(&mut self, nodes: &[usize]) {
         for &v in nodes {
             if let (Some(f), Some(r)) = (self.fixed.get_mut(v), self.removed.get_mut(v)) {
+                if !*r {
+                    self.removed_count += 1;
+                }
                 *f = true;
                 *r = true;
             }
         }
         let removed = &self.removed;
+        self.free.retain(|v| !removed[*v]);
         self.edges.retain(|e| !removed[e.from] && !removed[e.to]);
     }
 
@@ -183,7 +195,7 @@ impl PoseGraph {
 
     /// Number of nodes still in the graph.
     pub fn active_count(&self) -> usize {
-        self.removed.iter().filter(|r| !**r).count()
+        self.poses.len() - self.removed_count
     }
 
     /// Holds a node where it is (the gauge: one fixed node pins the whole graph).
@@ -191,6 +203,13 @@ impl PoseGraph {
         if let Some(f) = self.fixed.get_mut(node) {
             // A removed node stays out of the optimisation.
             *f = fixed || self.removed[node];
+            match (self.free.binary_search(&node), *f) {
+                (Ok(k), true) => {
+                    self.free.remove(k);
+                }
+                (Err(k), false) => self.free.insert(k, node),
+                _ => {}
+            }
         }
     }
 
@@ -254,16 +273,14 @@ impl PoseGraph {
 
     /// Optimises all free nodes by Levenberg-Marquardt on the sparse normal equations.
     pub fn optimize(&mut self, options: &OptimizerOptions) -> Result<OptimizeReport, GraphError> {
-        let n = self.poses.len();
-        // Free nodes get consecutive variable indices.
-        let mut var = vec![usize::MAX; n];
-        let mut free = 0;
-        for (i, f) in self.fixed.iter().enumerate() {
-            if !f {
-                var[i] = free;
-                free += 1;
-            }
-        }
+        // Free nodes get consecutive variable indices, their places in `free`.
+        let free = self.free.len();
+        let var = |v: usize| self.free.binary_search(&v).unwrap_or(usize::MAX);
+        let edge_vars: Vec<(usize, usize)> = self
+            .edges
+            .iter()
+            .map(|e| (var(e.from), var(e.to)))
+            .collect();
         let initial = self.cost(&self.poses, options.huber);
         let mut report = OptimizeReport {
             iterations: 0,
@@ -273,27 +290,25 @@ impl PoseGraph {
         if free == 0 || self.edges.is_empty() {
             return Ok(report);
         }
-        let pairs: Vec<(usize, usize)> = self
-            .edges
+        let pairs: Vec<(usize, usize)> = edge_vars
             .iter()
-            .filter(|e| var[e.from] != usize::MAX && var[e.to] != usize::MAX)
-            .map(|e| (var[e.from], var[e.to]))
+            .filter(|(a, b)| *a != usize::MAX && *b != usize::MAX)
+            .copied()
             .collect();
         let mut system = BlockCholesky::new(Symbolic::analyse(free, &pairs)?);
         let mut gradient = vec![Vector3::zeros(); free];
         let mut cost = initial;
         let mut lambda = 1e-4;
-        // The free nodes by variable index, and their poses as last accepted: a trial
-        // step is written over the free poses and undone if it does not pay, so an
-        // iteration costs what the free nodes and edges do, not every node ever
-        // added (those taken out of the graph stay in `poses`).
-        let free_nodes: Vec<usize> = (0..n).filter(|i| var[*i] != usize::MAX).collect();
-        let mut accepted: Vec<Pose2> = free_nodes.iter().map(|i| self.poses[*i]).collect();
+        // The free nodes' poses as last accepted: a trial step is written over the
+        // free poses and undone if it does not pay, so an iteration costs what the
+        // free nodes and edges do, not every node ever added (those taken out of the
+        // graph stay in `poses`).
+        let mut accepted: Vec<Pose2> = self.free.iter().map(|i| self.poses[*i]).collect();
         while report.iterations < options.max_iterations {
             report.iterations += 1;
             system.clear();
             gradient.iter_mut().for_each(|g| *g = Vector3::zeros());
-            for e in &self.edges {
+            for (e, &(va, vb)) in self.edges.iter().zip(&edge_vars) {
                 let (r, ja, jb) = linearise(e, self.poses[e.from], self.poses[e.to]);
                 let norm = r.norm();
                 let w = if e.robust && norm > options.huber {
@@ -301,7 +316,6 @@ impl PoseGraph {
                 } else {
                     1.0
                 };
-                let (va, vb) = (var[e.from], var[e.to]);
                 if va != usize::MAX {
                     system.add(va, va, &(w * ja.transpose() * ja))?;
                     gradient[va] -= w * ja.transpose() * r;
@@ -326,13 +340,13 @@ impl PoseGraph {
                         continue;
                     }
                 };
-                for ((i, p), d) in free_nodes.iter().zip(&accepted).zip(&step) {
+                for ((i, p), d) in self.free.iter().zip(&accepted).zip(&step) {
                     self.poses[*i] = Pose2::new(p.x + d[0], p.y + d[1], p.theta + d[2]);
                 }
                 let c = self.cost(&self.poses, options.huber);
                 if c.is_finite() && c <= cost {
                     improved = true;
-                    for (i, p) in free_nodes.iter().zip(accepted.iter_mut()) {
+                    for (i, p) in self.free.iter().zip(accepted.iter_mut()) {
                         *p = self.poses[*i];
                     }
                     let done = cost - c <= options.relative_tolerance * cost;
@@ -344,7 +358,7 @@ impl PoseGraph {
                     }
                     break;
                 }
-                for (i, p) in free_nodes.iter().zip(&accepted) {
+                for (i, p) in self.free.iter().zip(&accepted) {
                     self.poses[*i] = *p;
                 }
                 lambda *= 10.0;
@@ -645,5 +659,34 @@ mod tests {
                 "{k}: {p:?}"
             );
         }
+    }
+
+    /// Fixing a node takes it out of the optimisation and freeing it puts it back (the
+    /// free nodes are kept as a list, not found by a pass over every node); a node
+    /// removed twice counts once.
+    #[test]
+    fn fixing_and_freeing_a_node_moves_it_out_of_the_optimisation_and_back() {
+        let mut g = PoseGraph::new();
+        for k in 0..3 {
+            g.add_node(Pose2::new(f64::from(k) * 1.1, 0.0, 0.0));
+        }
+        let step = Pose2::new(1.0, 0.0, 0.0);
+        for k in 0..2 {
+            g.add_edge(Edge::with_sigma(k, k + 1, step, [0.1, 0.1, 0.01], false))
+                .unwrap();
+        }
+        g.set_fixed(0, true);
+        g.set_fixed(1, true);
+        g.set_fixed(1, true);
+        g.optimize(&OptimizerOptions::default()).unwrap();
+        let x = |g: &PoseGraph, k: usize| g.pose(k).unwrap().x;
+        assert_eq!(g.pose(1), Some(Pose2::new(1.1, 0.0, 0.0)));
+        assert!((x(&g, 2) - 2.1).abs() < 1e-6, "{}", x(&g, 2));
+        g.set_fixed(1, false);
+        g.optimize(&OptimizerOptions::default()).unwrap();
+        assert!((x(&g, 1) - 1.0).abs() < 1e-6 && (x(&g, 2) - 2.0).abs() < 1e-6);
+        g.remove_nodes(&[2]);
+        g.remove_nodes(&[2]);
+        assert_eq!((g.active_count(), g.edge_count()), (2, 1));
     }
 }
