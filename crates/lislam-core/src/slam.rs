@@ -211,7 +211,13 @@ pub struct SubmapOptions {
     /// seeds 1-3 and 4-6, `--config` with 0.95): summed 3.107 / 2.669 -> 3.055 /
     /// 3.090 m, Acapulco 0.222 / 0.233 -> 0.183 / 0.202 m and the campus 0.558 /
     /// 0.427 -> 0.384 / 0.329 m, but Orebro 0.378 / 0.228 -> 0.460 / 0.397 m and
-    /// Edmonton 0.331 / 0.262 -> 0.393 / 0.425 m: not taken.
+    /// Edmonton 0.331 / 0.262 -> 0.393 / 0.425 m: not taken. The whole map's answer
+    /// held to the 0.02 more a candidate within one map needs as well as the jump
+    /// margin (a build that had it; Acapulco seed 1's scan 156 had jumped 0.45 m back
+    /// along its hall at 0.931 against the submap's 0.884): with loop `min_score`
+    /// 0.35, Acapulco 0.191 / 0.205 -> 0.154 / 0.169 m over seeds 1-3 / 4-6, loop
+    /// closure summed 3.018 / 2.558 -> 3.407 / 3.113 m (the campus's seed 3 0.494 ->
+    /// 1.576 m): not taken.
     pub whole_map_fallback_below: f32,
     /// The whole map's answer replaces an accepted submap match only if the submap
     /// scores the whole map's place no more than this below its own match; 1 turns
