@@ -479,6 +479,16 @@ pub enum Association {
     Index,
 }
 
+impl std::fmt::Display for Association {
+    /// How a report names it: "stamp" or "index".
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Association::Stamp => "stamp",
+            Association::Index => "index",
+        })
+    }
+}
+
 /// Accuracy against a reference trajectory.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReferenceReport {
@@ -502,10 +512,7 @@ impl ReferenceReport {
              Relative pose error (consecutive pairs): {:.5} +/- {:.5} m, {:.5} +/- {:.5} deg\n\
              Absolute trajectory error after alignment: RMSE {:.5} m, max {:.5} m",
             self.matched,
-            match self.association {
-                Association::Stamp => "stamp",
-                Association::Index => "index",
-            },
+            self.association,
             self.rpe.translation.mean,
             self.rpe.translation.std,
             self.rpe.rotation_deg.mean,

@@ -5,8 +5,8 @@ use clap::Subcommand;
 use lislam_core::{Point2, Stamp};
 use lislam_io::consistency::{revisit_consistency, ConsistencyOptions};
 use lislam_io::metrics::{
-    parse_relations, reference_metric, relation_errors, Association, Relation, RelationError,
-    SamePose, ScoredRelations, Trajectory,
+    parse_relations, reference_metric, relation_errors, Relation, RelationError, SamePose,
+    ScoredRelations, Trajectory,
 };
 use lislam_io::relation_check::{
     check_relations, scan_points, CheckedRelations, RelationCheckOptions,
@@ -310,10 +310,6 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
                 scans.len(),
                 t.len()
             );
-            let by = match by {
-                Association::Stamp => "stamp",
-                Association::Index => "index",
-            };
             outln!("Scans placed: {placed} of {} (by {by})", scans.len());
             let o = ConsistencyOptions {
                 gap: *gap,

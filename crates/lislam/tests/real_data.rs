@@ -45,16 +45,21 @@ fn map(log: &Path, out: &Path, extra: &[&str]) -> String {
     stdout
 }
 
-/// `lislam eval reference` of a trajectory against a reference (log or TUM): its report.
-fn eval_reference(trajectory: &Path, reference: &Path) -> String {
-    let (ok, rep, err) = lislam(&[
+/// `lislam eval SUB --trajectory T FLAG PATH`: (success, stdout, stderr).
+fn eval(sub: &str, trajectory: &Path, flag: &str, path: &Path) -> (bool, String, String) {
+    lislam(&[
         "eval",
-        "reference",
+        sub,
         "--trajectory",
         trajectory.to_str().unwrap(),
-        "--reference",
-        reference.to_str().unwrap(),
-    ]);
+        flag,
+        path.to_str().unwrap(),
+    ])
+}
+
+/// `lislam eval reference` of a trajectory against a reference (log or TUM): its report.
+fn eval_reference(trajectory: &Path, reference: &Path) -> String {
+    let (ok, rep, err) = eval("reference", trajectory, "--reference", reference);
     assert!(ok, "{err}");
     rep
 }
@@ -222,14 +227,7 @@ fn revisit_consistency_sees_a_loop_closed_a_degree_wrong() {
     let log = d.join("intel/intel.gfs.log");
     // (median, share within 0.05 m) of the log's scans placed by `trajectory`.
     let score = |trajectory: &Path| -> (f64, f64) {
-        let (ok, out, err) = lislam(&[
-            "eval",
-            "consistency",
-            "--trajectory",
-            trajectory.to_str().unwrap(),
-            "--log",
-            log.to_str().unwrap(),
-        ]);
+        let (ok, out, err) = eval("consistency", trajectory, "--log", &log);
         assert!(ok && out.contains("Scans placed: 910 of 910"), "{out}{err}");
         let share = out
             .split(" within 0.05 m")
@@ -289,14 +287,12 @@ fn intel_relations_metric_of_the_corrected_poses() {
         "{t} {r}"
     );
     // Without the offset no relation matches, and the error says what to do.
-    let (ok, _, err) = lislam(&[
-        "eval",
+    let (ok, _, err) = eval(
         "relations",
-        "--trajectory",
-        p.to_str().unwrap(),
+        &p,
         "--relations",
-        d.join("intel/intel.relations").to_str().unwrap(),
-    ]);
+        &d.join("intel/intel.relations"),
+    );
     assert!(!ok && err.contains("--time-offset"), "{err}");
 }
 
