@@ -105,7 +105,10 @@ pub struct LoopClosureOptions {
     /// campus 0.29 m at 30 and 5.97 m at 60. On the walk, before the recheck and the
     /// wider coverage of `recheck_optimizations`, 10 and 40 laps kept 57 and 218
     /// submaps (59 and 231 MB) with 30 nodes, 22 and 124 (34 and 157 MB) with 40, and
-    /// 8 and 17 (23 and 42 MB) with 60.
+    /// 8 and 17 (23 and 42 MB) with 60. Measured again at loop `min_score` 0.35 with
+    /// 40: summed over seeds 1-3 / 4-6 3.070 / 3.025 m against 3.018 / 2.558 m
+    /// (Acapulco, mean of three seeds, 0.221 / 0.351 m against 0.191 / 0.205 m);
+    /// not taken.
     pub submap_nodes: usize,
     /// A node is searched in a submap whose centre is within this distance of it (m).
     /// Default 15, as Cartographer's `max_constraint_distance`. Measured from the

@@ -10,7 +10,7 @@
 //! SLAM's own matcher (no map, no lateral inhibition) so that it cannot share its
 //! errors.
 
-use crate::metrics::{Relation, Trajectory};
+use crate::metrics::{Relation, RelationError, ScoredRelations, Trajectory};
 use lislam_core::{LaserScan, Point2, Pose2, Stamp};
 use std::collections::HashMap;
 
@@ -334,6 +334,33 @@ impl CheckedRelations {
             .filter(|f| f.refused(&self.options))
             .count()
     }
+
+    /// The two scans' own answer, scored like a trajectory on the relations of
+    /// `scored` that were checked: each relation's error is that of its refit (the ICP
+    /// between its two raw scans, started at the relation's own pose) instead of the
+    /// trajectory's. It is what the pair of scans says of the relation alone, with no
+    /// map and no other scan, from a start that favours the relation, so that a
+    /// trajectory's figure on the same relations can be read against it. `relations`
+    /// is the list both were made from; `poses` in the result are those of `scored`.
+    pub fn refit_errors(
+        &self,
+        relations: &[Relation],
+        scored: &ScoredRelations,
+    ) -> ScoredRelations {
+        let errors = scored
+            .errors
+            .iter()
+            .filter_map(|e| {
+                let fit = self.fit(e.relation)?;
+                let relation = relations.get(e.relation)?;
+                Some(RelationError {
+                    error: relation.delta.inverse() * fit.refit,
+                    ..*e
+                })
+            })
+            .collect();
+        ScoredRelations { errors, ..*scored }
+    }
 }
 
 /// Checks each relation against the scans at its stamps. `scans` are a log's scans
@@ -497,6 +524,77 @@ mod tests {
         let f = c.fit(1).unwrap();
         assert!(truth.between(f.refit).theta.abs() < 1e-4, "{f:?}");
         assert!(f.own_inliers < 0.6 && f.refit_inliers > 0.99, "{f:?}");
+    }
+
+    #[test]
+    fn the_scans_own_answer_is_scored_on_the_relations_checked() {
+        let poses = [Pose2::new(2.0, 1.0, 0.2), Pose2::new(2.6, 1.3, 0.7)];
+        let scans: Vec<(Stamp, Vec<Point2>)> = poses
+            .iter()
+            .enumerate()
+            .map(|(k, p)| (Stamp::from_micros(k as i64 * 1_000_000), room(*p)))
+            .collect();
+        let truth = poses[0].between(poses[1]);
+        let relation = |delta| Relation {
+            t1: Stamp::from_micros(0),
+            t2: Stamp::from_micros(1_000_000),
+            delta,
+        };
+        // Half a degree off the truth: taken (the refit gains little). Four degrees
+        // off: refused. A stamp without a scan: not checked.
+        let relations = [
+            relation(truth * Pose2::new(0.0, 0.0, 0.5f64.to_radians())),
+            relation(truth * Pose2::new(0.0, 0.0, 4f64.to_radians())),
+            Relation {
+                t2: Stamp::from_micros(5_000_000),
+                ..relation(truth)
+            },
+        ];
+        let c = check_relations(
+            &relations,
+            &scans,
+            0.0,
+            0.01,
+            &RelationCheckOptions::default(),
+        );
+        assert!(!c.refuses(0) && c.refuses(1), "{c:?}");
+        // The trajectory scored: exactly at the truth on all three.
+        let trajectory = Trajectory {
+            stamps: scans
+                .iter()
+                .map(|s| s.0)
+                .chain([Stamp::from_micros(5_000_000)])
+                .collect(),
+            poses: vec![poses[0], poses[1], poses[1]],
+        };
+        let scored = crate::metrics::relation_errors(
+            &trajectory,
+            &relations,
+            0.0,
+            0.01,
+            crate::metrics::SamePose::LeaveOut,
+        );
+        assert_eq!(scored.errors.len(), 3);
+        // Both checked relations are scored, the refused one too; the one without a
+        // scan is not.
+        let refits = c.refit_errors(&relations, &scored);
+        assert_eq!(refits.errors.len(), 2);
+        assert_eq!(refits.unmatched, scored.unmatched);
+        // Each refit sits at the truth: its error is the relation's own offset.
+        for (e, deg) in refits.errors.iter().zip([0.5, 4.0]) {
+            assert_eq!(e.poses, scored.errors[e.relation].poses);
+            assert!(
+                (e.error.theta.abs().to_degrees() - deg).abs() < 0.01
+                    && e.error.translation().norm() < 1e-3,
+                "{e:?}"
+            );
+        }
+        // Those the scans do not refuse, as a report scores them.
+        let kept = c.refit_errors(&relations, &scored.retain(|k| !c.refuses(k)));
+        assert_eq!(
+            kept.errors.iter().map(|e| e.relation).collect::<Vec<_>>(),
+            [0]
+        );
     }
 
     #[test]

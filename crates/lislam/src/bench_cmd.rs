@@ -9,7 +9,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use lislam_io::consistency::{revisit_consistency, ConsistencyOptions};
 use lislam_io::metrics::{
     parse_relations, reference_metric, relation_errors, relations_metric, relations_metric_with,
-    Relation, SamePose, Trajectory,
+    Relation, RelativeErrors, SamePose, ScoredRelations, Trajectory,
 };
 use lislam_io::relation_check::{check_relations, CheckedRelations, RelationCheckOptions};
 use std::fmt::Write as _;
@@ -212,8 +212,9 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
     );
     let stop = AtomicBool::new(false);
     let mut rows = Vec::new();
-    // Per log with relations: (dataset, relations checked against its scans, refused).
-    let mut checks: Vec<(String, usize, usize)> = Vec::new();
+    // Per log with relations: (dataset, relations checked against its scans, refused,
+    // the scans' own answer on the ones scored, all and not refused).
+    let mut checks: Vec<(String, usize, usize, [RelativeErrors; 2])> = Vec::new();
     // Per log with reference poses: (dataset, the revisit consistency of those poses).
     let mut reference_revisits: Vec<(String, f64)> = Vec::new();
     for log in &logs {
@@ -321,7 +322,13 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             if let (Some(r), None) = (&relations, &checked) {
                 let offset = guess_time_offset(&trajectory, r);
                 let c = check_relations(r, &scans, offset, 0.01, &RelationCheckOptions::default());
-                checks.push((dataset.clone(), c.fits.len(), c.refused()));
+                // The scans' own answer on the relations the table scores, all and
+                // those they do not refuse (the same for every run of the log: its
+                // stamps are the log's).
+                let scored = relation_errors(&trajectory, r, offset, 0.01, SamePose::LeaveOut);
+                let own = |s: &ScoredRelations| c.refit_errors(r, s).summary();
+                let refits = [own(&scored), own(&scored.retain(|k| !c.refuses(k)))];
+                checks.push((dataset.clone(), c.fits.len(), c.refused(), refits));
                 checked = Some(c);
             }
             let relations_text = relations.as_ref().map(|r| {
@@ -446,7 +453,7 @@ fn loop_precision(
 fn table(
     rows: &[Row],
     synthetic: Option<&SyntheticOdometry>,
-    checks: &[(String, usize, usize)],
+    checks: &[(String, usize, usize, [RelativeErrors; 2])],
     reference_revisits: &[(String, f64)],
 ) -> String {
     let mut t = String::new();
@@ -501,16 +508,25 @@ fn table(
             "\nOdometry \"synthetic\": integrated from the reference poses with seeded noise ({seeds})."
         );
     }
-    for (dataset, checked, refused) in checks.iter().filter(|c| c.2 > 0) {
+    for (dataset, checked, refused, refits) in checks.iter().filter(|c| c.2 > 0) {
         let o = RelationCheckOptions::default();
         let _ = writeln!(
             t,
             "\nRelations checked against the scans they name ({dataset}): of {checked} on two \
              scans of the log, {refused} are refused by them, the ICP from the relation's own \
              pose laying more than {:.0} % more of the second scan within {} m of the first \
-             (`lislam eval relations --log`); \"the scans do not refuse\" scores the others.",
+             (`lislam eval relations --log`); \"the scans do not refuse\" scores the others. \
+             The scans' own answer (each pair's ICP from the relation's pose, no map, no other \
+             scan) scores {:.3} m, {:.2} deg on the {} the table scores and {:.3} m, {:.2} deg \
+             on the {} of them not refused: what the two scans alone make of the relations.",
             o.refused_gain * 100.0,
-            o.inlier_distance
+            o.inlier_distance,
+            refits[0].translation.mean,
+            refits[0].rotation_deg.mean,
+            refits[0].used,
+            refits[1].translation.mean,
+            refits[1].rotation_deg.mean,
+            refits[1].used
         );
     }
     if !reference_revisits.is_empty() {

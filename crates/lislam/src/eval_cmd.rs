@@ -141,23 +141,39 @@ pub fn read_scan_points(log: &Path, options: &ReaderOptions) -> Result<Vec<(Stam
     Ok(out)
 }
 
-/// What the check of the relations against the log's scans found, and the
-/// trajectory's relations metric on the scored relations the scans do not refuse.
-pub fn checked_report(checked: &CheckedRelations, scored: &ScoredRelations, log: &Path) -> String {
+/// What the check of the relations against the log's scans found, the trajectory's
+/// relations metric on the scored relations the scans do not refuse, and the scans'
+/// own answer (each pair's ICP, see [`CheckedRelations::refit_errors`]) on those and
+/// on every scored relation, to read the trajectory's figures against.
+pub fn checked_report(
+    checked: &CheckedRelations,
+    relations: &[Relation],
+    scored: &ScoredRelations,
+    log: &Path,
+) -> String {
     let o = &checked.options;
     let kept = scored.retain(|k| !checked.refuses(k));
+    let own = |s: &ScoredRelations| checked.refit_errors(relations, s).summary();
+    let (all, not_refused) = (own(scored), own(&kept));
     format!(
         "Checked against the scans of {}: of {} relations on two scans of the log, {} are \
          refused by them (the ICP from the relation's own pose lays more than {:.0} % more of the \
          second scan within {} m of the first)\n\
-         On the {} scored relations the scans do not refuse:\n{}",
+         On the {} scored relations the scans do not refuse:\n{}\n\
+         The scans' own answer (each pair's ICP from the relation's pose, no map, no other \
+         scan), on the {} scored relations checked: {:.5} m, {:.5} deg; on the {} not refused:\n{}",
         log.display(),
         checked.fits.len(),
         checked.refused(),
         o.refused_gain * 100.0,
         o.inlier_distance,
         kept.errors.len(),
-        kept.summary().report()
+        kept.summary().report(),
+        all.used,
+        all.translation.mean,
+        all.rotation_deg.mean,
+        not_refused.used,
+        not_refused.report()
     )
 }
 
@@ -266,7 +282,7 @@ pub fn run(cmd: &EvalCommand) -> Result<()> {
                         *tolerance,
                         &RelationCheckOptions::default(),
                     );
-                    outln!("{}", checked_report(&c, &scored, log));
+                    outln!("{}", checked_report(&c, &rel, &scored, log));
                     Some(c)
                 }
                 None => None,

@@ -400,6 +400,12 @@ enum Counted {
     NotRefused,
 }
 
+/// The rotational error (deg) of the Intel subset's relations against what each
+/// relation's two scans make of it alone (the ICP between them from the relation's
+/// pose, `lislam eval relations --log`): on the 107 scored and on the 98 of them the
+/// scans do not refuse.
+const SCANS_OWN_DEG: [f64; 2] = [0.53837, 0.29968];
+
 /// The Intel relations metric of a trajectory (translation m, rotation deg).
 fn intel_relations_counted(trajectory: &Path, d: &Path, counted: Counted) -> (f64, f64) {
     let relations = d.join("intel/intel.relations");
@@ -440,6 +446,21 @@ fn intel_relations_counted(trajectory: &Path, d: &Path, counted: Counted) -> (f6
         assert_eq!(number_after(&rep, ": of"), 118.0, "{rep}");
         assert_eq!(number_after(&rep, "of the log,"), 17.0, "{rep}");
         assert_eq!(number_after(&rep, "On the"), 98.0, "{rep}");
+        // The scans' own answer, each pair's ICP from the relation's pose: it sees no
+        // trajectory either (measured 0.01717 m / 0.53837 deg on the 107 and 0.01644
+        // m / 0.29968 deg on the 98).
+        let own = &rep[rep.find("The scans' own answer").unwrap()..];
+        assert_eq!(number_after(own, "on the"), 107.0, "{rep}");
+        let (m, deg) = (number_after(own, "checked:"), number_after(own, " m,"));
+        assert!(
+            (m - 0.01717).abs() < 1e-5 && (deg - SCANS_OWN_DEG[0]).abs() < 1e-4,
+            "{rep}"
+        );
+        let deg = number_after(
+            &own[own.find("98 not refused:").unwrap()..],
+            "Abs rotational error",
+        );
+        assert!((deg - SCANS_OWN_DEG[1]).abs() < 1e-4, "{rep}");
         let kept = &rep[rep.find("do not refuse:").unwrap()..];
         return (
             number_after(kept, "Abs translational error"),
@@ -478,6 +499,7 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
     assert!(summary.contains("loop closure:"), "{summary}");
     let (t0, r0) = intel_relations(&front.join("trajectory.tum"), &d);
     let (t1, r1) = intel_relations(&global.join("trajectory.tum"), &d);
+    let r107 = r1;
     // The corrected poses score 0.0362 m / 0.678 deg (the test above). Measured with
     // odometry synthesised from them (2 % per step, 0.57 deg/m of drift, seed 1): the
     // single map 0.0245 m / 0.646 deg, global SLAM 0.0185 m / 0.508 deg (0.0193 m /
@@ -513,6 +535,12 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
         t1 < 0.0195 && r1 < 0.27 && r1 < r0,
         "with loop closure, not refused: {t1} m {r1} deg"
     );
+    // Each below what the relations' own pairs of scans make of them alone (the ICP
+    // from the relation's pose): on the 98, 0.247 against 0.300 deg; on the 107,
+    // 0.508 against 0.538 deg, where Cartographer's 0.453 deg is on another set of
+    // relations (the whole log's).
+    assert!(r1 < SCANS_OWN_DEG[1], "{r1} deg");
+    assert!(r107 < SCANS_OWN_DEG[0], "{r107} deg");
     // The redrawn map is exported like the frontend's.
     for f in [
         "map.pgm",
