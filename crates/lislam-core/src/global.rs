@@ -372,6 +372,13 @@ pub struct LoopClosureOptions {
     /// Standard deviations of the frontend's relative pose between consecutive nodes
     /// (x, y in m, heading in rad). Default (0.05, 0.05, 0.01).
     pub frontend_sigma: [f64; 3],
+    /// The frontend edge into a node whose scan restarted the submaps (a jump to the
+    /// whole map's answer, see [`crate::slam::SubmapOptions::restart_after_jump`]) has
+    /// this many times `frontend_sigma`, under the robust loss, and the node gets its
+    /// odometry edge with the odometry edges off too: the frontend was not sure of
+    /// the jump, and the odometry and the loop edges decide. Default 10; 1 holds it
+    /// as firmly as any.
+    pub restart_edge_sigma_factor: f64,
     /// Odometry edges between consecutive nodes, where both scans carry odometry.
     /// Default off (see [`OdometryEdgeOptions`] for why and what they measured).
     pub odometry: OdometryEdgeOptions,
@@ -492,6 +499,7 @@ impl Default for LoopClosureOptions {
             background: false,
             sample_every: 2,
             frontend_sigma: [0.05, 0.05, 0.01],
+            restart_edge_sigma_factor: 10.0,
             odometry: OdometryEdgeOptions::default(),
             submap_sigma: [0.05, 0.05, 0.01],
             loop_sigma: [0.02, 0.02, 0.005],
@@ -963,7 +971,7 @@ impl GlobalSlam {
         });
         let inserted = matches!(out.status, ScanStatus::First | ScanStatus::Inserted);
         if inserted && out.node {
-            self.add_node(scan, out.pose)?;
+            self.add_node(scan, out.pose, out.restarted)?;
         }
         let (anchor, relative) = match self.nodes.last() {
             Some(n) => (Some(self.nodes.len() - 1), n.local.between(out.pose)),
@@ -1240,7 +1248,12 @@ impl GlobalSlam {
         }
     }
 
-    fn add_node(&mut self, scan: &LaserScan, local: Pose2) -> Result<(), GlobalError> {
+    fn add_node(
+        &mut self,
+        scan: &LaserScan,
+        local: Pose2,
+        restarted: bool,
+    ) -> Result<(), GlobalError> {
         let id = self.nodes.len();
         let estimate = match self.nodes.last() {
             Some(prev) => self.node_pose(prev).unwrap_or(prev.local) * prev.local.between(local),
@@ -1248,22 +1261,31 @@ impl GlobalSlam {
         };
         let g = self.graph.add_node(estimate);
         if let Some(prev) = self.nodes.last() {
+            let loose = restarted && self.options.restart_edge_sigma_factor > 1.0;
+            let factor = if loose {
+                self.options.restart_edge_sigma_factor
+            } else {
+                1.0
+            };
             self.graph.add_edge(Edge::with_sigma(
                 prev.vertex,
                 g,
                 prev.local.between(local),
-                self.options.frontend_sigma,
-                false,
+                self.options.frontend_sigma.map(|s| s * factor),
+                loose,
             ))?;
         } else {
             self.graph.set_fixed(g, true);
         }
         let odo = self.options.odometry;
+        // Kept for every node, so that a node whose scan restarted the submaps has
+        // its odometry edge, the other side of its loose frontend edge, with the
+        // odometry edges off too.
         let odometry = scan
             .odometry
-            .filter(|_| odo.enabled && self.frontend.options().motion.use_odometry);
+            .filter(|_| self.frontend.options().motion.use_odometry);
         if let (Some((v, before)), Some(now)) = (self.last_odometry, odometry) {
-            if !self.graph.is_removed(v) {
+            if !self.graph.is_removed(v) && (odo.enabled || restarted) {
                 let step = before.between(now);
                 self.graph
                     .add_edge(Edge::with_sigma(v, g, step, odo.sigma(step), true))?;
@@ -2118,6 +2140,51 @@ mod tests {
             ..LoopClosureOptions::default()
         };
         run(&walls(), 20.0, &path(&laps, 0.4), options, None)
+    }
+
+    /// A node whose scan restarted the submaps (a jump to the whole map's answer the
+    /// frontend could not be sure of) is tied to the one before loosely, under the
+    /// robust loss, and by its odometry although the odometry edges are off; any
+    /// other node firmly, by the frontend alone.
+    #[test]
+    fn a_restarted_node_is_tied_loosely_and_by_its_odometry() {
+        let truth = path(&lap_waypoints(1), 0.4);
+        let options = LoopClosureOptions::default();
+        assert!(!options.odometry.enabled);
+        let (mut slam, _) = run(&walls(), 20.0, &truth[..8], options, Some(1.0));
+        let into = |slam: &mut GlobalSlam, k: usize, restarted: bool| {
+            let mut scan = scan_in(&walls(), 20.0, truth[k], Stamp::from_micros(k as i64));
+            scan.odometry = Some(truth[k]);
+            slam.add_node(&scan, truth[k], restarted).unwrap();
+            let to = slam.nodes.last().map(|n| n.vertex).unwrap();
+            let edges: Vec<Edge> = slam
+                .graph
+                .edges()
+                .iter()
+                .filter(|e| {
+                    e.to == to && !slam.submaps.iter().flatten().any(|s| s.vertex == e.from)
+                })
+                .copied()
+                .collect();
+            edges
+        };
+        let diagonal = |e: &Edge| [0, 1, 2].map(|k| e.sqrt_information[(k, k)]);
+        let firm = options.frontend_sigma.map(|s| 1.0 / s);
+        let edges = into(&mut slam, 8, false);
+        assert_eq!(edges.len(), 1, "{edges:?}");
+        assert!(!edges[0].robust && diagonal(&edges[0]) == firm, "{edges:?}");
+        let edges = into(&mut slam, 9, true);
+        assert_eq!(edges.len(), 2, "{edges:?}");
+        let f = options.restart_edge_sigma_factor;
+        let loose = firm.map(|u| u / f);
+        let frontend = edges.iter().find(|e| diagonal(e) == loose);
+        assert!(frontend.is_some_and(|e| e.robust), "{edges:?}");
+        let odometry = edges.iter().find(|e| diagonal(e) != loose);
+        let step = truth[8].between(truth[9]);
+        assert!(
+            odometry.is_some_and(|e| e.robust && (e.measurement.x - step.x).abs() < 1e-9),
+            "{edges:?}"
+        );
     }
 
     /// On the second lap every node is searched in the first lap's submaps; the loop

@@ -100,6 +100,8 @@ pub struct MotionOptions {
     /// refused nothing on the corridor (0.885 m) and left Orebro at 0.485 / 0.175 /
     /// 0.449 m on seeds 2 / 3 / 6. So its gains and losses on these logs come from
     /// small differences that grow, not from the large jumps it is meant for.
+    /// Orebro's turned tail is mended instead by letting the pose graph undo the
+    /// jump (see [`SubmapOptions::restart_after_jump`]).
     pub odometry_jump_floor: f32,
     /// See `odometry_jump_floor`. Default 0.6. With the floor held wherever the
     /// refinement was accepted (0.45), seeds 1-3 gave 3.13 / 7.20 m and seeds 4-6
@@ -267,6 +269,35 @@ pub struct SubmapOptions {
     ///   7.4 / 6.0 mm against 8.0 / 5.8 mm without odometry, 6.9 / 6.3 mm against 7.4
     ///   / 5.6 mm with it; the fixed sensor in the room 0.54 mm against 0.53 mm.
     pub draw_period: f64,
+    /// With odometry, when the whole map's second chance places a scan more than
+    /// `[m, rad]` from where the submap matched it, the active submaps are finished
+    /// there and a new one starts at the scan: the frontend's choice between the two
+    /// then lies in the one frontend edge into that scan's node, which the pose graph
+    /// holds loosely (see `LoopClosureOptions::restart_edge_sigma_factor`) against
+    /// the odometry edge beside it, instead of in every later node's edge to a submap
+    /// that holds both sides of the jump. `[0, 0]` turns it off. Default 0.1 m, 2 deg.
+    /// On Orebro the submap put scan 213 5.4 deg off the odometry and the whole map
+    /// 7.5 deg off (seed 3), turning the tail 7-9 deg on five of nine seeds, with no
+    /// loop edge to bring it back. Measured with `lislam bench datasets --seeds 3`
+    /// (synthetic odometry, seeds 1-3 / 4-6 / 7-9, the last two with
+    /// `[synthetic_odometry] seed` in `--config`), loop-closure ATE summed over the 11
+    /// logs: 2.654 / 2.468 / 2.832 m against 3.018 / 2.558 / 3.008 m without it;
+    /// only Orebro (mean over the nine seeds 0.341 -> 0.161 m, worst 0.601 -> 0.354)
+    /// and the Freiburg campus (0.398 -> 0.369 m) moved, every other run the same.
+    pub restart_after_jump: [f64; 2],
+    /// A jump restarts the submaps only if the prediction (odometry from the last
+    /// pose) lies within `[m, rad]` of the whole map's answer: the loose edge rests on
+    /// the odometry edge beside it. Default 1 m, 20 deg. On fhw (seed 5) a scan taken
+    /// while turning on the spot, 41 deg from its prediction in both maps, split the
+    /// run there otherwise (ATE 4.9 against 0.18 m).
+    pub restart_within_prediction: [f64; 2],
+    /// A jump restarts the submaps only from a submap match below this quality: a
+    /// scan the submap placed well is no doubt the graph needs to keep open. Default
+    /// 0.7 (Orebro's scan 213: 0.60-0.67 over nine seeds). Without it, jumps from
+    /// matches at 0.84-0.90 restarted the submaps on Intel, Acapulco and the infinite
+    /// corridor too: loop closure summed over seeds 1-3 / 4-6 2.791 / 2.618 m, and the
+    /// Intel relations on seed 1 0.0189 m / 0.522 deg against 0.0185 m / 0.508 deg.
+    pub restart_below: f32,
 }
 
 impl Default for SubmapOptions {
@@ -279,6 +310,9 @@ impl Default for SubmapOptions {
             whole_map_fallback_below: 0.9,
             whole_map_fallback_max_drop: 0.05,
             draw_period: 0.1,
+            restart_after_jump: [0.1, 2f64.to_radians()],
+            restart_within_prediction: [1.0, 20f64.to_radians()],
+            restart_below: 0.7,
         }
     }
 }
@@ -425,6 +459,10 @@ pub struct ScanOutcome {
     /// Whether the scan was drawn into the map: every first and inserted scan but a
     /// fast sensor's between the ones drawn (see [`SubmapOptions::draw_period`]).
     pub drawn: bool,
+    /// Whether a jump to the whole map's answer finished the active submaps at this
+    /// scan, which starts new ones (see [`SubmapOptions::restart_after_jump`]): its
+    /// node's frontend edge is a choice the frontend could not be sure of.
+    pub restarted: bool,
 }
 
 /// Where a wide search placed a scan: `world_from_robot` in the frontend's frame, the
@@ -460,6 +498,9 @@ pub struct SlamStats {
     /// observed (see [`MotionOptions::map_new_ground_by_odometry`]); counted in
     /// `inserted` too.
     pub by_odometry: usize,
+    /// Jumps to the whole map's answer that restarted the submaps (see
+    /// [`SubmapOptions::restart_after_jump`]); counted in `fallbacks` too.
+    pub restarts: usize,
 }
 
 /// A local map the frontend matches against and inserts into.
@@ -730,7 +771,11 @@ impl Slam {
             relocalized: false,
             by_odometry: false,
             drawn: false,
+            restarted: false,
         };
+        // Set when the whole map's answer jumps from the submap's (see
+        // `SubmapOptions::restart_after_jump`).
+        let mut restart = false;
         if n < MIN_POINTS {
             self.stats.empty += 1;
         } else if self.last.is_none() {
@@ -814,6 +859,17 @@ impl Slam {
                         if contradicted {
                             self.stats.fallbacks_refused += 1;
                         } else {
+                            let [far, turned] = self.options.submaps.restart_after_jump;
+                            let [near, near_turn] = self.options.submaps.restart_within_prediction;
+                            let jump = m.pose.between(m2.pose);
+                            let from_prediction = prediction.pose.between(m2.pose);
+                            restart = odometry_predicts
+                                && m.accepted
+                                && m.quality < self.options.submaps.restart_below
+                                && (far > 0.0 || turned > 0.0)
+                                && (jump.translation().norm() > far || jump.theta.abs() > turned)
+                                && from_prediction.translation().norm() < near
+                                && from_prediction.theta.abs() < near_turn;
                             m = m2;
                             self.stats.fallbacks += 1;
                         }
@@ -911,6 +967,18 @@ impl Slam {
                 let d = l.between(pose);
                 d.translation().norm() >= o.min_distance || d.theta.abs() >= o.min_angle
             });
+            // A jump restarts the submaps at this scan: it is drawn into new ones
+            // only, and is a node, their origin.
+            if restart && outcome.status == ScanStatus::Inserted && o.nodes > 0 {
+                if let Ok(fresh) = Submap::new(self.next_id, &self.options) {
+                    self.next_id += 1;
+                    self.finished.append(&mut self.active);
+                    self.active.push(fresh);
+                    outcome.node = true;
+                    outcome.restarted = true;
+                    self.stats.restarts += 1;
+                }
+            }
             if outcome.node {
                 self.last_node = Some(pose);
             }

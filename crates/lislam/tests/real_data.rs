@@ -608,7 +608,9 @@ fn intel_keeps_a_scan_where_the_whole_map_places_it_against_the_submap() {
 /// than middling anywhere stays there. On Orebro with synthetic odometry seed 2, scan
 /// 213's search found places at quality 0.63 (submap) and 0.72 (whole map) 5 and 9
 /// deg off the odometry, took one, and the run ended 10.8 deg turned there, at ATE
-/// 0.637 m (the default, no floor; 0.601 m at loop `min_score` 0.35).
+/// 0.637 m (no floor; 0.601 m at loop `min_score` 0.35, and 0.177 m since a jump
+/// restarts the submaps, `[slam.submaps] restart_after_jump`, which the graph then
+/// undoes: see `orebro_undoes_a_jump_it_could_not_be_sure_of`).
 #[test]
 fn orebro_keeps_a_scan_that_fits_nowhere_well_at_the_odometry_with_the_jump_floor() {
     let Some(d) = data_dir() else { return };
@@ -626,9 +628,36 @@ fn orebro_keeps_a_scan_that_fits_nowhere_well_at_the_odometry_with_the_jump_floo
             &toml,
         ));
     }
-    // Measured: ATE 0.601 m without the floor, 0.106 m with it (0.637 and 0.098 m at
-    // loop `min_score` 0.4).
+    // Measured: ATE 0.177 m without the floor, 0.100 m with it (0.601 and 0.106 m
+    // before the restart of `restart_after_jump`; 0.637 and 0.098 m at loop
+    // `min_score` 0.4).
     assert!(ate[1] < 0.2 && ate[1] < ate[0], "{ate:?}");
+}
+
+/// A jump to the whole map's answer restarts the submaps (`[slam.submaps]
+/// restart_after_jump`), so that the pose graph can undo it. On Orebro with synthetic
+/// odometry seed 3, scan 213 fits nowhere well: the submap put it 5.4 deg off the
+/// odometry, the whole map 7.5 deg, and the run kept the whole map's answer; inside
+/// two submaps that hold both sides of the jump, every later node repeated it, and
+/// the tail came back turned.
+#[test]
+fn orebro_undoes_a_jump_it_could_not_be_sure_of() {
+    let Some(d) = data_dir() else { return };
+    let log = d.join("radish-corrected/orebro-corrected.log.gz");
+    let dir = temp_dir("orebro-restart");
+    let mut ate = Vec::new();
+    // The default, then without the restart.
+    for extra in ["", "[slam.submaps]\nrestart_after_jump = [0.0, 0.0]\n"] {
+        let toml = format!("[synthetic_odometry]\nseed = 3\n{extra}");
+        ate.push(ate_synthetic_with(
+            &log,
+            &dir,
+            &format!("restart{}", ate.len()),
+            &toml,
+        ));
+    }
+    // Measured: ATE 0.119 m with the restart, 0.466 m without it.
+    assert!(ate[0] < 0.2 && ate[1] > 0.4, "{ate:?}");
 }
 
 /// A node far along a pass since the last loop edge is searched in a wider window
