@@ -489,20 +489,30 @@ mod tests {
         assert!(own < 0.7, "{own}");
     }
 
-    #[test]
-    fn a_relation_its_scans_refuse_is_told_from_one_they_take() {
+    /// Two scans of the room a second apart, with the poses they were taken at.
+    fn two_scans() -> ([Pose2; 2], Vec<(Stamp, Vec<Point2>)>) {
         let poses = [Pose2::new(2.0, 1.0, 0.2), Pose2::new(2.6, 1.3, 0.7)];
-        let scans: Vec<(Stamp, Vec<Point2>)> = poses
+        let scans = poses
             .iter()
             .enumerate()
             .map(|(k, p)| (Stamp::from_micros(k as i64 * 1_000_000), room(*p)))
             .collect();
-        let truth = poses[0].between(poses[1]);
-        let relation = |delta| Relation {
+        (poses, scans)
+    }
+
+    /// A relation from the first scan to the second of [`two_scans`].
+    fn relation(delta: Pose2) -> Relation {
+        Relation {
             t1: Stamp::from_micros(0),
             t2: Stamp::from_micros(1_000_000),
             delta,
-        };
+        }
+    }
+
+    #[test]
+    fn a_relation_its_scans_refuse_is_told_from_one_they_take() {
+        let (poses, scans) = two_scans();
+        let truth = poses[0].between(poses[1]);
         let relations = [
             relation(truth),
             relation(truth * Pose2::new(0.0, 0.0, 0.07)),
@@ -528,18 +538,8 @@ mod tests {
 
     #[test]
     fn the_scans_own_answer_is_scored_on_the_relations_checked() {
-        let poses = [Pose2::new(2.0, 1.0, 0.2), Pose2::new(2.6, 1.3, 0.7)];
-        let scans: Vec<(Stamp, Vec<Point2>)> = poses
-            .iter()
-            .enumerate()
-            .map(|(k, p)| (Stamp::from_micros(k as i64 * 1_000_000), room(*p)))
-            .collect();
+        let (poses, scans) = two_scans();
         let truth = poses[0].between(poses[1]);
-        let relation = |delta| Relation {
-            t1: Stamp::from_micros(0),
-            t2: Stamp::from_micros(1_000_000),
-            delta,
-        };
         // Half a degree off the truth: taken (the refit gains little). Four degrees
         // off: refused. A stamp without a scan: not checked.
         let relations = [

@@ -319,52 +319,63 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             )
             .with_context(|| format!("mapping {} failed", log.display()))?;
             let trajectory = read_tum(&out.join("trajectory.tum"))?;
-            if let (Some(r), None) = (&relations, &checked) {
+            // Scored once for the metric, the relations the scans do not refuse and,
+            // on the first run, the scans' own answer.
+            let scored = relations.as_ref().map(|r| {
                 let offset = guess_time_offset(&trajectory, r);
-                let c = check_relations(r, &scans, offset, 0.01, &RelationCheckOptions::default());
+                let scored = relation_errors(&trajectory, r, offset, 0.01, SamePose::LeaveOut);
+                (offset, scored)
+            });
+            if let (Some(r), Some((offset, scored)), None) = (&relations, &scored, &checked) {
+                let c = check_relations(r, &scans, *offset, 0.01, &RelationCheckOptions::default());
                 // The scans' own answer on the relations the table scores, all and
                 // those they do not refuse (the same for every run of the log: its
                 // stamps are the log's).
-                let scored = relation_errors(&trajectory, r, offset, 0.01, SamePose::LeaveOut);
                 let own = |s: &ScoredRelations| c.refit_errors(r, s).summary();
-                let refits = [own(&scored), own(&scored.retain(|k| !c.refuses(k)))];
+                let refits = [own(scored), own(&scored.retain(|k| !c.refuses(k)))];
                 checks.push((dataset.clone(), c.fits.len(), c.refused(), refits));
                 checked = Some(c);
             }
-            let relations_text = relations.as_ref().map(|r| {
-                let offset = guess_time_offset(&trajectory, r);
-                // Scored once for the metric and for the relations the scans do not
-                // refuse.
-                let scored = relation_errors(&trajectory, r, offset, 0.01, SamePose::LeaveOut);
-                let m = scored.summary();
-                let mut text = format!(
-                    "{:.3}+-{:.3} m, {:.2}+-{:.2} deg ({})",
-                    m.translation.mean,
-                    m.translation.std,
-                    m.rotation_deg.mean,
-                    m.rotation_deg.std,
-                    m.used
-                );
-                // The figure with the relations through shared poses beside it, so
-                // that the table still shows what every earlier run reported.
-                if m.shared_pose > 0 {
-                    let with =
-                        relations_metric_with(&trajectory, r, offset, 0.01, SamePose::ScoreShared);
-                    text += &format!(
-                        "; {} with shared poses: {:.3} m, {:.2} deg",
-                        with.used, with.translation.mean, with.rotation_deg.mean
-                    );
-                }
-                // And on the relations the scans do not refuse.
-                if let Some(c) = checked.as_ref().filter(|c| c.refused() > 0) {
-                    let kept = scored.retain(|k| !c.refuses(k)).summary();
-                    text += &format!(
-                        "; {} the scans do not refuse: {:.3} m, {:.2} deg",
-                        kept.used, kept.translation.mean, kept.rotation_deg.mean
-                    );
-                }
-                text
-            });
+            let relations_text =
+                relations
+                    .as_ref()
+                    .zip(scored.as_ref())
+                    .map(|(r, (offset, scored))| {
+                        let offset = *offset;
+                        let m = scored.summary();
+                        let mut text = format!(
+                            "{:.3}+-{:.3} m, {:.2}+-{:.2} deg ({})",
+                            m.translation.mean,
+                            m.translation.std,
+                            m.rotation_deg.mean,
+                            m.rotation_deg.std,
+                            m.used
+                        );
+                        // The figure with the relations through shared poses beside it, so
+                        // that the table still shows what every earlier run reported.
+                        if m.shared_pose > 0 {
+                            let with = relations_metric_with(
+                                &trajectory,
+                                r,
+                                offset,
+                                0.01,
+                                SamePose::ScoreShared,
+                            );
+                            text += &format!(
+                                "; {} with shared poses: {:.3} m, {:.2} deg",
+                                with.used, with.translation.mean, with.rotation_deg.mean
+                            );
+                        }
+                        // And on the relations the scans do not refuse.
+                        if let Some(c) = checked.as_ref().filter(|c| c.refused() > 0) {
+                            let kept = scored.retain(|k| !c.refuses(k)).summary();
+                            text += &format!(
+                                "; {} the scans do not refuse: {:.3} m, {:.2} deg",
+                                kept.used, kept.translation.mean, kept.rotation_deg.mean
+                            );
+                        }
+                        text
+                    });
             let reference_report = reference
                 .as_ref()
                 .and_then(|r| reference_metric(&trajectory, r, 0.01, 1).ok());
