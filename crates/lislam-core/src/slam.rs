@@ -289,7 +289,8 @@ pub struct SubmapOptions {
     /// pose) lies within `[m, rad]` of the whole map's answer: the loose edge rests on
     /// the odometry edge beside it. Default 1 m, 20 deg. On fhw (seed 5) a scan taken
     /// while turning on the spot, 41 deg from its prediction in both maps, split the
-    /// run there otherwise (ATE 4.9 against 0.18 m).
+    /// run there otherwise (ATE 4.9 against 0.18 m, measured with the odometry edges
+    /// on everywhere and no `restart_below`).
     pub restart_within_prediction: [f64; 2],
     /// A jump restarts the submaps only from a submap match below this quality: a
     /// scan the submap placed well is no doubt the graph needs to keep open. Default
