@@ -509,6 +509,26 @@ mod tests {
         }
     }
 
+    /// A relation whose second stamp has no scan of [`two_scans`].
+    fn unscanned(delta: Pose2) -> Relation {
+        Relation {
+            t2: Stamp::from_micros(5_000_000),
+            ..relation(delta)
+        }
+    }
+
+    /// `relations` checked against `scans` as the stamps of [`two_scans`] need (no
+    /// offset, 10 ms), with the default options.
+    fn checked(relations: &[Relation], scans: &[(Stamp, Vec<Point2>)]) -> CheckedRelations {
+        check_relations(
+            relations,
+            scans,
+            0.0,
+            0.01,
+            &RelationCheckOptions::default(),
+        )
+    }
+
     #[test]
     fn a_relation_its_scans_refuse_is_told_from_one_they_take() {
         let (poses, scans) = two_scans();
@@ -516,19 +536,9 @@ mod tests {
         let relations = [
             relation(truth),
             relation(truth * Pose2::new(0.0, 0.0, 0.07)),
-            // A stamp without a scan.
-            Relation {
-                t2: Stamp::from_micros(5_000_000),
-                ..relation(truth)
-            },
+            unscanned(truth),
         ];
-        let c = check_relations(
-            &relations,
-            &scans,
-            0.0,
-            0.01,
-            &RelationCheckOptions::default(),
-        );
+        let c = checked(&relations, &scans);
         assert_eq!((c.fits.len(), c.unchecked, c.refused()), (2, 1, 1));
         assert!(!c.refuses(0) && c.refuses(1) && !c.refuses(2));
         let f = c.fit(1).unwrap();
@@ -545,18 +555,9 @@ mod tests {
         let relations = [
             relation(truth * Pose2::new(0.0, 0.0, 0.5f64.to_radians())),
             relation(truth * Pose2::new(0.0, 0.0, 4f64.to_radians())),
-            Relation {
-                t2: Stamp::from_micros(5_000_000),
-                ..relation(truth)
-            },
+            unscanned(truth),
         ];
-        let c = check_relations(
-            &relations,
-            &scans,
-            0.0,
-            0.01,
-            &RelationCheckOptions::default(),
-        );
+        let c = checked(&relations, &scans);
         assert!(!c.refuses(0) && c.refuses(1), "{c:?}");
         // The trajectory scored: exactly at the truth on all three.
         let trajectory = Trajectory {
