@@ -11,7 +11,7 @@
 //! optimised node poses with the same map updater, so it keeps the lateral inhibition's
 //! thin walls.
 
-use crate::graph::{Edge, GraphError, OptimizeReport, OptimizerOptions, PoseGraph};
+use crate::graph::{CompactGraph, Edge, GraphError, OptimizeReport, OptimizerOptions, PoseGraph};
 use crate::grid::{CellIndex, ProbabilityGrid, TiledGrid, TILE_SIZE};
 use crate::loop_search::{
     Ambiguity, BranchAndBound, LoopSearchOptions, PrecomputedGrids, SearchWindow,
@@ -854,11 +854,12 @@ pub struct GlobalSlam {
     last_loop_path: f64,
     /// The newest node's vertex and its scan's odometry, for the next odometry edge.
     last_odometry: Option<(usize, Pose2)>,
-    /// A background optimisation and the number of vertices it covers.
+    /// A background optimisation and the number of vertices the graph had when it
+    /// started.
     job: Option<(BackgroundJob, usize)>,
 }
 
-type BackgroundJob = std::thread::JoinHandle<Result<(PoseGraph, OptimizeReport), GraphError>>;
+type BackgroundJob = std::thread::JoinHandle<Result<(CompactGraph, OptimizeReport), GraphError>>;
 
 impl GlobalSlam {
     /// Global SLAM with the given frontend and loop-closure options; the frontend's
@@ -1001,12 +1002,14 @@ impl GlobalSlam {
         if self.job.is_some() {
             return;
         }
-        let mut copy = self.graph.clone();
+        // The nodes still in the graph only: the copy costs what the graph holds, not
+        // every node the run has added.
+        let mut copy = self.graph.compact();
         let options = self.options.optimizer;
-        let vertices = copy.len();
+        let vertices = self.graph.len();
         let handle = std::thread::Builder::new()
             .name("lislam-pose-graph".into())
-            .spawn(move || copy.optimize(&options).map(|r| (copy, r)));
+            .spawn(move || copy.graph.optimize(&options).map(|r| (copy, r)));
         match handle {
             Ok(h) => {
                 self.job = Some((h, vertices));
@@ -1039,24 +1042,20 @@ impl GlobalSlam {
             Err(_) => return Ok(()),
         };
         // The correction of the newest node the job knew, for the ones added since.
-        let anchor = self
+        let correction = self
             .nodes
             .iter()
             .rev()
-            .filter(|n| n.anchor.is_none())
-            .map(|n| n.vertex)
-            .find(|v| *v < vertices);
-        let correction = anchor
-            .and_then(|v| Some(optimized.pose(v)? * self.graph.pose(v)?.inverse()))
+            .filter(|n| n.anchor.is_none() && n.vertex < vertices)
+            .find_map(|n| {
+                let k = optimized.vertices.binary_search(&n.vertex).ok()?;
+                Some(optimized.graph.pose(k)? * self.graph.pose(n.vertex)?.inverse())
+            })
             .unwrap_or(Pose2::IDENTITY);
-        for v in 0..self.graph.len() {
-            let pose = if v < vertices {
-                optimized.pose(v)
-            } else {
-                self.graph.pose(v).map(|p| correction * p)
-            };
-            if let Some(p) = pose {
-                self.graph.set_pose(v, p);
+        self.graph.take_poses(&optimized);
+        for v in vertices..self.graph.len() {
+            if let Some(p) = self.graph.pose(v) {
+                self.graph.set_pose(v, correction * p);
             }
         }
         self.last_report = report;

@@ -139,9 +139,23 @@ pub struct PoseGraph {
     /// this list is their variable index, so that an optimisation costs what the
     /// free nodes and edges do, not a pass over every node ever added.
     free: Vec<usize>,
+    /// The nodes still in the graph (free or fixed, not removed), ascending: what
+    /// [`Self::compact`] copies, so that handing the graph to a background
+    /// optimisation costs what is in it, not every node ever added.
+    present: Vec<usize>,
     /// How many nodes were removed.
     removed_count: usize,
     edges: Vec<Edge>,
+}
+
+/// The nodes still in a graph, renumbered `0..` with their edges: what a background
+/// optimisation works on (see [`PoseGraph::compact`]).
+#[derive(Debug, Clone, Default)]
+pub struct CompactGraph {
+    /// The nodes and edges, node `k` being `vertices[k]` of the graph copied.
+    pub graph: PoseGraph,
+    /// Of each node of [`Self::graph`], its index in the graph copied, ascending.
+    pub vertices: Vec<usize>,
 }
 
 impl PoseGraph {
@@ -157,6 +171,7 @@ impl PoseGraph {
         self.removed.push(false);
         let id = self.poses.len() - 1;
         self.free.push(id);
+        self.present.push(id);
         id
     }
 
@@ -175,6 +190,7 @@ impl PoseGraph {
         }
         let removed = &self.removed;
         self.free.retain(|v| !removed[*v]);
+        self.present.retain(|v| !removed[*v]);
         self.edges.retain(|e| !removed[e.from] && !removed[e.to]);
     }
 
@@ -255,6 +271,39 @@ impl PoseGraph {
     pub fn set_pose(&mut self, node: usize, pose: Pose2) {
         if let Some(p) = self.poses.get_mut(node) {
             *p = pose;
+        }
+    }
+
+    /// The nodes still in the graph, with their estimates, fixed flags and edges,
+    /// renumbered `0..`: a copy costs what is in the graph, where [`Clone`] copies
+    /// every node ever added (after 80 laps of the README's hour in one place, 25,559
+    /// poses for 570 in the graph).
+    pub fn compact(&self) -> CompactGraph {
+        let vertices = self.present.clone();
+        let mut graph = PoseGraph::new();
+        for &v in &vertices {
+            let k = graph.add_node(self.poses[v]);
+            if self.fixed[v] {
+                graph.set_fixed(k, true);
+            }
+        }
+        // Every edge's ends are present (removing a node takes its edges).
+        let index = |v: usize| vertices.binary_search(&v).ok();
+        for e in &self.edges {
+            if let (Some(from), Some(to)) = (index(e.from), index(e.to)) {
+                graph.edges.push(Edge { from, to, ..*e });
+            }
+        }
+        CompactGraph { graph, vertices }
+    }
+
+    /// Takes the estimates of a [`Self::compact`] copy back, node by node; nodes
+    /// added here since keep theirs.
+    pub fn take_poses(&mut self, compact: &CompactGraph) {
+        for (k, &v) in compact.vertices.iter().enumerate() {
+            if let Some(p) = compact.graph.pose(k) {
+                self.set_pose(v, p);
+            }
         }
     }
 
@@ -688,5 +737,52 @@ mod tests {
         g.remove_nodes(&[2]);
         g.remove_nodes(&[2]);
         assert_eq!((g.active_count(), g.edge_count()), (2, 1));
+    }
+
+    /// A compact copy holds only the nodes still in the graph, renumbered with their
+    /// edges and fixed flags; optimising it and taking its poses back is optimising
+    /// the graph, and nodes added meanwhile keep their estimates.
+    #[test]
+    fn a_compact_copy_optimises_as_the_graph_does() {
+        // A chain 0-1-2-3-4-5 with a loop 1-5; nodes 2 and 3 go, a bridge 1-4 stands
+        // in for them.
+        let mut g = PoseGraph::new();
+        for k in 0..6 {
+            g.add_node(Pose2::new(f64::from(k) * 1.1, 0.05 * f64::from(k), 0.02));
+        }
+        g.set_fixed(0, true);
+        let sigma = [0.1, 0.1, 0.01];
+        for k in 0..5 {
+            let step = Pose2::new(1.0, 0.0, 0.0);
+            g.add_edge(Edge::with_sigma(k, k + 1, step, sigma, false))
+                .unwrap();
+        }
+        let far = Pose2::new(4.0, 0.1, 0.0);
+        g.add_edge(Edge::with_sigma(1, 5, far, sigma, true))
+            .unwrap();
+        g.remove_nodes(&[2, 3]);
+        let bridge = Pose2::new(3.0, 0.0, 0.0);
+        g.add_edge(Edge::with_sigma(1, 4, bridge, sigma, false))
+            .unwrap();
+        let mut compact = g.compact();
+        assert_eq!(compact.vertices, vec![0, 1, 4, 5]);
+        assert_eq!((compact.graph.len(), compact.graph.edge_count()), (4, 4));
+        let (from, to): (Vec<usize>, Vec<usize>) =
+            compact.graph.edges().iter().map(|e| (e.from, e.to)).unzip();
+        assert_eq!((from, to), (vec![0, 2, 1, 1], vec![1, 3, 3, 2]));
+        let options = OptimizerOptions::default();
+        let mut whole = g.clone();
+        let expected = whole.optimize(&options).unwrap();
+        let report = compact.graph.optimize(&options).unwrap();
+        assert_eq!(report, expected);
+        // A node added while the copy was optimised.
+        let late = g.add_node(Pose2::new(7.0, 0.0, 0.0));
+        g.take_poses(&compact);
+        for v in 0..6 {
+            assert_eq!(g.pose(v), whole.pose(v), "node {v}");
+        }
+        assert_eq!(g.pose(0), Some(Pose2::new(0.0, 0.0, 0.02)));
+        assert_ne!(g.pose(5), Some(Pose2::new(5.5, 0.25, 0.02)));
+        assert_eq!(g.pose(late), Some(Pose2::new(7.0, 0.0, 0.0)));
     }
 }
