@@ -532,7 +532,8 @@ pub enum MetricError {
 }
 
 /// Compares `estimate` with `reference`: pairs poses by stamp (within `tolerance` s)
-/// when both have increasing stamps, else by index when both have the same length.
+/// when both have increasing stamps and any pair, else by index when both have the
+/// same length ([`Trajectory::poses_at`]).
 /// RPE is over pairs `delta` paired poses apart.
 pub fn reference_metric(
     estimate: &Trajectory,
@@ -540,32 +541,20 @@ pub fn reference_metric(
     tolerance: f64,
     delta: usize,
 ) -> Result<ReferenceReport, MetricError> {
-    let mut pairs: Vec<(Pose2, Pose2)> = Vec::new();
-    let mut association = Association::Stamp;
-    if estimate.strictly_increasing() && reference.strictly_increasing() {
-        for (t, p) in estimate.stamps.iter().zip(&estimate.poses) {
-            if let Some((_, q)) = reference.lookup(*t, tolerance) {
-                pairs.push((*p, q));
-            }
-        }
-    }
+    // Paired as every comparison with a reference is, by [`Trajectory::poses_at`].
+    let (at, association) = reference.poses_at(&estimate.stamps, tolerance);
+    let pairs: Vec<(Pose2, Pose2)> = estimate
+        .poses
+        .iter()
+        .zip(at)
+        .filter_map(|(e, r)| Some((*e, r?)))
+        .collect();
     if pairs.len() < 2 {
-        if estimate.len() == reference.len() {
-            association = Association::Index;
-            pairs = estimate
-                .poses
-                .iter()
-                .copied()
-                .zip(reference.poses.iter().copied())
-                .collect();
-        }
-        if pairs.len() < 2 {
-            return Err(MetricError::TooFewPairs(
-                pairs.len(),
-                estimate.len(),
-                reference.len(),
-            ));
-        }
+        return Err(MetricError::TooFewPairs(
+            pairs.len(),
+            estimate.len(),
+            reference.len(),
+        ));
     }
     let delta = delta.max(1);
     let errors: Vec<Pose2> = pairs

@@ -399,7 +399,7 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                 precision: reference
                     .as_ref()
                     .filter(|_| enabled)
-                    .map(|r| loop_precision(&s.loop_edges, r, s.scans)),
+                    .map(|r| loop_precision(&s.loop_edges, &r.poses_at(&scan_stamps, 0.01).0)),
             });
         }
     }
@@ -425,27 +425,16 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
 }
 
 /// Loop edges that agree with the reference's relative pose of the same two scans
-/// (within 0.3 m and 3 deg), of the edges whose scans the reference has: scans are
-/// paired by stamp when the reference's stamps increase, else by their index in the
-/// log when the reference has a pose for every scan read (`scans`). Each edge is
-/// judged from the submap's scan nearest the match, so that the submap's own drift
-/// from its first scan to the place matched is not counted against the edge.
+/// (within 0.3 m and 3 deg), of the edges whose scans the reference has: `reference`
+/// holds the reference's pose of each scan read, by the scan's index in the log
+/// ([`Trajectory::poses_at`], as for every other comparison). Each edge is judged
+/// from the submap's scan nearest the match, so that the submap's own drift from its
+/// first scan to the place matched is not counted against the edge.
 fn loop_precision(
     edges: &[JudgedLoopEdge],
-    reference: &Trajectory,
-    scans: usize,
+    reference: &[Option<lislam_core::Pose2>],
 ) -> (usize, usize) {
-    let by_stamp = reference.strictly_increasing();
-    let by_index = reference.len() == scans;
-    let find = |(index, stamp): (usize, lislam_core::Stamp)| {
-        if by_stamp {
-            reference.lookup(stamp, 0.001).map(|(_, p)| p)
-        } else if by_index {
-            reference.poses.get(index).copied()
-        } else {
-            None
-        }
-    };
+    let find = |index: usize| reference.get(index).copied().flatten();
     let mut good = 0;
     let mut judged = 0;
     for e in edges {
@@ -724,10 +713,16 @@ mod tests {
     fn edge(reference: &Trajectory, a: usize, b: usize, off: Pose2) -> JudgedLoopEdge {
         let z = reference.poses[a].between(reference.poses[b]) * off;
         JudgedLoopEdge {
-            near: (a, reference.stamps[a]),
-            node: (b, reference.stamps[b]),
+            near: a,
+            node: b,
             measurement: z,
         }
+    }
+
+    /// The reference's pose of each of `n` scans stamped as the reference is.
+    fn at_scans(reference: &Trajectory, n: usize) -> Vec<Option<Pose2>> {
+        let stamps: Vec<Stamp> = (0..n).map(|k| reference.stamps[k.min(29)]).collect();
+        reference.poses_at(&stamps, 0.01).0
     }
 
     #[test]
@@ -740,26 +735,27 @@ mod tests {
             edge(&reference, 4, 26, Pose2::new(0.5, 0.0, 0.0)),
             edge(&reference, 5, 27, Pose2::new(0.0, 0.0, 0.09)),
         ];
-        assert_eq!(loop_precision(&edges, &reference, 30), (2, 4));
+        let poses = at_scans(&reference, 30);
+        assert_eq!(loop_precision(&edges, &poses), (2, 4));
         // A scan the reference does not have is not judged.
         let mut unknown = edges[0];
-        unknown.node.1 = Stamp(99_500_000_000);
-        assert_eq!(loop_precision(&[unknown], &reference, 30), (0, 0));
+        unknown.node = 30;
+        assert_eq!(loop_precision(&[unknown], &poses), (0, 0));
+        let mut missing = poses.clone();
+        missing[20] = None;
+        assert_eq!(loop_precision(&edges, &missing), (1, 3));
     }
 
     #[test]
     fn loop_precision_pairs_by_index_when_the_stamps_do_not_increase() {
         // Stamps running backwards, as in the infinite-corridor log.
         let reference = along_x(30, |k| -(k as i64) * 1_000_000_000);
-        let mut edges = [
+        let edges = [
             edge(&reference, 2, 20, Pose2::IDENTITY),
             edge(&reference, 4, 26, Pose2::new(0.5, 0.0, 0.0)),
         ];
-        assert_eq!(loop_precision(&edges, &reference, 30), (1, 2));
+        assert_eq!(loop_precision(&edges, &at_scans(&reference, 30)), (1, 2));
         // By index only when the reference has a pose for every scan read.
-        assert_eq!(loop_precision(&edges, &reference, 31), (0, 0));
-        // Stamps are not used then: a wrong stamp changes nothing.
-        edges[0].node.1 = Stamp(7);
-        assert_eq!(loop_precision(&edges, &reference, 30), (1, 2));
+        assert_eq!(loop_precision(&edges, &at_scans(&reference, 31)), (0, 0));
     }
 }

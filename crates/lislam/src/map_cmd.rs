@@ -246,10 +246,10 @@ pub struct RunSummary {
 /// implies (see [`lislam_core::global::LoopEdge::near_from_node`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JudgedLoopEdge {
-    /// The submap's scan: its index among the scans read (from 0) and its stamp.
-    pub near: (usize, Stamp),
+    /// The submap's scan: its index among the scans read (from 0).
+    pub near: usize,
     /// The matched scan, likewise.
-    pub node: (usize, Stamp),
+    pub node: usize,
     /// `near_from_node` as the edge measures it.
     pub measurement: Pose2,
 }
@@ -714,7 +714,7 @@ pub fn map_log(
     }
     let loop_edges = match &slam {
         Mapper::Global(g, _) => {
-            let nodes: Vec<(usize, Stamp)> = g.node_scans().zip(g.node_stamps()).collect();
+            let nodes: Vec<usize> = g.node_scans().collect();
             g.loop_edges()
                 .iter()
                 .filter_map(|e| {
