@@ -1304,8 +1304,7 @@ impl GlobalSlam {
                 p.path + p.local.translation().distance(local.translation())
             }),
         });
-        let into: Vec<(usize, Pose2)> = self.frontend.inserted_into().collect();
-        for (sid, origin) in into {
+        for (sid, origin) in self.frontend.inserted_into() {
             if self.submaps.len() <= sid {
                 self.submaps.resize_with(sid + 1, || None);
             }
