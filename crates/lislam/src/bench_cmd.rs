@@ -251,6 +251,9 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
         if let Some(m) = reference.as_ref().and_then(revisits) {
             reference_revisits.push((dataset.clone(), m));
         }
+        // The reference's pose of each scan, once per log: what every run's loop
+        // edges are judged against.
+        let reference_at_scans = reference.as_ref().map(|r| r.poses_at(&scan_stamps, 0.01).0);
         let relations = match relations_for(log) {
             Some(p) => {
                 let text = std::fs::read_to_string(&p)
@@ -396,10 +399,10 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                 rpe: reference_report.map(|r| r.rpe.translation.mean),
                 ate: reference_report.map(|r| r.ate_rmse),
                 loops: s.loops.map(|l| l.loops),
-                precision: reference
-                    .as_ref()
+                precision: reference_at_scans
+                    .as_deref()
                     .filter(|_| enabled)
-                    .map(|r| loop_precision(&s.loop_edges, &r.poses_at(&scan_stamps, 0.01).0)),
+                    .map(|r| loop_precision(&s.loop_edges, r)),
             });
         }
     }
