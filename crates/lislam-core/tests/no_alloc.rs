@@ -96,31 +96,31 @@ fn steady_state_scans_allocate_only_the_nodes_own_record_with_loop_closure() {
     for s in &scans[..200] {
         slam.process(s).unwrap();
     }
+    // The backend's counters, and the tiles of the submaps being drawn: a scan
+    // that lays new tiles, as the first drawn into a new submap does, grows the
+    // map.
+    let work = |slam: &GlobalSlam| {
+        let st = slam.stats();
+        let counters = (
+            st.submaps,
+            st.submap_bytes,
+            st.searches,
+            st.optimizations,
+            st.trimmed,
+        );
+        let tiles: Vec<(usize, usize)> = slam
+            .frontend()
+            .active_submaps()
+            .iter()
+            .map(|s| (s.id, s.grid.tiles().count()))
+            .collect();
+        (counters, tiles)
+    };
     // Of the scans in which the backend did none of its own work: allocations of
     // those that were not nodes, and of those that were.
     let (mut scan_allocations, mut quiet_scans) = (0, 0);
     let mut node_allocations = Vec::new();
     for s in &scans[200..] {
-        // The backend's counters, and the tiles of the submaps being drawn: a scan
-        // that lays new tiles, as the first drawn into a new submap does, grows the
-        // map.
-        let work = |slam: &GlobalSlam| {
-            let st = slam.stats();
-            let counters = (
-                st.submaps,
-                st.submap_bytes,
-                st.searches,
-                st.optimizations,
-                st.trimmed,
-            );
-            let tiles: Vec<(usize, usize)> = slam
-                .frontend()
-                .active_submaps()
-                .iter()
-                .map(|s| (s.id, s.grid.tiles().count()))
-                .collect();
-            (counters, tiles)
-        };
         let before = (work(&slam), ALLOCATIONS.load(Ordering::Relaxed));
         let out = slam.process(s).unwrap();
         let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before.1;
