@@ -376,8 +376,9 @@ pub struct LoopClosureOptions {
     /// whole map's answer, see [`crate::slam::SubmapOptions::restart_after_jump`]) has
     /// this many times `frontend_sigma`, under the robust loss, and the node gets its
     /// odometry edge with the odometry edges off too: the frontend was not sure of
-    /// the jump, and the odometry and the loop edges decide. Default 10; 1 holds it
-    /// as firmly as any.
+    /// the jump, and the odometry and the loop edges decide. A bridge over such a
+    /// node, when the nodes about it leave the graph, is held as loosely. Default 10;
+    /// 1 holds it as firmly as any.
     pub restart_edge_sigma_factor: f64,
     /// Odometry edges between consecutive nodes, where both scans carry odometry.
     /// Default off (see [`OdometryEdgeOptions`] for why and what they measured).
@@ -854,6 +855,10 @@ pub struct GlobalSlam {
     last_loop_path: f64,
     /// The newest node's vertex and its scan's odometry, for the next odometry edge.
     last_odometry: Option<(usize, Pose2)>,
+    /// The nodes whose scans restarted the submaps, ascending: a frontend edge over
+    /// one of them, the edge into it or a bridge across it, is held loosely (see
+    /// [`LoopClosureOptions::restart_edge_sigma_factor`]). A few a run.
+    restarted: Vec<usize>,
     /// A background optimisation and the number of vertices the graph had when it
     /// started.
     job: Option<(BackgroundJob, usize)>,
@@ -893,6 +898,7 @@ impl GlobalSlam {
             stats: LoopStats::default(),
             last_report: OptimizeReport::default(),
             last_odometry: None,
+            restarted: Vec::new(),
             last_loop_path: 0.0,
             job: None,
         })
@@ -1247,6 +1253,17 @@ impl GlobalSlam {
         }
     }
 
+    /// The noise of a frontend edge over `nodes` steps (its sigma grows with their
+    /// square root), and whether the robust loss applies: loosely, under it, when the
+    /// steps cross a node whose scan restarted the submaps, as the edge into that node
+    /// is (see [`LoopClosureOptions::restart_edge_sigma_factor`]).
+    fn frontend_noise(&self, loose: bool, nodes: f64) -> ([f64; 3], bool) {
+        let factor = self.options.restart_edge_sigma_factor;
+        let loose = loose && factor > 1.0;
+        let scale = nodes.sqrt() * if loose { factor } else { 1.0 };
+        (self.options.frontend_sigma.map(|s| s * scale), loose)
+    }
+
     fn add_node(
         &mut self,
         scan: &LaserScan,
@@ -1259,19 +1276,17 @@ impl GlobalSlam {
             None => local,
         };
         let g = self.graph.add_node(estimate);
+        if restarted {
+            self.restarted.push(id);
+        }
         if let Some(prev) = self.nodes.last() {
-            let loose = restarted && self.options.restart_edge_sigma_factor > 1.0;
-            let factor = if loose {
-                self.options.restart_edge_sigma_factor
-            } else {
-                1.0
-            };
+            let (sigma, robust) = self.frontend_noise(restarted, 1.0);
             self.graph.add_edge(Edge::with_sigma(
                 prev.vertex,
                 g,
                 prev.local.between(local),
-                self.options.frontend_sigma.map(|s| s * factor),
-                loose,
+                sigma,
+                robust,
             ))?;
         } else {
             self.graph.set_fixed(g, true);
@@ -1992,14 +2007,16 @@ impl GlobalSlam {
             if self.graph.is_removed(from) {
                 continue;
             }
-            let scale = ((a - b) as f64).sqrt();
-            let sigma = self.options.frontend_sigma.map(|s| s * scale);
+            // As loose as the loosest edge it stands in for.
+            let first = self.restarted.partition_point(|k| *k <= b);
+            let over_restart = self.restarted.get(first).is_some_and(|k| *k <= a);
+            let (sigma, robust) = self.frontend_noise(over_restart, (a - b) as f64);
             let edge = Edge::with_sigma(
                 from,
                 after.vertex,
                 from_before * before.local.between(after.local),
                 sigma,
-                false,
+                robust,
             );
             // Both ends are in the graph: this cannot fail but on bad options, and then
             // the submap and loop edges still hold the nodes.
@@ -2461,6 +2478,58 @@ mod tests {
                 assert!(a.abs_diff(*b) <= 10, "a frontend edge over nodes {a}..{b}");
             }
         }
+    }
+
+    /// A bridge over nodes leaving the graph stands in for the frontend edges along
+    /// them: where one of those was held loosely, into a node whose scan restarted the
+    /// submaps, so is the bridge, or trimming would hold the jump as firmly as any
+    /// step.
+    #[test]
+    fn a_bridge_over_a_restarted_node_is_as_loose_as_the_edge_into_it() {
+        let trimmed = |marked: Option<usize>| {
+            let mut slam = untrimmed_laps(2);
+            slam.restarted.extend(marked);
+            for sid in 3..=8 {
+                slam.trim(
+                    sid,
+                    Trim {
+                        host: Some(0),
+                        cover: None,
+                    },
+                );
+            }
+            slam
+        };
+        // In the last submap trimmed, among the nodes it shared with the one before:
+        // they leave with it, and the node after them stays in the graph (the next
+        // submap holds it), so the bridge over them stays too. (A bridge over nodes
+        // of an earlier submap gives way to one from where they hang.)
+        let plain = trimmed(None);
+        let marked = plain
+            .submaps
+            .get(8)
+            .and_then(|r| r.as_ref())
+            .map(|r| r.first_node + 1)
+            .unwrap();
+        assert!(plain.nodes.get(marked).unwrap().anchor.is_some());
+        let loose = trimmed(Some(marked));
+        let f = loose.options.restart_edge_sigma_factor;
+        let (a, b) = (plain.graph.edges(), loose.graph.edges());
+        assert_eq!(a.len(), b.len());
+        let node_of = |v: usize| plain.nodes.iter().position(|n| n.vertex == v);
+        let mut differ = 0;
+        for (p, l) in a.iter().zip(b) {
+            assert_eq!((p.from, p.to, p.measurement), (l.from, l.to, l.measurement));
+            if p == l {
+                continue;
+            }
+            differ += 1;
+            assert!(!p.robust && l.robust, "{p:?} {l:?}");
+            let ratio = p.sqrt_information[(0, 0)] / l.sqrt_information[(0, 0)];
+            assert!((ratio - f).abs() < 1e-9, "{ratio}");
+            assert!(node_of(p.to).is_some_and(|k| k > marked), "{p:?}");
+        }
+        assert!(differ >= 1);
     }
 
     /// Submaps of a few nodes hold a fraction of what a 20 m scan sees from a few
