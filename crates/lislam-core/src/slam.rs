@@ -284,7 +284,9 @@ pub struct SubmapOptions {
     /// logs: 2.654 / 2.468 / 2.832 m against 3.018 / 2.558 / 3.008 m without it;
     /// only Orebro (mean over the nine seeds 0.341 -> 0.161 m, worst 0.601 -> 0.354)
     /// and the Freiburg campus (0.398 -> 0.369 m) moved (every other log's mean and
-    /// worst over the nine seeds the same to the millimetre).
+    /// worst over the nine seeds the same to the millimetre). With a bridge over a
+    /// restarted node held as loosely (the version after), 2.643 / 2.468 / 2.810 m,
+    /// the campus 0.358 m.
     pub restart_after_jump: [f64; 2],
     /// A jump restarts the submaps only if the prediction (odometry from the last
     /// pose) lies within `[m, rad]` of the whole map's answer: the loose edge rests on
