@@ -2446,6 +2446,14 @@ mod tests {
         assert!(connected(&slam.graph), "the graph fell in two");
     }
 
+    /// Trims the submaps `sids` in order, each hung from the first submap.
+    fn trim_onto_the_first(slam: &mut GlobalSlam, sids: std::ops::RangeInclusive<usize>) {
+        for sid in sids {
+            let host = Some(0);
+            slam.trim(sid, Trim { host, cover: None });
+        }
+    }
+
     /// Trimming pass after pass along one stretch: each run of nodes leaving the graph
     /// is bridged from where the node before it hangs (the host), not from the last
     /// node still in the graph before the whole stretch, whose one weak edge would
@@ -2456,15 +2464,7 @@ mod tests {
         let mut slam = untrimmed_laps(2);
         let finished = slam.stats().submaps;
         assert!(finished >= 10, "{finished} finished submaps");
-        for sid in 3..=8 {
-            slam.trim(
-                sid,
-                Trim {
-                    host: Some(0),
-                    cover: None,
-                },
-            );
-        }
+        trim_onto_the_first(&mut slam, 3..=8);
         assert!(slam.stats.removed >= 20, "{:?}", slam.stats);
         assert!(connected(&slam.graph));
         let node_of: std::collections::HashMap<usize, usize> = slam
@@ -2489,15 +2489,7 @@ mod tests {
         let trimmed = |marked: Option<usize>| {
             let mut slam = untrimmed_laps(2);
             slam.restarted.extend(marked);
-            for sid in 3..=8 {
-                slam.trim(
-                    sid,
-                    Trim {
-                        host: Some(0),
-                        cover: None,
-                    },
-                );
-            }
+            trim_onto_the_first(&mut slam, 3..=8);
             slam
         };
         // In the last submap trimmed, among the nodes it shared with the one before:
