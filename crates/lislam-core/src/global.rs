@@ -1257,9 +1257,9 @@ impl GlobalSlam {
     /// square root), and whether the robust loss applies: loosely, under it, when the
     /// steps cross a node whose scan restarted the submaps, as the edge into that node
     /// is (see [`LoopClosureOptions::restart_edge_sigma_factor`]).
-    fn frontend_noise(&self, loose: bool, nodes: f64) -> ([f64; 3], bool) {
+    fn frontend_noise(&self, crosses_restart: bool, nodes: f64) -> ([f64; 3], bool) {
         let factor = self.options.restart_edge_sigma_factor;
-        let loose = loose && factor > 1.0;
+        let loose = crosses_restart && factor > 1.0;
         let scale = nodes.sqrt() * if loose { factor } else { 1.0 };
         (self.options.frontend_sigma.map(|s| s * scale), loose)
     }

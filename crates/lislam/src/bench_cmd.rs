@@ -80,6 +80,10 @@ fn odometry_label(config: &RunConfig) -> &'static str {
 /// Published relations-metric figures (translational error, m, mean +- std), for the
 /// benchmark logs they exist for: Kuemmerle et al. (2009, Table I: scan matching, RBPF
 /// with 50 particles, graph mapping) and Hess et al. (2016, Table I: Cartographer).
+/// How far apart (s) a scan's stamp and a reference pose's may be to pair them: the
+/// trajectories written and the references read carry the log's own stamps.
+const PAIRING_TOLERANCE: f64 = 0.01;
+
 const PUBLISHED: &[(&str, &str)] = &[
     (
         "intel",
@@ -244,7 +248,7 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             scans.iter().map(|(_, p)| p.as_slice()).collect();
         let scan_stamps: Vec<lislam_core::Stamp> = scans.iter().map(|(s, _)| *s).collect();
         let revisits = |t: &Trajectory| {
-            let (poses, _) = t.poses_at(&scan_stamps, 0.01);
+            let (poses, _) = t.poses_at(&scan_stamps, PAIRING_TOLERANCE);
             revisit_consistency(&scan_points, &poses, &ConsistencyOptions::default())
                 .map(|c| c.median)
         };
@@ -253,7 +257,9 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
         }
         // The reference's pose of each scan, once per log: what every run's loop
         // edges are judged against.
-        let reference_at_scans = reference.as_ref().map(|r| r.poses_at(&scan_stamps, 0.01).0);
+        let reference_at_scans = reference
+            .as_ref()
+            .map(|r| r.poses_at(&scan_stamps, PAIRING_TOLERANCE).0);
         let relations = match relations_for(log) {
             Some(p) => {
                 let text = std::fs::read_to_string(&p)
@@ -381,7 +387,7 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                     });
             let reference_report = reference
                 .as_ref()
-                .and_then(|r| reference_metric(&trajectory, r, 0.01, 1).ok());
+                .and_then(|r| reference_metric(&trajectory, r, PAIRING_TOLERANCE, 1).ok());
             rows.push(Row {
                 dataset: dataset.clone(),
                 mode,
@@ -724,8 +730,9 @@ mod tests {
 
     /// The reference's pose of each of `n` scans stamped as the reference is.
     fn at_scans(reference: &Trajectory, n: usize) -> Vec<Option<Pose2>> {
-        let stamps: Vec<Stamp> = (0..n).map(|k| reference.stamps[k.min(29)]).collect();
-        reference.poses_at(&stamps, 0.01).0
+        let last = reference.stamps.len() - 1;
+        let stamps: Vec<Stamp> = (0..n).map(|k| reference.stamps[k.min(last)]).collect();
+        reference.poses_at(&stamps, PAIRING_TOLERANCE).0
     }
 
     #[test]
