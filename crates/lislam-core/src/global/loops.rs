@@ -1,0 +1,262 @@
+//! Loop closure: nodes searched in the finished submaps near them by branch and bound,
+//! candidates checked (refinement, ambiguity, walls hit from behind, the drift the
+//! frontend can have had) and confirmed by a second node into robust loop edges.
+
+use crate::graph::Edge;
+use crate::loop_search::{Ambiguity, SearchWindow};
+use crate::pose::{Point2, Pose2};
+
+use super::{degeneracy_aware_information, GlobalError, GlobalSlam, LoopEdge, Pending};
+
+impl GlobalSlam {
+    /// Of the `(submap, node)` pairs, those to search (see [`Self::loop_guess`]) with
+    /// their guesses, the nearest first, at most `cap` of them (0: all).
+    pub(super) fn nearest(
+        &self,
+        pairs: impl Iterator<Item = (usize, usize)>,
+        cap: usize,
+        reach: f64,
+    ) -> Vec<(usize, usize, Pose2)> {
+        let mut near: Vec<(f64, (usize, usize, Pose2))> = pairs
+            .filter_map(|(sid, node)| {
+                let (d, guess) = self.loop_guess(sid, node, reach)?;
+                Some((d, (sid, node, guess)))
+            })
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        near.truncate(if cap == 0 { usize::MAX } else { cap });
+        near.into_iter().map(|(_, found)| found).collect()
+    }
+
+    /// Whether `node` is to be searched in submap `sid` (finished, sampled, not its own
+    /// neighbour, within reach): the distance from the submap's centre and the guess,
+    /// `submap_from_node`.
+    pub(super) fn loop_guess(&self, sid: usize, node: usize, reach: f64) -> Option<(f64, Pose2)> {
+        let o = &self.options;
+        let record = self.submaps.get(sid)?.as_ref()?;
+        let frozen = record.frozen.as_ref()?;
+        if !(node + sid).is_multiple_of(o.sample_every.max(1)) {
+            return None;
+        }
+        let path = |k: usize| self.nodes.get(k).map(|n| n.path);
+        let (p, first, last) = (
+            path(node)?,
+            path(record.first_node)?,
+            path(record.last_node)?,
+        );
+        if p + o.min_travel_gap >= first && p <= last + o.min_travel_gap {
+            return None;
+        }
+        let g_origin = self.graph.pose(record.vertex)?;
+        let n = self.nodes.get(node)?;
+        if n.points().is_empty() {
+            return None;
+        }
+        let g_node = self.node_pose(n)?;
+        let guess = record.origin_local * g_origin.between(g_node);
+        let d = guess.translation().distance(frozen.centre);
+        (d <= reach).then_some((d, guess))
+    }
+
+    /// Searches `node` in submap `sid` around `guess` (`submap_from_node`, from
+    /// [`Self::nearest`]); adds a loop edge when the match passes.
+    pub(super) fn try_loop(
+        &mut self,
+        sid: usize,
+        node: usize,
+        guess: Pose2,
+        linear_window: f64,
+    ) -> Result<(), GlobalError> {
+        let o = self.options;
+        self.ensure_grids(sid);
+        let (Some(Some(record)), Some(n)) = (self.submaps.get(sid), self.nodes.get(node)) else {
+            return Ok(());
+        };
+        let (Some(frozen), Some(g_origin), Some(g_node)) = (
+            &record.frozen,
+            self.graph.pose(record.vertex),
+            self.node_pose(n),
+        ) else {
+            return Ok(());
+        };
+        let (Some(grids), Some(seen)) = (&frozen.grids, n.seen.as_deref()) else {
+            return Ok(());
+        };
+        self.stats.searches += 1;
+        let window = SearchWindow {
+            linear: linear_window,
+            angular: o.angular_window,
+        };
+        let ambiguity = Ambiguity {
+            exclusion: o.ambiguity_distance,
+            floor: o.max_ambiguity,
+        };
+        let points: &[Point2] = if o.search_known_points {
+            let g = &frozen.submap.grid;
+            self.search_buffer.clear();
+            self.search_buffer.extend(
+                seen.points
+                    .iter()
+                    .filter(|p| g.get(g.limits().cell_of(guess.transform(**p))) >= 0.0)
+                    .copied(),
+            );
+            &self.search_buffer
+        } else {
+            &seen.points
+        };
+        let Some(found) =
+            self.bnb
+                .search(grids, points, guess, window, o.min_score, Some(ambiguity))
+        else {
+            return Ok(());
+        };
+        if found.runner_up.is_some() {
+            self.stats.ambiguous += 1;
+            return Ok(());
+        }
+        let (pose, quality, known) =
+            self.frontend
+                .refine_in(&frozen.submap, &seen.points, found.pose);
+        let moved = pose.translation().distance(found.pose.translation());
+        let min_known = self.frontend.options().matcher.min_known_points;
+        if quality < o.min_quality || known < min_known || moved > 0.3 {
+            self.stats.rejected += 1;
+            return Ok(());
+        }
+        let (behind, judged) = crate::matcher::seen_from_behind(
+            &frozen.submap.grid,
+            &seen.points,
+            seen.sensor,
+            pose,
+            o.behind_probe,
+        );
+        if behind as f64 > o.max_seen_from_behind * judged as f64 {
+            self.stats.seen_from_behind += 1;
+            return Ok(());
+        }
+        let measurement = record.origin_local.between(pose);
+        let (from, to) = (record.vertex, n.vertex);
+        let hessian = self.frontend.hessian_in(&frozen.submap, &seen.points, pose);
+        let information = degeneracy_aware_information(&hessian, pose.theta, o.loop_sigma);
+        let edge = Edge::with_information(from, to, measurement, information, true)
+            .unwrap_or_else(|| Edge::with_sigma(from, to, measurement, o.loop_sigma, true));
+        let near = (record.first_node..=record.last_node)
+            .filter_map(|k| Some((k, self.nodes.get(k)?.local)))
+            .min_by(|a, b| {
+                let d = |p: &Pose2| p.translation().distance(pose.translation());
+                d(&a.1).total_cmp(&d(&b.1))
+            })
+            .unwrap_or((record.origin_node, record.origin_local));
+        let found = LoopEdge {
+            from: record.origin_node,
+            to: node,
+            measurement,
+            near: near.0,
+            near_from_node: near.1.between(pose),
+            score: found.score,
+            quality,
+        };
+        // Where the loop says the node is, against where the graph has it.
+        let correction = (g_origin * measurement) * g_node.inverse();
+        // A correction larger than the frontend can have drifted over the path
+        // between the submap and the node is a match to a look-alike place.
+        let path = self
+            .nodes
+            .get(record.origin_node)
+            .map_or(0.0, |o| (n.path - o.path).abs());
+        let implied = g_origin * measurement;
+        let shift = implied.translation().distance(g_node.translation());
+        let turn = crate::pose::normalize_angle(implied.theta - g_node.theta).abs();
+        if shift > o.max_drift * path + 0.5 || turn > o.max_heading_drift * path + 0.1 {
+            self.stats.implausible += 1;
+            return Ok(());
+        }
+        self.stats.candidates += 1;
+        self.confirm(Pending {
+            edge,
+            found,
+            correction,
+            at: g_node.translation(),
+            added: false,
+            submap: sid,
+        })
+    }
+
+    /// A candidate becomes an edge only when another candidate from a different node
+    /// of the same revisit implies the same correction of the graph: a wrong match from
+    /// aliasing is rarely repeated with the same offset, a right one always is.
+    pub(super) fn confirm(&mut self, mut candidate: Pending) -> Result<(), GlobalError> {
+        let o = self.options;
+        let window = 2 * o.submap_nodes.max(1);
+        let node = candidate.found.to;
+        self.pending
+            .retain(|p| p.found.to + window >= node && node + window >= p.found.to);
+        let at = candidate.at;
+        let agrees = |p: &Pending| {
+            let (a, b) = (candidate.correction, p.correction);
+            let apart = p.found.to.abs_diff(node) >= 2;
+            let d = a.transform(at).distance(b.transform(at));
+            let dt = crate::pose::normalize_angle(a.theta - b.theta).abs();
+            apart && d <= o.consistency_distance && dt <= o.consistency_angle
+        };
+        let mut confirmed = false;
+        let mut to_add = Vec::new();
+        for (k, p) in self.pending.iter().enumerate() {
+            if agrees(p) {
+                confirmed = true;
+                if !p.added {
+                    to_add.push(k);
+                }
+            }
+        }
+        for k in to_add {
+            if let Some(p) = self.pending.get_mut(k) {
+                p.added = true;
+                let (edge, found, sid) = (p.edge, p.found, p.submap);
+                self.add_loop(edge, found, sid)?;
+            }
+        }
+        if confirmed {
+            candidate.added = true;
+            self.add_loop(candidate.edge, candidate.found, candidate.submap)?;
+        }
+        self.pending.push(candidate);
+        Ok(())
+    }
+
+    pub(super) fn add_loop(
+        &mut self,
+        edge: Edge,
+        found: LoopEdge,
+        sid: usize,
+    ) -> Result<(), GlobalError> {
+        // A candidate waiting for confirmation may name a node trimmed since.
+        if self.graph.is_removed(edge.from) || self.graph.is_removed(edge.to) {
+            return Ok(());
+        }
+        self.graph.add_edge(edge)?;
+        self.last_loop_path = self.nodes.last().map_or(0.0, |n| n.path);
+        if self.record_loop_edges {
+            self.loop_edges.push(found);
+        }
+        self.stats.loops += 1;
+        self.loops_since_optimization += 1;
+        // The node's own submaps, still being built, are now tied to `sid`. They are
+        // the newest: submaps are made in order, and each ends no earlier than the
+        // one before, so the walk back stops at the first that ends before the node
+        // (its cost that of the submaps in reach, not of every submap made).
+        for record in self.submaps.iter_mut().rev().flatten() {
+            if record.last_node < found.to {
+                break;
+            }
+            let holds = (record.first_node..=record.last_node).contains(&found.to);
+            if holds && record.frozen.is_none() && !record.trimmed {
+                match record.ties.iter_mut().find(|(k, _)| *k == sid) {
+                    Some((_, n)) => *n += 1,
+                    None => record.ties.push((sid, 1)),
+                }
+            }
+        }
+        Ok(())
+    }
+}
