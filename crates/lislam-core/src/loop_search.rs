@@ -9,7 +9,10 @@
 //! after scoring a small fraction of the candidates. Unlike Cartographer, the coarse
 //! levels are stored at a stride (one value, the max, per block of cells): a looser
 //! bound, still a bound, in a fraction of the memory (see
-//! [`LoopSearchOptions::stride_lag`]).
+//! [`LoopSearchOptions::stride_lag`]). Nor is a child scored over all its points when
+//! it cannot win: the scores of its ancestors, kept chunk by chunk of the scan, bound
+//! what its points left can add, and most children are cut off a few chunks in
+//! (`ChunkBounds`), with the same result.
 //!
 //! The lateral-inhibition map keeps walls about one cell thick, so the finest level is
 //! the map dilated by one cell: a point on a wall scores fully within a cell of it,
@@ -87,6 +90,30 @@ struct MaxGrid {
     /// Values per row.
     width: usize,
     values: Vec<u8>,
+}
+
+impl MaxGrid {
+    /// The sum over `cells`, shifted by `offset`, of this level's values (0 outside
+    /// the `size` of the grid): the hot loop of the search, one slice and one unsigned
+    /// range test per point (a negative coordinate wraps to a large one).
+    #[inline(always)]
+    fn sum(&self, cells: &[(i32, i32)], offset: (i32, i32), size: (u32, u32)) -> u32 {
+        let ((dx, dy), (w, h)) = (offset, size);
+        let (values, shift, width) = (self.values.as_slice(), self.shift, self.width);
+        cells
+            .iter()
+            .map(|&(x, y)| {
+                let (x, y) = ((x + dx) as u32, (y + dy) as u32);
+                if x < w && y < h {
+                    values
+                        .get((y >> shift) as usize * width + (x >> shift) as usize)
+                        .map_or(0, |v| u32::from(*v))
+                } else {
+                    0
+                }
+            })
+            .sum()
+    }
 }
 
 /// `dst[i] = max(dst[i], src[i])` over the shorter of the two.
@@ -313,6 +340,43 @@ struct Candidate {
     dx: i32,
     dy: i32,
     score: u32,
+    /// Which of its level's slots in [`ChunkBounds`] holds its bounds (a child's; a
+    /// candidate of the coarsest level has none stored).
+    slot: usize,
+}
+
+/// Bounds, per chunk of [`CHUNK`] points, of the leaves under the candidates on the
+/// path of a descent. A leaf under a candidate scores, at each point, no more than the
+/// candidate's max-grid value there, so over a chunk no more than the candidate's sum
+/// over it, and no more than the least such sum of any candidate on the path. A child
+/// whose points scored so far, plus these bounds of the chunks left, cannot beat the
+/// floor holds no leaf that can, and is cut off, usually a few chunks in: sharper than
+/// 255 a point left, and as cheap.
+#[derive(Debug, Clone, Default)]
+struct ChunkBounds {
+    /// Chunks per candidate.
+    chunks: usize,
+    /// The coarsest level.
+    top: usize,
+    /// For level `l` and slot `s` (the four children of the candidate being expanded
+    /// at `l + 1`; slot 0 of the coarsest level is the coarsest candidate being
+    /// expanded), `chunks` bounds from `(l * 4 + s) * chunks`.
+    sums: Vec<u32>,
+}
+
+impl ChunkBounds {
+    /// Room for `n` points a candidate and levels `0..=top`.
+    fn reset(&mut self, n: usize, top: usize) {
+        self.chunks = n.div_ceil(CHUNK);
+        self.top = top;
+        self.sums.clear();
+        self.sums.resize((top + 1) * 4 * self.chunks, 0);
+    }
+
+    /// Where the bounds of `slot` at `level` start.
+    fn start(&self, level: usize, slot: usize) -> usize {
+        (level * 4 + slot) * self.chunks
+    }
 }
 
 /// The branch-and-bound searcher, with reusable buffers.
@@ -326,6 +390,7 @@ pub struct BranchAndBound {
     angles: Vec<f64>,
     /// The candidates of the coarsest level.
     initial: Vec<Candidate>,
+    bounds: ChunkBounds,
 }
 
 impl BranchAndBound {
@@ -395,14 +460,18 @@ impl BranchAndBound {
                         dx,
                         dy,
                         score,
+                        slot: 0,
                     });
                     dx += width;
                 }
                 dy += width;
             }
         }
+        let mut bounds = std::mem::take(&mut self.bounds);
+        bounds.reset(n, top);
         let best = self.branch(
             grids,
+            &mut bounds,
             &mut initial,
             top,
             threshold.saturating_sub(1),
@@ -420,6 +489,7 @@ impl BranchAndBound {
             let radius = (a.exclusion / res).ceil() as i32;
             self.branch(
                 grids,
+                &mut bounds,
                 &mut initial,
                 top,
                 floor,
@@ -432,6 +502,7 @@ impl BranchAndBound {
             .map(|c| c.score as f32 / (255.0 * n as f32))
         });
         self.initial = initial;
+        self.bounds = bounds;
         let best = best?;
         let theta = self.angles.get(best.rotation).copied()?;
         Some(LoopCandidate {
@@ -443,6 +514,21 @@ impl BranchAndBound {
             score: best.score as f32 / (255.0 * n as f32),
             runner_up,
         })
+    }
+
+    /// The scan's cells at `rotation` and the level-`level` max-grid: what a score
+    /// reads.
+    fn rotated<'a>(
+        &'a self,
+        grids: &'a PrecomputedGrids,
+        rotation: usize,
+        level: usize,
+    ) -> Option<(&'a [(i32, i32)], &'a MaxGrid)> {
+        let n = self.points.len();
+        Some((
+            self.cells.get(rotation * n..(rotation + 1) * n)?,
+            grids.levels.get(level)?,
+        ))
     }
 
     /// The sum over the scan at `rotation`, shifted by (`dx`, `dy`) cells, of the
@@ -461,33 +547,15 @@ impl BranchAndBound {
         floor: u32,
     ) -> u32 {
         let n = self.points.len();
-        let (Some(cells), Some(grid)) = (
-            self.cells.get(rotation * n..(rotation + 1) * n),
-            grids.levels.get(level),
-        ) else {
+        let Some((cells, grid)) = self.rotated(grids, rotation, level) else {
             return 0;
         };
-        // The hot loop of the search: one slice, one unsigned range test per point
-        // (a negative coordinate wraps to a large one).
         let (w, h) = (grids.width as u32, grids.height as u32);
-        let (values, shift, pw) = (&grid.values, grid.shift, grid.width);
         let mut sum = 0u32;
         let mut left = n as u32;
         for chunk in cells.chunks(CHUNK) {
             left -= chunk.len() as u32;
-            sum += chunk
-                .iter()
-                .map(|&(x, y)| {
-                    let (x, y) = ((x + dx) as u32, (y + dy) as u32);
-                    if x < w && y < h {
-                        values
-                            .get((y >> shift) as usize * pw + (x >> shift) as usize)
-                            .map_or(0, |v| u32::from(*v))
-                    } else {
-                        0
-                    }
-                })
-                .sum::<u32>();
+            sum += grid.sum(chunk, (dx, dy), (w, h));
             if sum + 255 * left <= floor {
                 return sum.min(floor);
             }
@@ -495,11 +563,70 @@ impl BranchAndBound {
         sum
     }
 
+    /// [`Self::score`] of a child under a parent whose chunk bounds are `parent` (see
+    /// [`ChunkBounds`]); the child's own (its sum over each chunk, or the parent's
+    /// bound if lower) go to `out`. The child's score, as [`Self::score`] with floor 0
+    /// gives it, when a leaf under it may beat `floor`; otherwise some value at most
+    /// `floor`, found as soon as the points scored plus the parent's bounds of the
+    /// chunks left cannot exceed it. Cutting such a child changes nothing but the
+    /// work: the descent would find nothing above the floor under it, and the children
+    /// it keeps have the scores, and so the order, they had.
+    fn score_within(
+        &self,
+        grids: &PrecomputedGrids,
+        child: (usize, i32, i32),
+        level: usize,
+        floor: u32,
+        parent: &[u32],
+        out: &mut [u32],
+    ) -> u32 {
+        let (rotation, dx, dy) = child;
+        let Some((cells, grid)) = self.rotated(grids, rotation, level) else {
+            return 0;
+        };
+        let (w, h) = (grids.width as u32, grids.height as u32);
+        let mut left: u32 = parent.iter().sum();
+        let (mut sum, mut bounded) = (0u32, 0u32);
+        for ((chunk, bound), own) in cells.chunks(CHUNK).zip(parent).zip(out.iter_mut()) {
+            left -= bound;
+            let s = grid.sum(chunk, (dx, dy), (w, h));
+            *own = s.min(*bound);
+            sum += s;
+            bounded += *own;
+            if bounded + left <= floor {
+                return sum.min(floor);
+            }
+        }
+        sum
+    }
+
+    /// The chunk sums (see [`ChunkBounds`]) of the scan at `rotation` shifted by
+    /// (`dx`, `dy`) cells on the level-`level` max-grid, into `out`: the bounds of a
+    /// coarsest candidate about to be expanded.
+    fn chunk_sums(
+        &self,
+        grids: &PrecomputedGrids,
+        candidate: (usize, i32, i32),
+        level: usize,
+        out: &mut [u32],
+    ) {
+        let (rotation, dx, dy) = candidate;
+        out.fill(0);
+        let Some((cells, grid)) = self.rotated(grids, rotation, level) else {
+            return;
+        };
+        let (w, h) = (grids.width as u32, grids.height as u32);
+        for (chunk, own) in cells.chunks(CHUNK).zip(out.iter_mut()) {
+            *own = grid.sum(chunk, (dx, dy), (w, h));
+        }
+    }
+
     /// Depth-first branch and bound: the best leaf scoring above `floor` (see
-    /// [`Goal`]).
+    /// [`Goal`]), the bounds of the candidates on the path in `bounds`.
     fn branch(
         &self,
         grids: &PrecomputedGrids,
+        bounds: &mut ChunkBounds,
         candidates: &mut [Candidate],
         level: usize,
         mut floor: u32,
@@ -538,6 +665,20 @@ impl BranchAndBound {
                 }
                 return Some(*c);
             }
+            // This candidate's bounds: stored when it was scored as a child, or summed
+            // now for a coarsest one. The slots of the level below lie before them.
+            let chunks = bounds.chunks;
+            let coarsest = level == bounds.top;
+            let own = bounds.start(level, if coarsest { 0 } else { c.slot });
+            let first = bounds.start(level, 0);
+            let (below, here) = bounds.sums.split_at_mut(first);
+            let parent = here
+                .get_mut(own - below.len()..own - below.len() + chunks)
+                .unwrap_or_default();
+            if coarsest {
+                self.chunk_sums(grids, (c.rotation, c.dx, c.dy), level, parent);
+            }
+            let parent = &*parent;
             // The four children on the stack: this runs millions of times a search.
             let half = 1i32 << (level - 1);
             let mut children = [*c; 4];
@@ -547,18 +688,22 @@ impl BranchAndBound {
                 if dx > goal.nl || dy > goal.nl {
                     continue;
                 }
-                if let Some(slot) = children.get_mut(count) {
+                let start = ((level - 1) * 4 + count) * chunks;
+                let out = below.get_mut(start..start + chunks);
+                if let (Some(slot), Some(out)) = (children.get_mut(count), out) {
+                    let child = (c.rotation, dx, dy);
                     *slot = Candidate {
                         rotation: c.rotation,
                         dx,
                         dy,
-                        score: self.score(grids, c.rotation, dx, dy, level - 1, floor),
+                        score: self.score_within(grids, child, level - 1, floor, parent, out),
+                        slot: count,
                     };
                     count += 1;
                 }
             }
             let children = children.get_mut(..count).unwrap_or_default();
-            if let Some(b) = self.branch(grids, children, level - 1, floor, goal) {
+            if let Some(b) = self.branch(grids, bounds, children, level - 1, floor, goal) {
                 if goal.first {
                     return Some(b);
                 }
@@ -830,5 +975,49 @@ mod tests {
     fn an_empty_map_has_no_grids() {
         let g = ProbabilityGrid::new(&GridOptions::default()).unwrap();
         assert!(PrecomputedGrids::new(&g, 7, 2).is_none());
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+
+        /// Wherever the scan is taken and the window centred, the descent (its children
+        /// cut part-way by their ancestors' chunk bounds) finds the exhaustive search's
+        /// best score, and a threshold just above that best (below a perfect
+        /// score) finds nothing.
+        #[test]
+        fn the_descent_finds_the_exhaustive_best(
+            x in 2.0..8.0f64,
+            y in 2.0..8.0f64,
+            theta in -3.1..3.1f64,
+            (ox, oy, ot) in (-0.4..0.4f64, -0.4..0.4f64, -0.04..0.04f64),
+            max_points in 20usize..90,
+        ) {
+            let w = walls();
+            let map = map_of(&w);
+            let Some(grids) = PrecomputedGrids::new(&map, 4, 2) else {
+                return Err(proptest::test_runner::TestCaseError::fail("no grids"));
+            };
+            let points = scan(&w, Pose2::new(x, y, theta));
+            proptest::prop_assume!(points.len() >= 20);
+            let mut bnb = BranchAndBound::new(LoopSearchOptions {
+                depth: 4,
+                max_points,
+                ..LoopSearchOptions::default()
+            });
+            let window = SearchWindow { linear: 0.5, angular: 0.03 };
+            let center = Pose2::new(x + ox, y + oy, theta + ot);
+            let found = bnb.search(&grids, &points, center, window, 0.0, None);
+            let nl = (0.5f64 / 0.04).ceil() as i32;
+            let (best, _) = bnb.brute_force(&grids, nl);
+            let n = bnb.points.len() as f32;
+            let score = found.map(|f| (f.score * 255.0 * n).round() as u32);
+            proptest::prop_assert_eq!(score, Some(best));
+            // A threshold above the best (a perfect score has none: thresholds stop at 1).
+            if best < 255 * bnb.points.len() as u32 {
+                let above = (best as f32 + 0.5) / (255.0 * n);
+                let again = bnb.search(&grids, &points, center, window, above, None);
+                proptest::prop_assert!(again.is_none(), "{:?} above {}", again, best);
+            }
+        }
     }
 }
