@@ -390,6 +390,7 @@ pub struct BranchAndBound {
     angles: Vec<f64>,
     /// The candidates of the coarsest level.
     initial: Vec<Candidate>,
+    /// The per-chunk bounds of a descent's path, kept between searches for their room.
     bounds: ChunkBounds,
 }
 
