@@ -230,6 +230,10 @@ pub struct RunSummary {
     pub stats: lislam_core::SlamStats,
     /// Mean match quality of matched scans.
     pub mean_quality: f64,
+    /// The longest one scan took in the pipeline (s) and the log line it started on:
+    /// the latency a live sensor would see at worst (a submap finished, an
+    /// optimisation), which the mean hides.
+    pub slowest: Option<(f64, usize)>,
     /// Whether Ctrl-C stopped the run early.
     pub interrupted: bool,
     /// Backend totals, with loop closure.
@@ -521,6 +525,7 @@ pub fn map_log(
     let mut pacing: Option<(Stamp, Instant)> = None;
     let mut seen_optimizations = 0;
     let mut interrupted = false;
+    let mut slowest: Option<(f64, usize)> = None;
     let bytes = reader.progress_counter();
     let mut odometer = config
         .synthetic_odometry
@@ -584,6 +589,7 @@ pub fn map_log(
                 );
             }
         }
+        let timer = Instant::now();
         let outcome = match slam.process(&record.scan) {
             Ok(o) => o,
             Err(e) => {
@@ -591,6 +597,10 @@ pub fn map_log(
                 break;
             }
         };
+        let took = timer.elapsed().as_secs_f64();
+        if slowest.is_none_or(|(t, _)| took > t) {
+            slowest = Some((took, record.line));
+        }
         tracing::debug!(
             line = record.line,
             status = ?outcome.status,
@@ -745,6 +755,7 @@ pub fn map_log(
         } else {
             0.0
         },
+        slowest,
         interrupted,
     })
 }
@@ -830,7 +841,7 @@ pub fn run(args: &MapArgs) -> Result<()> {
     let st = &s.stats;
     let rate = s.scans as f64 / s.wall.max(1e-9);
     outln!(
-        "{}{} scans in {:.2} s ({:.2} s of it after the last scan): {:.0} scans/s, {}",
+        "{}{} scans in {:.2} s ({:.2} s of it after the last scan): {:.0} scans/s, {}{}",
         if s.interrupted {
             "interrupted after "
         } else {
@@ -849,7 +860,11 @@ pub fn run(args: &MapArgs) -> Result<()> {
         } else {
             "real-time factor n/a (no step between the log's stamps is between 0 and 60 s)"
                 .to_string()
-        }
+        },
+        s.slowest.map_or(String::new(), |(t, line)| format!(
+            "; slowest scan {:.1} ms (line {line})",
+            1e3 * t
+        ))
     );
     outln!(
         "{}, rejected {}, empty {}, coarse searches {}, mean match quality {:.3}",

@@ -73,6 +73,12 @@ fn simulated_logs_are_seeded_and_mappable() {
         "--no-loop-closure",
     ]);
     assert!(ok && s.contains("rejected 0"), "{s}{err}");
+    // The worst latency a live sensor would have seen: some time, within the run's.
+    let slowest = number_after(&s, "slowest scan");
+    assert!(
+        slowest > 0.0 && slowest <= 1e3 * number_after(&s, "scans in"),
+        "{s}"
+    );
     let (ok, p, err) = lislam(&[
         "eval",
         "pose",
