@@ -27,6 +27,7 @@ impl GlobalSlam {
         for s in active {
             self.freeze(s)?;
         }
+        self.search_queued(usize::MAX)?;
         self.optimize()?;
         // Nothing is searched from here on: the submaps' grids, pyramids and
         // max-grids go before the map of the whole run is drawn for the refinement,

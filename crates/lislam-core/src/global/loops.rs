@@ -179,6 +179,9 @@ impl GlobalSlam {
             at: g_node.translation(),
             added: false,
             submap: sid,
+            // Unspread, a finished submap's searches run in one block and every
+            // candidate is of one kind, as measured before spreading existed.
+            older: self.options.spread_submap_searches > 0 && node + 1 < self.nodes.len(),
         })
     }
 
@@ -189,15 +192,20 @@ impl GlobalSlam {
         let o = self.options;
         let window = 2 * o.submap_nodes.max(1);
         let node = candidate.found.to;
-        self.pending
-            .retain(|p| p.found.to + window >= node && node + window >= p.found.to);
+        let near = |p: &Pending| p.found.to + window >= node && node + window >= p.found.to;
+        // Each kind of candidate comes in its own order of nodes (the newest; a
+        // finished submap's older ones, nearest first): one drops only the candidates
+        // of its own kind it has passed, so that the two kinds interleaving lose
+        // nothing the other could still confirm.
+        let older = candidate.older;
+        self.pending.retain(|p| p.older != older || near(p));
         let at = candidate.at;
         let agrees = |p: &Pending| {
             let (a, b) = (candidate.correction, p.correction);
             let apart = p.found.to.abs_diff(node) >= 2;
             let d = a.transform(at).distance(b.transform(at));
             let dt = crate::pose::normalize_angle(a.theta - b.theta).abs();
-            apart && d <= o.consistency_distance && dt <= o.consistency_angle
+            near(p) && apart && d <= o.consistency_distance && dt <= o.consistency_angle
         };
         let mut confirmed = false;
         let mut to_add = Vec::new();

@@ -24,6 +24,7 @@ use crate::slam::{
 use crate::stamp::Stamp;
 use nalgebra::{Matrix2, Matrix3};
 use serde::Serialize;
+use std::collections::VecDeque;
 
 /// The information of a loop edge: `loop_sigma` in the directions the match pins
 /// down, weakened in a direction the map barely constrains (along a corridor) by the
@@ -94,6 +95,10 @@ pub struct LoopStats {
     pub submaps: usize,
     /// Branch-and-bound searches run.
     pub searches: usize,
+    /// The most of them one scan made (a node's own and the finished submaps' it
+    /// took on, see [`LoopClosureOptions::spread_submap_searches`]): what sets the
+    /// slowest scan.
+    pub most_searches_in_a_scan: usize,
     /// Loop edges accepted.
     pub loops: usize,
     /// Candidates the refinement check rejected.
@@ -170,6 +175,10 @@ struct Pending {
     added: bool,
     /// The submap the node was matched in.
     submap: usize,
+    /// Whether an older node found by a finished submap's search, not the newest
+    /// searched in the submaps near it: the two kinds interleave (see
+    /// [`LoopClosureOptions::spread_submap_searches`]), each in its own order of nodes.
+    older: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -311,6 +320,9 @@ pub struct GlobalSlam {
     search_buffer: Vec<Point2>,
     /// Searches of max-grids so far, to find the least recently used.
     search_clock: u64,
+    /// Loop candidates awaiting or given confirmation by another node of the same
+    /// revisit: of each kind (see [`Pending::older`]), those within two submaps'
+    /// nodes of the last candidate of that kind.
     pending: Vec<Pending>,
     /// Submaps kept when finished, with the optimisations left in which to check
     /// them again (see [`LoopClosureOptions::recheck_optimizations`]).
@@ -326,6 +338,11 @@ pub struct GlobalSlam {
     /// in order, pruned when a submap is finished: the nodes a finished submap is
     /// searched for.
     searchable: Vec<usize>,
+    /// Finished submaps' searches for older nodes still to make, `(submap, node)`,
+    /// and how many each new node makes (see
+    /// [`LoopClosureOptions::spread_submap_searches`]).
+    queued: VecDeque<(usize, usize)>,
+    queued_per_node: usize,
     nodes_since_optimization: usize,
     loops_since_optimization: usize,
     stats: LoopStats,
@@ -372,6 +389,8 @@ impl GlobalSlam {
             untied: Vec::new(),
             kept: Vec::new(),
             searchable: Vec::new(),
+            queued: VecDeque::new(),
+            queued_per_node: 0,
             nodes_since_optimization: 0,
             loops_since_optimization: 0,
             stats: LoopStats::default(),
@@ -430,6 +449,7 @@ impl GlobalSlam {
 
     /// Processes one scan; the outcome's pose is the global estimate.
     pub fn process(&mut self, scan: &LaserScan) -> Result<ScanOutcome, GlobalError> {
+        let searches_before = self.stats.searches;
         // The frontend's frame in the graph's, as the newest node has it.
         let world_from_frontend = self
             .nodes
@@ -478,6 +498,8 @@ impl GlobalSlam {
             }
         }
         out.pose = self.global_pose(anchor, relative);
+        let made = self.stats.searches - searches_before;
+        self.stats.most_searches_in_a_scan = self.stats.most_searches_in_a_scan.max(made);
         Ok(out)
     }
 
@@ -621,6 +643,22 @@ impl GlobalSlam {
         for (sid, node, guess) in self.nearest(pairs, o.max_searches_per_node, reach) {
             self.try_loop(sid, node, guess, window)?;
         }
+        self.search_queued(self.queued_per_node)
+    }
+
+    /// Makes up to `count` of the finished submaps' queued searches, each from the
+    /// node's estimate now (a node or submap gone or moved out of reach meanwhile is
+    /// not searched).
+    fn search_queued(&mut self, count: usize) -> Result<(), GlobalError> {
+        for _ in 0..count {
+            let Some((sid, node)) = self.queued.pop_front() else {
+                break;
+            };
+            let reach = self.options.max_distance;
+            if let Some((_, guess)) = self.loop_guess(sid, node, reach) {
+                self.try_loop(sid, node, guess, self.options.linear_window)?;
+            }
+        }
         Ok(())
     }
 
@@ -736,9 +774,15 @@ impl GlobalSlam {
             self.options.max_searches_per_submap,
             self.options.max_distance,
         );
-        for (sid, node, guess) in self.nearest(pairs, cap, reach) {
-            self.try_loop(sid, node, guess, self.options.linear_window)?;
+        let near = self.nearest(pairs, cap, reach);
+        self.queued
+            .extend(near.into_iter().map(|(sid, node, _)| (sid, node)));
+        let spread = self.options.spread_submap_searches;
+        if spread == 0 {
+            return self.search_queued(usize::MAX);
         }
+        // What is queued is done within `spread` nodes, whatever else finishes.
+        self.queued_per_node = self.queued.len().div_ceil(spread);
         Ok(())
     }
 }

@@ -280,6 +280,23 @@ pub struct LoopClosureOptions {
     /// nearest (0: all within `max_distance`): in a place visited for an hour, every
     /// pass need not be searched again. Default 300.
     pub max_searches_per_submap: usize,
+    /// A newly finished submap's searches for older nodes are spread over this many
+    /// of the nodes that follow, nearest first, each made from the node's estimate
+    /// at that time; the queue is empty by the end of the run (0: all as the submap
+    /// finishes). Made at once they are the slowest scan of a run: on the whole of
+    /// Intel 144-203 ms and up to 257 searches in one scan, against 25 ms with at
+    /// most one search a submap; spread over 15 nodes (the nodes between two
+    /// submaps' ends, half `submap_nodes`) 37-38 ms and at most 23 (`lislam map
+    /// ../shared/data/intel/intel.gfs.log --synthetic-odometry --config C`, which
+    /// prints both). Default 0: over 15 the loop-closure ATE summed over the bench's
+    /// 11 logs was 2.641 / 2.464 / 4.046 m over seeds 1-3 / 4-6 / 7-9 against 2.643
+    /// / 2.468 / 2.810 m (`lislam bench datasets --seeds 3`, seeds 4 and 7 by
+    /// `[synthetic_odometry] seed`): Acapulco's nine-seed mean 0.196 -> 0.172 m (worst
+    /// 0.273 -> 0.210), the campus's 0.358 -> 0.376 m, every other log within 5 mm
+    /// but the infinite corridor, lost on seed 8 (5.05 m against 1.38 m at worst),
+    /// the Intel relations alike. For a robot that acts on the pose as it comes,
+    /// where a scan late by a tenth of a second costs more.
+    pub spread_submap_searches: usize,
     /// Nodes less than this far along the path (m) from a submap's own nodes are not
     /// searched in it: the frontend already ties them. In metres travelled, not in
     /// nodes, so that it means the same at 10 Hz and in benchmark logs that keep a
@@ -425,6 +442,7 @@ impl Default for LoopClosureOptions {
             keep_nodes_of_passes: 2,
             max_searches_per_node: 6,
             max_searches_per_submap: 300,
+            spread_submap_searches: 0,
             ambiguity_distance: 0.5,
             min_travel_gap: 5.0,
             optimize_every: 20,

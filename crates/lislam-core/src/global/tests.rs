@@ -44,17 +44,57 @@ fn lap_waypoints(n: usize) -> Vec<(f64, f64)> {
 
 /// `n` laps around the inner block.
 fn laps(n: usize, background: bool) -> (GlobalSlam, Vec<Pose2>) {
-    let laps = lap_waypoints(n);
     let options = LoopClosureOptions {
+        background,
+        ..lap_options()
+    };
+    run(&walls(), 20.0, &path(&lap_waypoints(n), 0.4), options, None)
+}
+
+/// The options of [`laps`]: 20-node submaps, every node searched, optimised every 5.
+fn lap_options() -> LoopClosureOptions {
+    LoopClosureOptions {
         submap_nodes: 20,
         // 20 nodes 0.4 m apart.
         min_travel_gap: 8.0,
         sample_every: 1,
         optimize_every: 5,
-        background,
         ..LoopClosureOptions::default()
+    }
+}
+
+/// A finished submap's searches for older nodes are spread over the nodes after it:
+/// at once, the scan that finishes a submap makes them all; spread, no scan makes
+/// many more than a node's own, every one queued is made by the end of the run, and
+/// the loops closed are as right.
+#[test]
+fn a_finished_submaps_searches_are_spread_over_the_nodes_after_it() {
+    let truth = path(&lap_waypoints(2), 0.4);
+    let spread = |nodes| {
+        let options = LoopClosureOptions {
+            spread_submap_searches: nodes,
+            ..lap_options()
+        };
+        run(&walls(), 20.0, &truth, options, None)
     };
-    run(&walls(), 20.0, &path(&laps, 0.4), options, None)
+    let (at_once, _) = spread(0);
+    let (spread, per_scan) = spread(10);
+    let (a, s) = (*at_once.stats(), *spread.stats());
+    // Measured: 21 searches in one scan at once (6 a node's own), 6 spread.
+    let own = lap_options().max_searches_per_node;
+    assert!(a.most_searches_in_a_scan > own + 10, "{a:?}");
+    let share = a.most_searches_in_a_scan.div_ceil(10);
+    assert!(s.most_searches_in_a_scan <= own + share, "{a:?} {s:?}");
+    assert!(spread.queued.is_empty());
+    assert!(s.searches * 10 >= a.searches * 9, "{a:?} {s:?}");
+    assert!(s.loops >= 10, "{s:?}");
+    for (e, err) in loop_errors(&spread, &per_scan) {
+        assert!(
+            err.translation().norm() < 0.1 && err.theta.abs() < 0.02,
+            "{e:?}: {err:?}"
+        );
+    }
+    assert!(worst_error(&spread, &per_scan) < 0.1);
 }
 
 /// A node whose scan restarted the submaps (a jump to the whole map's answer the
