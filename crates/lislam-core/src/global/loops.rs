@@ -181,7 +181,7 @@ impl GlobalSlam {
             submap: sid,
             // Unspread, a finished submap's searches run in one block and every
             // candidate is of one kind, as measured before spreading existed.
-            older: self.options.spread_submap_searches > 0 && node + 1 < self.nodes.len(),
+            older: self.options.searches_spread() > 0 && node + 1 < self.nodes.len(),
         })
     }
 

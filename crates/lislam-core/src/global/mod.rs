@@ -488,8 +488,15 @@ impl GlobalSlam {
             self.freeze(finished)?;
         }
         self.land_background()?;
+        // Not while a finished submap's searches are still queued, so that its loop
+        // edges go in together, as they do when made at once; but never later than
+        // `spread_submap_searches` nodes past the due time, should submaps finish
+        // faster than their searches are made (a restart finishes them early).
+        let due = self.options.optimize_every;
+        let late = due + self.options.searches_spread();
         if self.loops_since_optimization > 0
-            && self.nodes_since_optimization >= self.options.optimize_every
+            && self.nodes_since_optimization >= due
+            && (self.queued.is_empty() || self.nodes_since_optimization >= late)
         {
             if self.options.background {
                 self.start_background();
@@ -777,7 +784,7 @@ impl GlobalSlam {
         let near = self.nearest(pairs, cap, reach);
         self.queued
             .extend(near.into_iter().map(|(sid, node, _)| (sid, node)));
-        let spread = self.options.spread_submap_searches;
+        let spread = self.options.searches_spread();
         if spread == 0 {
             return self.search_queued(usize::MAX);
         }

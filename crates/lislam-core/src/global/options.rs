@@ -282,20 +282,23 @@ pub struct LoopClosureOptions {
     pub max_searches_per_submap: usize,
     /// A newly finished submap's searches for older nodes are spread over this many
     /// of the nodes that follow, nearest first, each made from the node's estimate
-    /// at that time; the queue is empty by the end of the run (0: all as the submap
-    /// finishes). Made at once they are the slowest scan of a run: on the whole of
-    /// Intel 144-203 ms and up to 257 searches in one scan, against 25 ms with at
-    /// most one search a submap; spread over 15 nodes (the nodes between two
-    /// submaps' ends, half `submap_nodes`) 37-38 ms and at most 23 (`lislam map
-    /// ../shared/data/intel/intel.gfs.log --synthetic-odometry --config C`, which
-    /// prints both). Default 0: over 15 the loop-closure ATE summed over the bench's
-    /// 11 logs was 2.641 / 2.464 / 4.046 m over seeds 1-3 / 4-6 / 7-9 against 2.643
-    /// / 2.468 / 2.810 m (`lislam bench datasets --seeds 3`, seeds 4 and 7 by
-    /// `[synthetic_odometry] seed`): Acapulco's nine-seed mean 0.196 -> 0.172 m (worst
-    /// 0.273 -> 0.210), the campus's 0.358 -> 0.376 m, every other log within 5 mm
-    /// but the infinite corridor, lost on seed 8 (5.05 m against 1.38 m at worst),
-    /// the Intel relations alike. For a robot that acts on the pose as it comes,
-    /// where a scan late by a tenth of a second costs more.
+    /// at that time, and the optimisation waits for them (at most this many nodes
+    /// past its due time), so that the submap's loop edges go in together as when
+    /// they are made at once (0: all as the submap finishes). At most one less than
+    /// the nodes between two submaps' ends (half `submap_nodes`) is used, so that the
+    /// queue empties before the next submap adds to it. Made at once they are the slowest
+    /// scan of a run: on the whole of Intel 144-203 ms and up to 257 searches in one
+    /// scan, against 25 ms with at most one search a submap (`lislam map
+    /// ../shared/data/intel/intel.gfs.log --synthetic-odometry`, which prints both;
+    /// `--config` to change this). Default 10: loop-closure ATE summed over the
+    /// bench's 11 logs 2.629 / 2.463 / 2.764 m over seeds 1-3 / 4-6 / 7-9 against
+    /// 2.643 / 2.468 / 2.810 m at once (`lislam bench datasets --seeds 3`, seeds 4 and
+    /// 7 by `[synthetic_odometry] seed`), lower on all three: Acapulco's nine-seed
+    /// mean 0.196 -> 0.184 m, the corridor's 1.038 -> 1.028 m, every other log within
+    /// 2 mm, the Intel relations alike. Spread over 15 without the optimisation
+    /// waiting, Acapulco came to 0.172 m but the infinite corridor's seed 8 to 5.05 m
+    /// (1.16 m at once): its optimisations ran on half a submap's loop edges; over 15
+    /// with the wait, 15 being the interval itself, the same.
     pub spread_submap_searches: usize,
     /// Nodes less than this far along the path (m) from a submap's own nodes are not
     /// searched in it: the frontend already ties them. In metres travelled, not in
@@ -413,6 +416,15 @@ pub struct LoopClosureOptions {
     pub optimizer: OptimizerOptions,
 }
 
+impl LoopClosureOptions {
+    /// The nodes a finished submap's searches are spread over: at most one less than
+    /// the nodes between two submaps' ends (see [`Self::spread_submap_searches`]).
+    pub fn searches_spread(&self) -> usize {
+        self.spread_submap_searches
+            .min((self.submap_nodes / 2).saturating_sub(1))
+    }
+}
+
 impl Default for LoopClosureOptions {
     fn default() -> Self {
         Self {
@@ -442,7 +454,7 @@ impl Default for LoopClosureOptions {
             keep_nodes_of_passes: 2,
             max_searches_per_node: 6,
             max_searches_per_submap: 300,
-            spread_submap_searches: 0,
+            spread_submap_searches: 10,
             ambiguity_distance: 0.5,
             min_travel_gap: 5.0,
             optimize_every: 20,

@@ -64,9 +64,11 @@ fn lap_options() -> LoopClosureOptions {
 }
 
 /// A finished submap's searches for older nodes are spread over the nodes after it:
-/// at once, the scan that finishes a submap makes them all; spread, no scan makes
-/// many more than a node's own, every one queued is made by the end of the run, and
-/// the loops closed are as right.
+/// at once, the scan that finishes a submap makes them all; spread over half the
+/// nodes between two submaps' ends, no scan makes many more than a node's own, every
+/// one queued is made by the end of the run, and the loops closed are as right.
+/// Asked to spread them over more nodes than submaps take to finish, it spreads
+/// them over fewer, and the optimisations that wait for the queue still run.
 #[test]
 fn a_finished_submaps_searches_are_spread_over_the_nodes_after_it() {
     let truth = path(&lap_waypoints(2), 0.4);
@@ -77,24 +79,40 @@ fn a_finished_submaps_searches_are_spread_over_the_nodes_after_it() {
         };
         run(&walls(), 20.0, &truth, options, None)
     };
+    // 20-node submaps: one finishes every 10 nodes.
     let (at_once, _) = spread(0);
-    let (spread, per_scan) = spread(10);
-    let (a, s) = (*at_once.stats(), *spread.stats());
+    let (spread_5, per_scan) = spread(5);
+    let (a, s) = (*at_once.stats(), *spread_5.stats());
     // Measured: 21 searches in one scan at once (6 a node's own), 6 spread.
     let own = lap_options().max_searches_per_node;
     assert!(a.most_searches_in_a_scan > own + 10, "{a:?}");
-    let share = a.most_searches_in_a_scan.div_ceil(10);
+    let share = a.most_searches_in_a_scan.div_ceil(5);
     assert!(s.most_searches_in_a_scan <= own + share, "{a:?} {s:?}");
-    assert!(spread.queued.is_empty());
+    assert!(spread_5.queued.is_empty());
     assert!(s.searches * 10 >= a.searches * 9, "{a:?} {s:?}");
     assert!(s.loops >= 10, "{s:?}");
-    for (e, err) in loop_errors(&spread, &per_scan) {
+    for (e, err) in loop_errors(&spread_5, &per_scan) {
         assert!(
             err.translation().norm() < 0.1 && err.theta.abs() < 0.02,
             "{e:?}: {err:?}"
         );
     }
-    assert!(worst_error(&spread, &per_scan) < 0.1);
+    assert!(worst_error(&spread_5, &per_scan) < 0.1);
+    // Spread over more nodes than submaps take to finish, the queue would never
+    // empty, and the optimisations would run only when late (untrimmed, asked for
+    // 30 nodes: 6 of the 29 made at once); one less than the interval is used, so an
+    // optimisation runs at least every `optimize_every` + that many nodes (measured:
+    // 15).
+    let options = LoopClosureOptions {
+        spread_submap_searches: 30,
+        trim_coverage: 2.0,
+        ..lap_options()
+    };
+    let spread_used = options.searches_spread();
+    assert_eq!(spread_used, 9);
+    let late = *run(&walls(), 20.0, &truth, options, None).0.stats();
+    let every = options.optimize_every + spread_used;
+    assert!(late.optimizations >= late.nodes / every, "{late:?}");
 }
 
 /// A node whose scan restarted the submaps (a jump to the whole map's answer the
