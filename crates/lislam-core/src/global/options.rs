@@ -298,11 +298,12 @@ pub struct LoopClosureOptions {
     /// Intel's seed-1 relations 0.0185 -> 0.0200 m (nine-seed mean 0.0194 -> 0.0196
     /// m), and the whole map's check against the submap shows less of its worth (the
     /// Intel seed-8 run without it 0.02995 m instead of 0.0305 m, the real-data test
-    /// asserting more than 0.03 m). Spread over 15 without the optimisation waiting,
-    /// Acapulco came to 0.172 m but the infinite corridor's seed 8 to 5.05 m (1.16 m
-    /// at once): its optimisations ran on half a submap's loop edges; over 15 with the
-    /// wait, 15 being the interval itself, the same. For a robot that acts on the pose
-    /// as it comes, 10 is the measured setting.
+    /// asserting more than 0.03 m). Builds that had them, not kept: spread over 15
+    /// without the optimisation waiting, Acapulco came to 0.172 m but the infinite
+    /// corridor's seed 8 to 5.05 m (1.16 m at once): its optimisations ran on half a
+    /// submap's loop edges; over 15 with the wait, 15 being the interval itself (now
+    /// 14 is used), the same. For a robot that acts on the pose as it comes, 10 is
+    /// the measured setting.
     pub spread_submap_searches: usize,
     /// Nodes less than this far along the path (m) from a submap's own nodes are not
     /// searched in it: the frontend already ties them. In metres travelled, not in
