@@ -309,7 +309,8 @@ fn live_global_slam_optimises_in_the_background() {
     // Global SLAM is the default.
     let (s, rmse) = live_walk("live-lc", 200, &[]);
     assert!(s.contains("loop closure:"), "{s}");
-    // Measured: RMSE 0.0449 m, as mapping the same 200 scans offline with loop
+    // Measured: RMSE 0.0439 m (0.0449 m with a finished submap's searches made at
+    // once), as mapping the same 200 scans offline with loop
     // closure (`lislam map --loop-closure --max-scans 200`; the background optimiser
     // itself is tested in lislam-core). The frontend alone scores 0.022 m, and 60-node
     // submaps did 0.023 m: 30-node ones drift 6 cm from the start over these 20 s

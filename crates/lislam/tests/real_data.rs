@@ -510,11 +510,12 @@ fn intel_with_synthetic_odometry_beats_its_corrected_poses_on_the_relations() {
     );
     // The corrected poses score 0.0362 m / 0.678 deg (the test above). Measured with
     // odometry synthesised from them (2 % per step, 0.57 deg/m of drift, seed 1): the
-    // single map 0.0245 m / 0.646 deg, global SLAM 0.0185 m / 0.508 deg (0.0193 m /
+    // single map 0.0245 m / 0.646 deg, global SLAM 0.0200 m / 0.512 deg (0.0185 m /
+    // 0.508 deg with a finished submap's searches made at once, 0.0193 m /
     // 0.514 deg at loop `min_score` 0.4, 0.0213 m / 0.522 deg before loop candidates
     // were checked for points hit from behind), below Cartographer's 0.0229 m on the
     // whole log (its 0.453 deg is not reached). With the 11 relations through shared
-    // poses: 0.0453 m / 1.086 deg and 0.040 m / 0.97 deg, against the corrected poses'
+    // poses: 0.0453 m / 1.086 deg and 0.041 m / 0.97 deg, against the corrected poses'
     // 0.0557 m / 1.132 deg.
     assert!(t0 < 0.0362 && r0 < 0.678, "single map {t0} m {r0} deg");
     assert!(
@@ -584,8 +585,8 @@ fn intel_keeps_to_the_odometry_where_the_whole_map_is_only_a_little_better() {
         "[slam.updater.lateral_inhibition]\nhit_gain = 0.30001\n",
     );
     let rep = eval_reference(&out.join("trajectory.tum"), &log);
-    // Measured: ATE 0.069 m (0.079 m at the default hit gain; 0.070 m at loop
-    // `min_score` 0.4).
+    // Measured: ATE 0.070 m (0.069 m with a finished submap's searches made at once;
+    // 0.079 m at the default hit gain; 0.070 m at loop `min_score` 0.4).
     assert!(number_after(&rep, "RMSE") < 0.12, "{rep}");
 }
 
@@ -593,7 +594,10 @@ fn intel_keeps_to_the_odometry_where_the_whole_map_is_only_a_little_better() {
 /// whole_map_fallback_max_drop`). With synthetic odometry seed 8, Intel's scan 564,
 /// matched at the odometry in the submap at quality 0.86, took a place 0.62 m off on
 /// the whole map (quality 0.97, a wall it holds twice after the drift of an earlier
-/// pass), and loop closure kept the jump.
+/// pass), and loop closure kept the jump. Run as the case was found, with a finished
+/// submap's searches made at once (`spread_submap_searches = 0`, the default until
+/// 2026-12-24): spread over 10 nodes (the default now) the two runs score 0.0216 and
+/// 0.0300 m, the check's worth still there but no longer past the bound measured here.
 #[test]
 fn intel_keeps_a_scan_where_the_whole_map_places_it_against_the_submap() {
     let Some(d) = data_dir() else { return };
@@ -602,7 +606,8 @@ fn intel_keeps_a_scan_where_the_whole_map_places_it_against_the_submap() {
     let mut relations = Vec::new();
     for drop in [0.05, 1.0] {
         let toml = format!(
-            "[synthetic_odometry]\nseed = 8\n[slam.submaps]\nwhole_map_fallback_max_drop = {drop}\n"
+            "[synthetic_odometry]\nseed = 8\n[loop_closure]\nspread_submap_searches = 0\n\
+             [slam.submaps]\nwhole_map_fallback_max_drop = {drop}\n"
         );
         let out = map_synthetic_with(&log, &dir, &format!("drop{drop}"), &toml);
         relations.push(intel_relations(&out.join("trajectory.tum"), &d).0);
@@ -636,7 +641,8 @@ fn orebro_keeps_a_scan_that_fits_nowhere_well_at_the_odometry_with_the_jump_floo
             &toml,
         ));
     }
-    // Measured: ATE 0.177 m without the floor, 0.100 m with it (0.601 and 0.106 m
+    // Measured: ATE 0.182 m without the floor, 0.099 m with it (0.177 and 0.100 m
+    // with a finished submap's searches made at once; 0.601 and 0.106 m
     // before the restart of `restart_after_jump`; 0.637 and 0.098 m at loop
     // `min_score` 0.4).
     assert!(ate[1] < 0.2 && ate[1] < ate[0], "{ate:?}");
@@ -664,7 +670,8 @@ fn orebro_undoes_a_jump_it_could_not_be_sure_of() {
             &toml,
         ));
     }
-    // Measured: ATE 0.119 m with the restart, 0.466 m without it.
+    // Measured: ATE 0.126 m with the restart, 0.466 m without it (0.119 and 0.466 m
+    // with a finished submap's searches made at once).
     assert!(ate[0] < 0.2 && ate[1] > 0.4, "{ate:?}");
 }
 
@@ -688,8 +695,9 @@ fn the_infinite_corridor_joins_a_pass_that_drifted_beyond_the_window() {
             &toml,
         ));
     }
-    // Measured: ATE 1.091 m with the wider window, 5.362 m without it (1.217 and
-    // 5.321 m at loop `min_score` 0.4).
+    // Measured: ATE 1.096 m with the wider window, 5.456 m without it (1.091 and
+    // 5.362 m with a finished submap's searches made at once; 1.217 and 5.321 m at
+    // loop `min_score` 0.4).
     assert!(ate[0] < 1.5 && ate[1] > 4.0, "{ate:?}");
 }
 

@@ -674,7 +674,8 @@ fn twin_rooms_world(dir: &std::path::Path) -> PathBuf {
 /// far face laid on its near one, 0.2 m off, and every other point where those
 /// submaps saw nothing; the check for points that hit a surface from behind
 /// (`[loop_closure] max_seen_from_behind`) refuses those matches. Measured, seed 1:
-/// ATE 0.027 m with odometry and 0.025 m without (the frontend alone 0.021 / 0.023
+/// ATE 0.026 m with odometry and 0.025 m without (0.027 m with odometry when a
+/// finished submap's searches were made at once; the frontend alone 0.021 / 0.023
 /// m), against 0.086 / 0.085 m without the check; seeds 2-5 0.023-0.046 m against
 /// 0.077-0.093 m.
 #[test]

@@ -287,23 +287,22 @@ pub struct LoopClosureOptions {
     /// they are made at once (0: all as the submap finishes). At most one less than
     /// the nodes between two submaps' ends (half `submap_nodes`) is used, so that the
     /// queue empties before the next submap adds to it. Made at once they are the slowest
-    /// scan of a run: on the whole of Intel 144-203 ms and up to 257 searches in one
-    /// scan, against 25 ms with at most one search a submap (`lislam map
-    /// ../shared/data/intel/intel.gfs.log --synthetic-odometry`, which prints both;
-    /// `--config` to change this). Default 0: at 10 the loop-closure ATE summed over
-    /// the bench's 11 logs was 2.629 / 2.463 / 2.764 m over seeds 1-3 / 4-6 / 7-9
-    /// against 2.643 / 2.468 / 2.810 m at once (`lislam bench datasets --seeds 3`,
-    /// seeds 4 and 7 by `[synthetic_odometry] seed`), Acapulco's nine-seed mean 0.196
-    /// -> 0.184 m, every other log within 2 mm, the slowest Intel scan 44 ms; but
-    /// Intel's seed-1 relations 0.0185 -> 0.0200 m (nine-seed mean 0.0194 -> 0.0196
-    /// m), and the whole map's check against the submap shows less of its worth (the
-    /// Intel seed-8 run without it 0.02995 m instead of 0.0305 m, the real-data test
-    /// asserting more than 0.03 m). Builds that had them, not kept: spread over 15
-    /// without the optimisation waiting, Acapulco came to 0.172 m but the infinite
-    /// corridor's seed 8 to 5.05 m (1.16 m at once): its optimisations ran on half a
-    /// submap's loop edges; over 15 with the wait, 15 being the interval itself (now
-    /// 14 is used), the same. For a robot that acts on the pose as it comes, 10 is
-    /// the measured setting.
+    /// scan of a run, and its cost grows with the older nodes near the submap (up to
+    /// `max_searches_per_submap`): on the whole of Intel 144-203 ms and up to 257
+    /// searches in one scan, against a mean of 7 ms and a 10 Hz sensor's 100 ms.
+    /// Default 10: the slowest Intel scan 44-47 ms, at most 32 searches in one (`lislam
+    /// map ../shared/data/intel/intel.gfs.log --synthetic-odometry`, which prints
+    /// both; `--config` to change this), and the loop-closure ATE summed over the
+    /// bench's 11 logs 2.629 / 2.463 / 2.764 m over seeds 1-3 / 4-6 / 7-9 against
+    /// 2.643 / 2.468 / 2.810 m at once (`lislam bench datasets --seeds 3`, seeds 4 and
+    /// 7 by `[synthetic_odometry] seed`), Acapulco's nine-seed mean 0.196 -> 0.184 m,
+    /// every other log within 2 mm; Intel's relations over the nine seeds 0.0196 m /
+    /// 0.521 deg against 0.0194 m / 0.523 deg (seed 1 0.0200 against 0.0185 m). At
+    /// once (0) was the default until 2026-12-24. Builds that had them, not kept:
+    /// spread over 15 without the optimisation waiting, Acapulco came to 0.172 m but
+    /// the infinite corridor's seed 8 to 5.05 m (1.16 m at once): its optimisations
+    /// ran on half a submap's loop edges; over 15 with the wait, 15 being the interval
+    /// itself (now 14 is used), the same.
     pub spread_submap_searches: usize,
     /// Nodes less than this far along the path (m) from a submap's own nodes are not
     /// searched in it: the frontend already ties them. In metres travelled, not in
@@ -467,7 +466,7 @@ impl Default for LoopClosureOptions {
             keep_nodes_of_passes: 2,
             max_searches_per_node: 6,
             max_searches_per_submap: 300,
-            spread_submap_searches: 0,
+            spread_submap_searches: 10,
             ambiguity_distance: 0.5,
             min_travel_gap: 5.0,
             optimize_every: 20,

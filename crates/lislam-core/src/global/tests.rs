@@ -254,8 +254,9 @@ fn an_untied_submap_kept_often_enough_already_is_trimmed() {
     };
     let (off, w0) = kept(0);
     let (on, w1) = kept(3);
-    // Measured: 25 kept (12.6 MB) against 107 (19.2 MB), 194 trimmed against 112;
-    // before loop candidates were checked for points hit from behind, 22 (12.0
+    // Measured: 25 kept (12.6 MB) against 107 (19.0 MB), 194 trimmed against 112,
+    // the worst scan 0.33 m off against 0.16 m (with a finished submap's searches
+    // made at once: 25 against 107, 19.2 MB, 0.27 against 0.22 m); before loop candidates were checked for points hit from behind, 22 (12.0
     // MB) against 105 (18.8 MB; 14.2 against 26.7 MB with f32 cells, 15.1
     // against 40.5 MB while every kept submap held its matching pyramid, which is
     // now dropped with its max-grids), 197 trimmed against 114. The price: the
@@ -286,8 +287,10 @@ fn the_untied_submap_after_a_trimmed_pass_is_trimmed_too() {
     };
     let (on, w1) = trimmed(true);
     let (off, w0) = trimmed(false);
-    // Measured: 103 trimmed against 88, the kept holding 15.2 against 17.2 MB (in
-    // 16-bit cells); the worst scan 0.193 m off against 0.239 m (before the
+    // Measured: 105 trimmed against 88, the kept holding 15.1 against 17.2 MB (in
+    // 16-bit cells); the worst scan 0.248 m off against 0.272 m (with a finished
+    // submap's searches made at once, 103 against 88, 15.2 MB, 0.193 against 0.239
+    // m; before the
     // untied submap's nodes left the graph after three submaps,
     // `hang_untied_after`, 93 trimmed, 15.9 MB, 0.231 m; hanging them at once, in
     // a build that had it, not kept, 0.264 m; before loop
@@ -324,10 +327,11 @@ fn untied_trimmed_submaps_leave_the_graph_a_few_submaps_later() {
     let (on, w1) = graph(3);
     let (off, w0) = graph(0);
     let in_graph = |s: &LoopStats| s.nodes - s.removed;
-    // Measured: 460 of 1094 nodes in the graph against 570, 87 submaps kept
-    // against 100 (132 trimmed against 119: with those nodes gone, the ones
-    // after them are trimmed more often); the worst scan 0.275 m off against
-    // 0.241 m. With 1, 5, 10 and 20 submaps' wait: 145, 485, 485 and 510 nodes,
+    // Measured: 450 of 1094 nodes in the graph against 570, 85 submaps kept
+    // against 100 (134 trimmed against 119: with those nodes gone, the ones
+    // after them are trimmed more often); the worst scan 0.214 m off against
+    // 0.289 m (with a finished submap's searches made at once: 460 nodes, 87
+    // submaps, 0.275 against 0.241 m). With 1, 5, 10 and 20 submaps' wait (at once): 145, 485, 485 and 510 nodes,
     // worst 0.257, 0.323, 0.373 and 0.256 m.
     assert!(
         6 * in_graph(&on) < 5 * in_graph(&off) && on.submaps < off.submaps,
@@ -500,9 +504,11 @@ fn small_submaps_are_searched_with_the_points_they_can_explain() {
     };
     let (with, w1) = loops(true);
     let (without, w0) = loops(false);
-    // Measured at `min_score` 0.35: 1083 candidates pass their checks against
-    // 605, 824 loop edges against 569, worst error 0.0106 against 0.0082 m, and
-    // 60 candidates refused as implausible or hit from behind against 97. At 0.4
+    // Measured at `min_score` 0.35: 1039 candidates pass their checks against
+    // 589, 970 loop edges against 579, worst error 0.0123 against 0.0085 m, and
+    // 64 candidates refused as implausible or hit from behind against 93 (with a
+    // finished submap's searches made at once: 1083 against 605, 824 against 569,
+    // 0.0106 against 0.0082 m, 60 against 97). At 0.4
     // the all-points search also held the trajectory worse (worst 0.0156 against
     // 0.0106 m); at 0.35 it finds enough right matches in this toy to hold it, so
     // what is asserted is what the option is for, finding the matches, with the
@@ -522,8 +528,9 @@ fn small_submaps_are_searched_with_the_points_they_can_explain() {
 
 /// Each node matched again in the map of the whole run: with noisy ranges, the
 /// trajectory is truer at the small scale and the large (measured with the
-/// default 3 passes: 11.0 -> 10.4 mm mean error between scans a pose apart, the
-/// worst scan 63 -> 44 mm; 11.6 -> 11.0 and 64 -> 47 mm before loop candidates
+/// default 3 passes: 10.9 -> 10.3 mm mean error between scans a pose apart, the
+/// worst scan 63 -> 39 mm; 11.0 -> 10.4 and 63 -> 44 mm with a finished submap's
+/// searches made at once, 11.6 -> 11.0 and 64 -> 47 mm before loop candidates
 /// were checked for points hit from behind).
 #[test]
 fn the_final_refinement_brings_the_nodes_closer_to_the_truth() {
@@ -562,8 +569,9 @@ fn the_final_refinement_brings_the_nodes_closer_to_the_truth() {
 /// trimmed and their nodes leave the pose graph: what is kept, searched and
 /// optimised grows with the area, not the time, and the trajectory stays on the
 /// truth. Measured: 2 laps keep 6 submaps (13 trimmed), 4 laps keep 6 (32 trimmed);
-/// the graph has 154 nodes and 813 edges after 2 laps (186 nodes made) and the same
-/// after 4 (378 made; 165 and 785, 176 and 851 before loop candidates were checked
+/// the graph has 143 nodes and 744 edges after 2 laps (186 nodes made) and the same
+/// after 4 (378 made; 154 and 813 with a finished submap's searches made at once,
+/// 165 and 785, 176 and 851 before loop candidates were checked
 /// for points hit from behind): the nodes of `keep_nodes_of_passes` passes per
 /// kept submap stay, later ones leave. Without trimming 4 laps keep 38 submaps.
 #[test]
