@@ -110,7 +110,13 @@ pub struct LoopClosureOptions {
     /// scans 0.7 % more instructions. At 0.35 `search_known_points` still pays on the logs (all
     /// points: 2.984 / 2.681 m over seeds 1-3 / 4-6, Acapulco 0.251 / 0.270 m), although in the
     /// toy of the unit test `small_submaps_are_searched_with_the_points_they_can_explain` the
-    /// all-points search, with fewer edges, now holds the trajectory as well.
+    /// all-points search, with fewer edges, now holds the trajectory as well. At 0.3
+    /// (2026-12-24, a finished submap's searches spread over 10 nodes, the same nine
+    /// seeds): summed 2.643 / 2.419 / 3.343 m against 2.629 / 2.463 / 2.764 m, Acapulco
+    /// level with the frontend at last (nine-seed mean 0.166 m, worst 0.210, against
+    /// 0.184 / 0.266 m; the frontend 0.158 m) on 60 % more loop edges, but the infinite
+    /// corridor's seed 8 2.927 against 1.174 m, the campus's seed 3 0.632 against 0.500
+    /// m, the Intel relations 0.020-0.021 m on seeds 1-3 against 0.020: not taken.
     ///
     /// Measured before, 0.45 against 0.4 (before the wider loop window):
     /// 4.96 / 4.70 / 5.05 m at 0.45 and 4.80 / 4.14 / 4.81 m at 0.4 over the same
