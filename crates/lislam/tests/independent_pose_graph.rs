@@ -28,9 +28,8 @@ fn records<'a>(text: &'a str, kind: &'a str) -> impl Iterator<Item = (&'a str, V
     })
 }
 
-fn vertices(path: &Path) -> BTreeMap<u64, [f64; 3]> {
-    let text = std::fs::read_to_string(path).unwrap();
-    records(&text, "VERTEX_SE2")
+fn vertices(text: &str) -> BTreeMap<u64, [f64; 3]> {
+    records(text, "VERTEX_SE2")
         .map(|(_, v)| (v[0] as u64, [v[1], v[2], v[3]]))
         .collect()
 }
@@ -101,7 +100,7 @@ fn mrpt_reads_our_pose_graph_and_finds_it_consistent() {
     );
     // Measured: 941 vertices, 3461 edges (942 of them loop edges).
     assert!(n > 900.0 && m > 3000.0, "{header}");
-    let ours_v = vertices(&ours);
+    let ours_v = vertices(&text);
     let errors = edge_errors(&text, &ours_v);
     assert_eq!(errors.len() as f64, m);
     // MRPT's error over every edge, from our poses, is the one the format gives.
@@ -155,7 +154,7 @@ fn mrpt_reads_our_pose_graph_and_finds_it_consistent() {
     // and 0.8 deg at most.
     let per_edge = number_after(&first, "avrg. err per edge:");
     assert!(per_edge < 0.03, "{first}");
-    let b = vertices(&theirs);
+    let b = vertices(&std::fs::read_to_string(&theirs).unwrap());
     assert_eq!(ours_v.len(), b.len());
     for (k, p) in &ours_v {
         let q = b[k];
