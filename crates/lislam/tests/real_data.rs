@@ -641,8 +641,9 @@ fn orebro_keeps_a_scan_that_fits_nowhere_well_at_the_odometry_with_the_jump_floo
             &toml,
         ));
     }
-    // Measured: ATE 0.182 m without the floor, 0.099 m with it (0.177 and 0.100 m
-    // with a finished submap's searches made at once; 0.601 and 0.106 m
+    // Measured: ATE 0.178 m without the floor, 0.098 m with it (0.182 and 0.099 m
+    // without `own_score_share`; 0.177 and 0.100 m with a finished submap's searches
+    // made at once; 0.601 and 0.106 m
     // before the restart of `restart_after_jump`; 0.637 and 0.098 m at loop
     // `min_score` 0.4).
     assert!(ate[1] < 0.2 && ate[1] < ate[0], "{ate:?}");
@@ -670,9 +671,52 @@ fn orebro_undoes_a_jump_it_could_not_be_sure_of() {
             &toml,
         ));
     }
-    // Measured: ATE 0.126 m with the restart, 0.466 m without it (0.119 and 0.466 m
-    // with a finished submap's searches made at once).
+    // Measured: ATE 0.127 m with the restart, 0.466 m without it (0.126 m without
+    // `own_score_share`; 0.119 and 0.466 m with a finished submap's searches made at
+    // once).
     assert!(ate[0] < 0.2 && ate[1] > 0.4, "{ate:?}");
+}
+
+/// Acapulco's hall is one a 30-node submap holds little of: the submaps' own nodes
+/// score 0.39 at the median in them (Intel's 0.79), so right loop matches there barely
+/// reach `min_score` (0.35). Judged by what its own nodes score (`[loop_closure]
+/// own_score_share`), a submap takes more of them, and loop closure lays the
+/// revisits closer together.
+#[test]
+fn acapulco_closes_the_loops_its_hall_scores_low() {
+    let Some(d) = data_dir() else { return };
+    let log = d.join("radish-corrected/acapulco-corrected.log.gz");
+    let dir = temp_dir("acapulco-own-score");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut runs = Vec::new();
+    for share in [0.8, 0.0] {
+        let config = dir.join(format!("share{share}.toml"));
+        std::fs::write(
+            &config,
+            format!("[loop_closure]\nown_score_share = {share}\n"),
+        )
+        .unwrap();
+        let out = dir.join(format!("share{share}"));
+        let s = map(
+            &log,
+            &out,
+            &["--synthetic-odometry", "--config", config.to_str().unwrap()],
+        );
+        let edges: f64 = s
+            .split(" loop edges")
+            .next()
+            .and_then(|t| t.split_ascii_whitespace().last())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{s}"));
+        let (ok, rep, err) = eval("consistency", &out.join("trajectory.tum"), "--log", &log);
+        assert!(ok, "{err}");
+        runs.push((edges, number_after(&rep, "median")));
+    }
+    // Measured: 68 loop edges against 55, the revisits' median 0.0393 against 0.0430 m
+    // (the frontend alone 0.0319 m; loop precision 68 of 68 and 55 of 55 in `lislam
+    // bench datasets`).
+    let ((e1, r1), (e0, r0)) = (runs[0], runs[1]);
+    assert!(e1 > 1.15 * e0 && r1 < 0.95 * r0, "{runs:?}");
 }
 
 /// A node far along a pass since the last loop edge is searched in a wider window

@@ -104,10 +104,14 @@ impl GlobalSlam {
         } else {
             &seen.points
         };
-        let Some(found) =
-            self.bnb
-                .search(grids, points, guess, window, o.min_score, Some(ambiguity))
-        else {
+        let Some(found) = self.bnb.search(
+            grids,
+            points,
+            guess,
+            window,
+            frozen.min_score,
+            Some(ambiguity),
+        ) else {
             return Ok(());
         };
         if found.runner_up.is_some() {

@@ -224,6 +224,9 @@ struct Frozen {
     /// When its max-grids were last searched (a count of searches).
     used: u64,
     centre: Point2,
+    /// The least score of a loop candidate in it (see
+    /// [`LoopClosureOptions::own_score_share`]).
+    min_score: f32,
 }
 
 impl Frozen {
@@ -763,6 +766,53 @@ impl GlobalSlam {
         }
     }
 
+    /// The least score of a loop candidate in submap `sid`: `min_score`, or
+    /// `own_score_share` of the median score its own nodes reach at their own poses in
+    /// it where that is lower. Where a submap holds little of what a scan sees (a
+    /// hall), a right match scores little too: on Acapulco its own nodes score 0.39 at
+    /// the median, against 0.79 on Intel.
+    fn loop_min_score(
+        &mut self,
+        sid: usize,
+        grid: &crate::grid::ProbabilityGrid,
+        grids: &PrecomputedGrids,
+    ) -> f32 {
+        let o = self.options;
+        let Some(Some(record)) = self.submaps.get(sid) else {
+            return o.min_score;
+        };
+        if o.own_score_share <= 0.0 {
+            return o.min_score;
+        }
+        let here = crate::loop_search::SearchWindow {
+            linear: 0.0,
+            angular: 0.0,
+        };
+        let (nodes, bnb, buffer) = (&self.nodes, &mut self.bnb, &mut self.search_buffer);
+        let mut scores = Vec::new();
+        for node in (record.first_node..=record.last_node).filter_map(|k| nodes.get(k)) {
+            let Some(seen) = node.seen.as_deref() else {
+                continue;
+            };
+            buffer.clear();
+            buffer.extend(
+                seen.points
+                    .iter()
+                    .filter(|p| grid.get(grid.limits().cell_of(node.local.transform(**p))) >= 0.0)
+                    .copied(),
+            );
+            if let Some(c) = bnb.search(grids, buffer, node.local, here, 0.0, None) {
+                scores.push(c.score);
+            }
+        }
+        if scores.is_empty() {
+            return o.min_score;
+        }
+        let mid = scores.len() / 2;
+        let (_, median, _) = scores.select_nth_unstable_by(mid, f32::total_cmp);
+        o.min_score.min(o.own_score_share * *median)
+    }
+
     fn freeze(&mut self, mut submap: Submap) -> Result<(), GlobalError> {
         let sid = submap.id;
         self.hang_untied(sid);
@@ -791,6 +841,7 @@ impl GlobalSlam {
         let Some(grids) = PrecomputedGrids::for_search(&submap.grid, &self.options.search) else {
             return Ok(());
         };
+        let min_score = self.loop_min_score(sid, &submap.grid, &grids);
         let Some(Some(record)) = self.submaps.get_mut(sid) else {
             return Ok(());
         };
@@ -800,6 +851,7 @@ impl GlobalSlam {
             grids: Some(grids),
             used: self.search_clock,
             centre,
+            min_score,
         };
         self.stats.submap_bytes += frozen.memory_bytes();
         record.frozen = Some(Box::new(frozen));

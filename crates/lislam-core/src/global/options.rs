@@ -134,6 +134,26 @@ pub struct LoopClosureOptions {
     /// side of its block (score 0.46, refined quality 0.91): `min_quality` 0.95 keeps
     /// such edges out.
     pub min_score: f32,
+    /// A submap's loop candidates need only this share of the median score its own
+    /// nodes reach at their own poses in it (scored as a candidate is, over the points
+    /// on cells it observed), where that is below `min_score` (0: always `min_score`).
+    /// A right match scores what the submap holds of the scan: the own nodes' median is
+    /// 0.39 on Acapulco's hall (0.34-0.45 for most of its submaps), where `min_score` refused
+    /// most right matches, against 0.79 on Intel and Belgioioso (0.39 Edmonton, 0.50
+    /// fhw, 0.53 the infinite corridor, 0.56-0.57 ACES and the campus).
+    ///
+    /// Default 0.8 (2026-12-24). `lislam bench datasets --seeds 3`, seeds 4 and 7 by
+    /// `[synthetic_odometry] seed`: loop-closure ATE summed over the 11 logs 2.615 /
+    /// 2.423 / 2.765 m over seeds 1-3 / 4-6 / 7-9 against 2.629 / 2.463 / 2.764 m
+    /// without; Acapulco's nine-seed mean 0.172 m (worst 0.212) against 0.184 m
+    /// (0.266; the frontend alone 0.158 / 0.229 m) on 59-87 loop edges a run against
+    /// 31-55, loop precision 0.99-1.00 as before, the revisits' median 0.036-0.040
+    /// against 0.037-0.046 m; it acts on Acapulco, Edmonton, fhw, the campus and Orebro
+    /// (each within 1.3 cm on every seed but Acapulco's and the campus's, 8.4 cm at
+    /// most), the other six logs and the Intel relations the same to the millimetre.
+    /// 0.7: 2.634 / 2.420 / 2.765 m, Acapulco 0.228 m on seed 1 on 106
+    /// loop edges: no better.
+    pub own_score_share: f32,
     /// Least frontend match quality (inlier fraction) after refinement for a loop
     /// edge. Default 0.95: on the Intel log nine in ten right loop matches scored 0.97
     /// or more, while wrong ones went down to 0.85; with `min_score` 0.4 the two-lap
@@ -455,6 +475,7 @@ impl Default for LoopClosureOptions {
             wide_per_m: 0.05,
             wide_window: 10.0,
             min_score: 0.35,
+            own_score_share: 0.8,
             min_quality: 0.95,
             max_seen_from_behind: 0.1,
             behind_probe: 0.12,

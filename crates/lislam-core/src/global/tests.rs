@@ -526,6 +526,28 @@ fn small_submaps_are_searched_with_the_points_they_can_explain() {
     );
 }
 
+/// A submap whose own nodes score low in it (a hall that a submap holds little of)
+/// takes loop candidates at a share of that score instead of `min_score`: with
+/// `min_score` above what any match can reach (1.1), the two laps close no loop, and
+/// with `own_score_share` they close them, the trajectory held on the truth.
+#[test]
+fn a_submap_judges_loop_candidates_by_what_its_own_nodes_score() {
+    let loops = |share: f32| {
+        let options = LoopClosureOptions {
+            min_score: 1.1,
+            own_score_share: share,
+            ..lap_options()
+        };
+        let (slam, truth) = run(&walls(), 20.0, &path(&lap_waypoints(2), 0.4), options, None);
+        (*slam.stats(), worst_error(&slam, &truth))
+    };
+    let (absolute, _) = loops(0.0);
+    let (own, worst) = loops(0.8);
+    // Measured: no loop edge against 654, the worst node 8.5 mm off.
+    assert_eq!(absolute.loops, 0, "{absolute:?}");
+    assert!(own.loops > 300 && worst < 0.02, "{own:?} worst {worst} m");
+}
+
 /// Each node matched again in the map of the whole run: with noisy ranges, the
 /// trajectory is truer at the small scale and the large (measured with the
 /// default 3 passes: 10.9 -> 10.3 mm mean error between scans a pose apart, the
