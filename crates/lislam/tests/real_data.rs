@@ -702,21 +702,25 @@ fn acapulco_closes_the_loops_its_hall_scores_low() {
             &out,
             &["--synthetic-odometry", "--config", config.to_str().unwrap()],
         );
-        let edges: f64 = s
-            .split(" loop edges")
-            .next()
-            .and_then(|t| t.split_ascii_whitespace().last())
-            .and_then(|v| v.parse().ok())
-            .unwrap_or_else(|| panic!("{s}"));
+        // The count printed before `label` in the summary.
+        let count = |label: &str| -> f64 {
+            s.split(label)
+                .next()
+                .and_then(|t| t.split_ascii_whitespace().last())
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(|| panic!("{s}"))
+        };
+        let (edges, judged) = (count(" loop edges"), count(" judged by their own"));
         let (ok, rep, err) = eval("consistency", &out.join("trajectory.tum"), "--log", &log);
         assert!(ok, "{err}");
-        runs.push((edges, number_after(&rep, "median")));
+        runs.push((edges, number_after(&rep, "median"), judged));
     }
     // Measured: 68 loop edges against 55, the revisits' median 0.0393 against 0.0430 m
     // (the frontend alone 0.0319 m; loop precision 68 of 68 and 55 of 55 in `lislam
-    // bench datasets`).
-    let ((e1, r1), (e0, r0)) = (runs[0], runs[1]);
+    // bench datasets`), 40 of the 51 kept submaps judged by their own nodes' score.
+    let ((e1, r1, j1), (e0, r0, j0)) = (runs[0], runs[1]);
     assert!(e1 > 1.15 * e0 && r1 < 0.95 * r0, "{runs:?}");
+    assert!(j1 > 20.0 && j0 == 0.0, "{runs:?}");
 }
 
 /// A node far along a pass since the last loop edge is searched in a wider window

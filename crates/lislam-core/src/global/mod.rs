@@ -130,6 +130,9 @@ pub struct LoopStats {
     /// Max-grids built again after being dropped (see
     /// [`LoopClosureOptions::max_search_grids`]).
     pub grid_rebuilds: usize,
+    /// Kept submaps whose loop candidates need less than `min_score`, their own nodes
+    /// scoring low in them (see [`LoopClosureOptions::own_score_share`]).
+    pub judged_by_own_score: usize,
     /// Passes of the final refinement run (see [`LoopClosureOptions::final_passes`]).
     pub final_passes: usize,
     /// Nodes the last pass of the final refinement matched well enough to pull
@@ -842,6 +845,9 @@ impl GlobalSlam {
             return Ok(());
         };
         let min_score = self.loop_min_score(sid, &submap.grid, &grids);
+        if min_score < self.options.min_score {
+            self.stats.judged_by_own_score += 1;
+        }
         let Some(Some(record)) = self.submaps.get_mut(sid) else {
             return Ok(());
         };

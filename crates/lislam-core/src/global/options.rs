@@ -316,7 +316,7 @@ pub struct LoopClosureOptions {
     /// scan of a run, and its cost grows with the older nodes near the submap (up to
     /// `max_searches_per_submap`): on the whole of Intel 144-203 ms and up to 257
     /// searches in one scan, against a mean of 7 ms and a 10 Hz sensor's 100 ms.
-    /// Default 10: the slowest Intel scan 44-49 ms, at most 32 searches in one (`lislam
+    /// Default 10: the slowest Intel scan 41-49 ms, at most 32 searches in one (`lislam
     /// map ../shared/data/intel/intel.gfs.log --synthetic-odometry`, which prints
     /// both; `--config` to change this), and the loop-closure ATE summed over the
     /// bench's 11 logs 2.629 / 2.463 / 2.764 m over seeds 1-3 / 4-6 / 7-9 against
