@@ -3,6 +3,7 @@
 //! frontend can have had) and confirmed by a second node into robust loop edges.
 
 use crate::graph::Edge;
+use crate::grid::ProbabilityGrid;
 use crate::loop_search::{Ambiguity, SearchWindow};
 use crate::pose::{Point2, Pose2};
 
@@ -91,19 +92,13 @@ impl GlobalSlam {
             exclusion: o.ambiguity_distance,
             floor: o.max_ambiguity,
         };
-        let points: &[Point2] = if o.search_known_points {
-            let g = &frozen.submap.grid;
-            self.search_buffer.clear();
-            self.search_buffer.extend(
-                seen.points
-                    .iter()
-                    .filter(|p| g.get(g.limits().cell_of(guess.transform(**p))) >= 0.0)
-                    .copied(),
-            );
-            &self.search_buffer
-        } else {
-            &seen.points
-        };
+        let points = search_points(
+            o.search_known_points,
+            &frozen.submap.grid,
+            &seen.points,
+            guess,
+            &mut self.search_buffer,
+        );
         let Some(found) = self.bnb.search(
             grids,
             points,
@@ -271,4 +266,27 @@ impl GlobalSlam {
         }
         Ok(())
     }
+}
+
+/// The points of a scan (robot frame) a loop search scores at `pose` in `grid`: with
+/// `known_only` ([`super::LoopClosureOptions::search_known_points`]) those that land on cells
+/// it observed, gathered in `buffer`, else all of them.
+pub(super) fn search_points<'a>(
+    known_only: bool,
+    grid: &ProbabilityGrid,
+    points: &'a [Point2],
+    pose: Pose2,
+    buffer: &'a mut Vec<Point2>,
+) -> &'a [Point2] {
+    if !known_only {
+        return points;
+    }
+    buffer.clear();
+    buffer.extend(
+        points
+            .iter()
+            .filter(|p| grid.get(grid.limits().cell_of(pose.transform(**p))) >= 0.0)
+            .copied(),
+    );
+    buffer
 }

@@ -12,6 +12,7 @@
 //! thin walls.
 
 use crate::graph::{CompactGraph, Edge, GraphError, OptimizeReport, PoseGraph};
+use crate::grid::ProbabilityGrid;
 use crate::loop_search::{BranchAndBound, LoopSearchOptions, PrecomputedGrids};
 use crate::matcher::{MatchPyramid, ScanMatcher};
 use crate::pose::{Point2, Pose2};
@@ -771,13 +772,13 @@ impl GlobalSlam {
 
     /// The least score of a loop candidate in submap `sid`: `min_score`, or
     /// `own_score_share` of the median score its own nodes reach at their own poses in
-    /// it where that is lower. Where a submap holds little of what a scan sees (a
+    /// it (scored as a candidate is) where that is lower. Where a submap holds little of what a scan sees (a
     /// hall), a right match scores little too: on Acapulco its own nodes score 0.39 at
     /// the median, against 0.79 on Intel.
     fn loop_min_score(
         &mut self,
         sid: usize,
-        grid: &crate::grid::ProbabilityGrid,
+        grid: &ProbabilityGrid,
         grids: &PrecomputedGrids,
     ) -> f32 {
         let o = self.options;
@@ -797,14 +798,14 @@ impl GlobalSlam {
             let Some(seen) = node.seen.as_deref() else {
                 continue;
             };
-            buffer.clear();
-            buffer.extend(
-                seen.points
-                    .iter()
-                    .filter(|p| grid.get(grid.limits().cell_of(node.local.transform(**p))) >= 0.0)
-                    .copied(),
+            let points = loops::search_points(
+                o.search_known_points,
+                grid,
+                &seen.points,
+                node.local,
+                buffer,
             );
-            if let Some(c) = bnb.search(grids, buffer, node.local, here, 0.0, None) {
+            if let Some(c) = bnb.search(grids, points, node.local, here, 0.0, None) {
                 scores.push(c.score);
             }
         }
