@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 mod common;
-use common::{data_dir, lislam, number_after, temp_dir};
+use common::{data_dir, lislam, number_after, number_before, temp_dir};
 
 fn map(log: &Path, out: &Path, extra: &[&str]) -> String {
     let mut args = vec![
@@ -211,13 +211,10 @@ fn revisit_consistency_sees_a_loop_closed_a_degree_wrong() {
     let score = |trajectory: &Path| -> (f64, f64) {
         let (ok, out, err) = eval("consistency", trajectory, "--log", &log);
         assert!(ok && out.contains("Scans placed: 910 of 910"), "{out}{err}");
-        let share = out
-            .split(" within 0.05 m")
-            .next()
-            .and_then(|s| s.split_ascii_whitespace().last())
-            .and_then(|v| v.parse().ok())
-            .unwrap_or_else(|| panic!("{out}"));
-        (number_after(&out, "median"), share)
+        (
+            number_after(&out, "median"),
+            number_before(&out, " within 0.05 m"),
+        )
     };
     // Measured: the corrected poses 0.0091 m, 89.3 % within 0.05 m, the same read from
     // the log's own pose fields; their second half turned by 1 deg about its first
@@ -702,15 +699,8 @@ fn acapulco_closes_the_loops_its_hall_scores_low() {
             &out,
             &["--synthetic-odometry", "--config", config.to_str().unwrap()],
         );
-        // The count printed before `label` in the summary.
-        let count = |label: &str| -> f64 {
-            s.split(label)
-                .next()
-                .and_then(|t| t.split_ascii_whitespace().last())
-                .and_then(|v| v.parse().ok())
-                .unwrap_or_else(|| panic!("{s}"))
-        };
-        let (edges, judged) = (count(" loop edges"), count(" judged by their own"));
+        let edges = number_before(&s, " loop edges");
+        let judged = number_before(&s, " judged by their own");
         let (ok, rep, err) = eval("consistency", &out.join("trajectory.tum"), "--log", &log);
         assert!(ok, "{err}");
         runs.push((edges, number_after(&rep, "median"), judged));

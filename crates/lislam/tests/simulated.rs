@@ -9,7 +9,7 @@ use lislam_io::Trajectory;
 use std::path::PathBuf;
 
 mod common;
-use common::{lislam, number_after, temp_dir};
+use common::{lislam, number_after, number_before, temp_dir};
 
 #[test]
 fn demo_maps_the_walk_and_reports_against_truth() {
@@ -22,13 +22,7 @@ fn demo_maps_the_walk_and_reports_against_truth() {
     assert!(number_after(&s, "wall thickness") < 1.45, "{s}");
     assert!(number_after(&s, "precision") > 0.94, "{s}");
     assert!(number_after(&s, "recall") > 0.6, "{s}");
-    let spurious: usize = s
-        .split(" spurious")
-        .next()
-        .and_then(|h| h.split_ascii_whitespace().last())
-        .and_then(|t| t.parse().ok())
-        .unwrap();
-    assert!(spurious <= 3, "{s}");
+    assert!(number_before(&s, " spurious") <= 3.0, "{s}");
     for f in [
         "map.png",
         "map.pgm",

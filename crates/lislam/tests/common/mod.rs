@@ -94,6 +94,18 @@ pub fn temp_dir(name: &str) -> Scratch {
     Scratch(Some(d))
 }
 
+/// The number just before the first `label` in `text` ("942 loop edges").
+pub fn number_before(text: &str, label: &str) -> f64 {
+    let i = text
+        .find(label)
+        .unwrap_or_else(|| panic!("{label:?} not in {text}"));
+    text[..i]
+        .split_ascii_whitespace()
+        .last()
+        .and_then(|t| t.trim_start_matches(['(', ';']).parse().ok())
+        .unwrap_or_else(|| panic!("no number before {label:?} in {text}"))
+}
+
 /// The first number after `label` in `text`.
 pub fn number_after(text: &str, label: &str) -> f64 {
     let i = text
