@@ -676,9 +676,11 @@ fn orebro_undoes_a_jump_it_could_not_be_sure_of() {
 
 /// Acapulco's hall is one a 30-node submap holds little of: the submaps' own nodes
 /// score 0.39 at the median in them (Intel's 0.79), so right loop matches there barely
-/// reach `min_score` (0.35). Judged by what its own nodes score (`[loop_closure]
-/// own_score_share`), a submap takes more of them, and loop closure lays the
-/// revisits closer together.
+/// reach `min_score` (0.35), and refine to an inlier fraction of 0.85-0.95 where
+/// `min_quality` asks 0.95. Judged by what its own nodes score (`[loop_closure]
+/// own_score_share`), a submap takes more of them, and more again at the lower quality
+/// such a submap asks (`low_score_min_quality`); loop closure lays the revisits closer
+/// together with each.
 #[test]
 fn acapulco_closes_the_loops_its_hall_scores_low() {
     let Some(d) = data_dir() else { return };
@@ -686,14 +688,18 @@ fn acapulco_closes_the_loops_its_hall_scores_low() {
     let dir = temp_dir("acapulco-own-score");
     std::fs::create_dir_all(&dir).unwrap();
     let mut runs = Vec::new();
-    for share in [0.8, 0.0] {
-        let config = dir.join(format!("share{share}.toml"));
-        std::fs::write(
-            &config,
-            format!("[loop_closure]\nown_score_share = {share}\n"),
-        )
-        .unwrap();
-        let out = dir.join(format!("share{share}"));
+    // The default, then at `min_quality` in every submap, then without the own score.
+    for (k, options) in [
+        "",
+        "low_score_min_quality = 0.95\n",
+        "own_score_share = 0.0\n",
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let config = dir.join(format!("run{k}.toml"));
+        std::fs::write(&config, format!("[loop_closure]\n{options}")).unwrap();
+        let out = dir.join(format!("run{k}"));
         let s = map(
             &log,
             &out,
@@ -705,12 +711,14 @@ fn acapulco_closes_the_loops_its_hall_scores_low() {
         assert!(ok, "{err}");
         runs.push((edges, number_after(&rep, "median"), judged));
     }
-    // Measured: 68 loop edges against 55, the revisits' median 0.0393 against 0.0430 m
-    // (the frontend alone 0.0319 m; loop precision 68 of 68 and 55 of 55 in `lislam
-    // bench datasets`), 40 of the 51 kept submaps judged by their own nodes' score.
-    let ((e1, r1, j1), (e0, r0, j0)) = (runs[0], runs[1]);
+    // Measured: 146 loop edges, 68 at `min_quality` everywhere and 55 without the own
+    // score; the revisits' median 0.0364, 0.0393 and 0.0430 m (the frontend alone
+    // 0.0319 m; loop precision 146 of 146, 68 of 68 and 55 of 55 in `lislam bench
+    // datasets`); 38, 40 and 0 of the 51 kept submaps judged by their own nodes' score.
+    let ((e2, r2, j2), (e1, r1, j1), (e0, r0, j0)) = (runs[0], runs[1], runs[2]);
+    assert!(e2 > 1.5 * e1 && r2 < 0.95 * r1, "{runs:?}");
     assert!(e1 > 1.15 * e0 && r1 < 0.95 * r0, "{runs:?}");
-    assert!(j1 > 20.0 && j0 == 0.0, "{runs:?}");
+    assert!(j2 > 20.0 && j1 > 20.0 && j0 == 0.0, "{runs:?}");
 }
 
 /// A node far along a pass since the last loop edge is searched in a wider window

@@ -118,7 +118,7 @@ impl GlobalSlam {
                 .refine_in(&frozen.submap, &seen.points, found.pose);
         let moved = pose.translation().distance(found.pose.translation());
         let min_known = self.frontend.options().matcher.min_known_points;
-        if quality < o.min_quality || known < min_known || moved > 0.3 {
+        if quality < frozen.min_quality || known < min_known || moved > 0.3 {
             self.stats.rejected += 1;
             return Ok(());
         }

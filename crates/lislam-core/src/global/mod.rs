@@ -132,7 +132,8 @@ pub struct LoopStats {
     /// [`LoopClosureOptions::max_search_grids`]).
     pub grid_rebuilds: usize,
     /// Kept submaps whose loop candidates need less than `min_score`, their own nodes
-    /// scoring low in them (see [`LoopClosureOptions::own_score_share`]).
+    /// scoring low in them (see [`LoopClosureOptions::own_score_share`]), and refine
+    /// to `low_score_min_quality` only.
     pub judged_by_own_score: usize,
     /// Passes of the final refinement run (see [`LoopClosureOptions::final_passes`]).
     pub final_passes: usize,
@@ -231,6 +232,9 @@ struct Frozen {
     /// The least score of a loop candidate in it (see
     /// [`LoopClosureOptions::own_score_share`]).
     min_score: f32,
+    /// The least refined quality of a loop candidate in it (see
+    /// [`LoopClosureOptions::low_score_min_quality`]).
+    min_quality: f32,
 }
 
 impl Frozen {
@@ -846,7 +850,14 @@ impl GlobalSlam {
             return Ok(());
         };
         let min_score = self.loop_min_score(sid, &submap.grid, &grids);
-        if min_score < self.options.min_score {
+        let o = &self.options;
+        let judged_by_own_score = min_score < o.min_score;
+        let min_quality = if judged_by_own_score {
+            o.min_quality.min(o.low_score_min_quality)
+        } else {
+            o.min_quality
+        };
+        if judged_by_own_score {
             self.stats.judged_by_own_score += 1;
         }
         let Some(Some(record)) = self.submaps.get_mut(sid) else {
@@ -859,6 +870,7 @@ impl GlobalSlam {
             used: self.search_clock,
             centre,
             min_score,
+            min_quality,
         };
         self.stats.submap_bytes += frozen.memory_bytes();
         record.frozen = Some(Box::new(frozen));

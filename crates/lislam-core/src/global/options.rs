@@ -160,8 +160,31 @@ pub struct LoopClosureOptions {
     /// test of this module took an edge 2 m off, to the parallel side of its block, at
     /// 0.936, and 0.95 keeps it out. Loop-closure ATE summed over the bench's 11 logs
     /// with a reference (30-node submaps): 2.59 m at 0.93, 2.63 m at 0.95 (Acapulco
-    /// 0.29 -> 0.32 m).
+    /// 0.29 -> 0.32 m). A submap judged by its own nodes' score asks less (see
+    /// `low_score_min_quality`).
     pub min_quality: f32,
+    /// The least refined quality (as `min_quality`) of a loop candidate in a submap
+    /// that judges candidates by its own nodes' score (see `own_score_share`), where
+    /// that is below `min_quality`. What makes a hall's right matches score low, a
+    /// submap holding little of the scan, lowers their inlier fraction too: on
+    /// Acapulco (seed 1, each candidate judged against the corrected poses by a build
+    /// that printed them, not kept) 178 of the 179 candidates that refined to
+    /// 0.85-0.95 were right to 0.3 m and 3 deg, and `min_quality` refused them all.
+    ///
+    /// Default 0.9 (2026-12-24). `lislam bench datasets --seeds 3`, seeds 4 and 7 by
+    /// `[synthetic_odometry] seed`: loop-closure ATE summed over the 11 logs 2.606 /
+    /// 2.396 / 2.746 m over seeds 1-3 / 4-6 / 7-9 against 2.616 / 2.422 / 2.765 m at
+    /// 0.95 (both summed from the reports' rounded figures); Acapulco's nine-seed mean
+    /// 0.157 m (worst 0.182) against 0.172 m (0.212; the frontend alone 0.158 /
+    /// 0.229 m) on 130-146 loop edges a run against 59-87, loop precision 0.998
+    /// against 0.997; it acts where `own_score_share` does (Acapulco, Edmonton, fhw,
+    /// the campus, Orebro; each other within 5 mm on the mean), the other six logs
+    /// and the Intel relations the same to the millimetre. 0.85: 2.609 / 2.401 m over
+    /// seeds 1-3 / 4-6. In every submap instead (`min_quality` itself), the infinite
+    /// corridor, whose submaps are judged by `min_score`, takes wrong edges along its
+    /// length: at 0.92 summed 2.555 / 2.518 / 3.439 m (its seed 8 3.18 m against
+    /// 1.17 m), at 0.9 2.551 / 4.527 / 5.221 m (seeds 5 and 9 7.02 and 6.74 m).
+    pub low_score_min_quality: f32,
     /// A candidate is refused when more than this share of the points its submap can
     /// judge hit a surface from behind (see [`crate::matcher::seen_from_behind`]): a
     /// scan from the far side of a wall, laid on the face the submap saw, a wall's
@@ -477,6 +500,7 @@ impl Default for LoopClosureOptions {
             min_score: 0.35,
             own_score_share: 0.8,
             min_quality: 0.95,
+            low_score_min_quality: 0.9,
             max_seen_from_behind: 0.1,
             behind_probe: 0.12,
             max_ambiguity: 0.9,

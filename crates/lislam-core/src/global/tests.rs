@@ -548,6 +548,37 @@ fn a_submap_judges_loop_candidates_by_what_its_own_nodes_score() {
     assert!(own.loops > 300 && worst < 0.02, "{own:?} worst {worst} m");
 }
 
+/// A submap judged by its own nodes' score takes candidates refined to
+/// `low_score_min_quality` where `min_quality` refuses them, and only such a submap:
+/// with `min_quality` above any match (1.01), the two laps close no loop where every
+/// submap is judged by `min_score` (0.35, below what the toy's own nodes score), and
+/// close them where every submap is judged by its own nodes (`min_score` 1.1).
+#[test]
+fn a_submap_judged_by_its_own_score_takes_candidates_of_lower_quality() {
+    let loops = |min_score: f32| {
+        let options = LoopClosureOptions {
+            min_score,
+            min_quality: 1.01,
+            low_score_min_quality: 0.9,
+            ..lap_options()
+        };
+        let (slam, truth) = run(&walls(), 20.0, &path(&lap_waypoints(2), 0.4), options, None);
+        (*slam.stats(), worst_error(&slam, &truth))
+    };
+    let (absolute, _) = loops(0.35);
+    let (own, worst) = loops(1.1);
+    // Measured: no loop edge (857 candidates refused by refinement) against 668,
+    // with 6 submaps judged by their own nodes' score, the worst node 12.3 mm off.
+    assert!(
+        absolute.loops == 0 && absolute.judged_by_own_score == 0,
+        "{absolute:?}"
+    );
+    assert!(
+        own.loops > 300 && own.judged_by_own_score > 0 && worst < 0.02,
+        "{own:?} worst {worst} m"
+    );
+}
+
 /// Each node matched again in the map of the whole run: with noisy ranges, the
 /// trajectory is truer at the small scale and the large (measured with the
 /// default 3 passes: 10.9 -> 10.3 mm mean error between scans a pose apart, the
