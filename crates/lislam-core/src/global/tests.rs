@@ -44,10 +44,17 @@ fn lap_waypoints(n: usize) -> Vec<(f64, f64)> {
 
 /// `n` laps around the inner block.
 fn laps(n: usize, background: bool) -> (GlobalSlam, Vec<Pose2>) {
-    let options = LoopClosureOptions {
-        background,
-        ..lap_options()
-    };
+    laps_with(
+        n,
+        LoopClosureOptions {
+            background,
+            ..lap_options()
+        },
+    )
+}
+
+/// As [`laps`], with `options`.
+fn laps_with(n: usize, options: LoopClosureOptions) -> (GlobalSlam, Vec<Pose2>) {
     run(&walls(), 20.0, &path(&lap_waypoints(n), 0.4), options, None)
 }
 
@@ -526,6 +533,13 @@ fn small_submaps_are_searched_with_the_points_they_can_explain() {
     );
 }
 
+/// Two laps (see [`laps_with`]): the loop statistics and the worst node's distance
+/// from the truth (m).
+fn two_laps_judged(options: LoopClosureOptions) -> (LoopStats, f64) {
+    let (slam, truth) = laps_with(2, options);
+    (*slam.stats(), worst_error(&slam, &truth))
+}
+
 /// A submap whose own nodes score low in it (a hall that a submap holds little of)
 /// takes loop candidates at a share of that score instead of `min_score`: with
 /// `min_score` above what any match can reach (1.1), the two laps close no loop, and
@@ -533,13 +547,11 @@ fn small_submaps_are_searched_with_the_points_they_can_explain() {
 #[test]
 fn a_submap_judges_loop_candidates_by_what_its_own_nodes_score() {
     let loops = |share: f32| {
-        let options = LoopClosureOptions {
+        two_laps_judged(LoopClosureOptions {
             min_score: 1.1,
             own_score_share: share,
             ..lap_options()
-        };
-        let (slam, truth) = run(&walls(), 20.0, &path(&lap_waypoints(2), 0.4), options, None);
-        (*slam.stats(), worst_error(&slam, &truth))
+        })
     };
     let (absolute, _) = loops(0.0);
     let (own, worst) = loops(0.8);
@@ -556,14 +568,12 @@ fn a_submap_judges_loop_candidates_by_what_its_own_nodes_score() {
 #[test]
 fn a_submap_judged_by_its_own_score_takes_candidates_of_lower_quality() {
     let loops = |min_score: f32| {
-        let options = LoopClosureOptions {
+        two_laps_judged(LoopClosureOptions {
             min_score,
             min_quality: 1.01,
             low_score_min_quality: 0.9,
             ..lap_options()
-        };
-        let (slam, truth) = run(&walls(), 20.0, &path(&lap_waypoints(2), 0.4), options, None);
-        (*slam.stats(), worst_error(&slam, &truth))
+        })
     };
     let (absolute, _) = loops(0.35);
     let (own, worst) = loops(1.1);
