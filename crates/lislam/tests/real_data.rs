@@ -688,6 +688,7 @@ fn acapulco_closes_the_loops_its_hall_scores_low() {
     let dir = temp_dir("acapulco-own-score");
     std::fs::create_dir_all(&dir).unwrap();
     let mut runs = Vec::new();
+    let mut owns = Vec::new();
     // The default, then at `min_quality` in every submap, then without the own score.
     for (k, options) in [
         "",
@@ -707,10 +708,19 @@ fn acapulco_closes_the_loops_its_hall_scores_low() {
         );
         let edges = number_before(&s, " loop edges");
         let judged = number_before(&s, " judged by their own");
+        let label = "their own nodes score";
+        let own = s.contains(label).then(|| number_after(&s, label));
         let (ok, rep, err) = eval("consistency", &out.join("trajectory.tum"), "--log", &log);
         assert!(ok, "{err}");
         runs.push((edges, number_after(&rep, "median"), judged));
+        owns.push(own);
     }
+    // What its submaps' own nodes score in them, printed by `lislam map` (measured:
+    // 0.40 on average; Intel's 0.78), and not scored without the option.
+    assert!(
+        owns[0].is_some_and(|m| m < 0.45) && owns[1] == owns[0] && owns[2].is_none(),
+        "{owns:?}"
+    );
     // Measured: 146 loop edges, 68 at `min_quality` everywhere and 55 without the own
     // score; the revisits' median 0.0364, 0.0393 and 0.0430 m (the frontend alone
     // 0.0319 m; loop precision 146 of 146, 68 of 68 and 55 of 55 in `lislam bench

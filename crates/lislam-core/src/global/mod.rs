@@ -135,11 +135,26 @@ pub struct LoopStats {
     /// scoring low in them (see [`LoopClosureOptions::own_score_share`]), and refine
     /// to `low_score_min_quality` only.
     pub judged_by_own_score: usize,
+    /// Kept submaps whose own nodes were scored in them (see
+    /// [`LoopClosureOptions::own_score_share`]).
+    pub own_scored: usize,
+    /// The median scores of those submaps' own nodes, summed, in thousandths (see
+    /// [`Self::own_score_mean`]).
+    pub own_score_milli_sum: usize,
     /// Passes of the final refinement run (see [`LoopClosureOptions::final_passes`]).
     pub final_passes: usize,
     /// Nodes the last pass of the final refinement matched well enough to pull
     /// towards their match.
     pub final_refined: usize,
+}
+
+impl LoopStats {
+    /// The mean over the kept submaps of the median score their own nodes reach in
+    /// them (see [`LoopClosureOptions::own_score_share`]); none when none was scored.
+    pub fn own_score_mean(&self) -> Option<f64> {
+        (self.own_scored > 0)
+            .then(|| self.own_score_milli_sum as f64 / (1000.0 * self.own_scored as f64))
+    }
 }
 
 /// A loop edge as found, for evaluation against ground truth.
@@ -774,23 +789,20 @@ impl GlobalSlam {
         }
     }
 
-    /// The least score of a loop candidate in submap `sid`: `min_score`, or
-    /// `own_score_share` of the median score its own nodes reach at their own poses in
-    /// it (scored as a candidate is) where that is lower. Where a submap holds little of what a scan sees (a
-    /// hall), a right match scores little too: on Acapulco its own nodes score 0.39 at
-    /// the median, against 0.79 on Intel.
-    fn loop_min_score(
+    /// The median score the own nodes of submap `sid` reach at their own poses in it,
+    /// scored as a loop candidate is (none when `own_score_share` is 0). Where a submap
+    /// holds little of what a scan sees (a hall), a right match scores little too: on
+    /// Acapulco its own nodes score 0.39 at the median, against 0.79 on Intel.
+    fn own_median_score(
         &mut self,
         sid: usize,
         grid: &ProbabilityGrid,
         grids: &PrecomputedGrids,
-    ) -> f32 {
+    ) -> Option<f32> {
         let o = self.options;
-        let Some(Some(record)) = self.submaps.get(sid) else {
-            return o.min_score;
-        };
+        let record = self.submaps.get(sid)?.as_ref()?;
         if o.own_score_share <= 0.0 {
-            return o.min_score;
+            return None;
         }
         let here = crate::loop_search::SearchWindow {
             linear: 0.0,
@@ -814,11 +826,11 @@ impl GlobalSlam {
             }
         }
         if scores.is_empty() {
-            return o.min_score;
+            return None;
         }
         let mid = scores.len() / 2;
         let (_, median, _) = scores.select_nth_unstable_by(mid, f32::total_cmp);
-        o.min_score.min(o.own_score_share * *median)
+        Some(*median)
     }
 
     fn freeze(&mut self, mut submap: Submap) -> Result<(), GlobalError> {
@@ -849,8 +861,15 @@ impl GlobalSlam {
         let Some(grids) = PrecomputedGrids::for_search(&submap.grid, &self.options.search) else {
             return Ok(());
         };
-        let min_score = self.loop_min_score(sid, &submap.grid, &grids);
+        // The least score of a loop candidate in it: `min_score`, or `own_score_share`
+        // of what its own nodes score where that is lower.
+        let own = self.own_median_score(sid, &submap.grid, &grids);
         let o = &self.options;
+        let min_score = own.map_or(o.min_score, |m| o.min_score.min(o.own_score_share * m));
+        if let Some(m) = own {
+            self.stats.own_scored += 1;
+            self.stats.own_score_milli_sum += (1000.0 * m).round() as usize;
+        }
         let judged_by_own_score = min_score < o.min_score;
         let min_quality = if judged_by_own_score {
             o.min_quality.min(o.low_score_min_quality)

@@ -140,7 +140,8 @@ pub struct LoopClosureOptions {
     /// A right match scores what the submap holds of the scan: the own nodes' median is
     /// 0.39 on Acapulco's hall (0.34-0.45 for most of its submaps), where `min_score` refused
     /// most right matches, against 0.79 on Intel and Belgioioso (0.39 Edmonton, 0.50
-    /// fhw, 0.53 the infinite corridor, 0.56-0.57 ACES and the campus).
+    /// fhw, 0.53 the infinite corridor, 0.56-0.57 ACES and the campus). `lislam map`
+    /// prints the mean of the kept submaps' medians (`LoopStats::own_score_mean`).
     ///
     /// Default 0.8 (2026-12-24). `lislam bench datasets --seeds 3`, seeds 4 and 7 by
     /// `[synthetic_odometry] seed`: loop-closure ATE summed over the 11 logs 2.615 /
@@ -179,7 +180,8 @@ pub struct LoopClosureOptions {
     /// 0.229 m) on 130-146 loop edges a run against 59-87, loop precision 0.998
     /// against 0.997; it acts where `own_score_share` does (Acapulco, Edmonton, fhw,
     /// the campus, Orebro; each other within 5 mm on the mean), the other six logs
-    /// and the Intel relations the same to the millimetre. 0.85: 2.609 / 2.401 m over
+    /// (ACES and Seattle with one submap each so judged) and the Intel relations the
+    /// same to the millimetre. 0.85: 2.609 / 2.401 m over
     /// seeds 1-3 / 4-6. In every submap instead (`min_quality` itself), the infinite
     /// corridor, whose submaps are judged by `min_score`, takes wrong edges along its
     /// length: at 0.92 summed 2.555 / 2.518 / 3.439 m (its seed 8 3.18 m against

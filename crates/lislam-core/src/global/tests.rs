@@ -558,6 +558,10 @@ fn a_submap_judges_loop_candidates_by_what_its_own_nodes_score() {
     // Measured: no loop edge against 654, the worst node 8.5 mm off.
     assert_eq!(absolute.loops, 0, "{absolute:?}");
     assert!(own.loops > 300 && worst < 0.02, "{own:?} worst {worst} m");
+    // What the own nodes scored is reported, and only when they were scored.
+    assert!(absolute.own_score_mean().is_none(), "{absolute:?}");
+    let mean = own.own_score_mean();
+    assert!(mean.is_some_and(|m| m > 0.0 && m <= 1.0), "{own:?}");
 }
 
 /// A submap judged by its own nodes' score takes candidates refined to
