@@ -6,6 +6,7 @@ use crate::eval_cmd::{read_scan_points, read_tum};
 use crate::map_cmd::{map_log, read_log_reference, JudgedLoopEdge, LogReference, Replay};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
+use lislam_core::global::Refusal;
 use lislam_io::consistency::{revisit_consistency, ConsistencyOptions};
 use lislam_io::metrics::{
     parse_relations, reference_metric, relation_errors, relations_metric, relations_metric_with,
@@ -207,7 +208,18 @@ struct Row {
     /// Loop edges within 0.3 m and 3 deg of the reference, of those with reference
     /// poses at both ends.
     precision: Option<(usize, usize)>,
+    /// The loop candidates refused, judged as `precision` judges an edge, by the
+    /// check that refused them (in the order of [`REFUSALS`]).
+    refused: Option<[(usize, usize); 4]>,
 }
+
+/// The checks a loop candidate can fail, in the order the report lists them.
+const REFUSALS: [(Refusal, &str); 4] = [
+    (Refusal::Refinement, "refinement"),
+    (Refusal::Ambiguous, "ambiguous"),
+    (Refusal::SeenFromBehind, "seen from behind"),
+    (Refusal::Implausible, "implausible"),
+];
 
 /// Runs `lislam bench datasets`.
 pub fn run(cmd: &BenchCommand) -> Result<()> {
@@ -417,6 +429,10 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
                     .as_deref()
                     .filter(|_| enabled)
                     .map(|r| loop_precision(&s.loop_edges, r)),
+                refused: reference_at_scans
+                    .as_deref()
+                    .filter(|_| enabled)
+                    .map(|r| refused_precision(&s.refused, r)),
             });
         }
     }
@@ -449,6 +465,29 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
 /// first scan to the place matched is not counted against the edge.
 fn loop_precision(
     edges: &[JudgedLoopEdge],
+    reference: &[Option<lislam_core::Pose2>],
+) -> (usize, usize) {
+    agreeing(edges, reference)
+}
+
+/// The refused loop candidates that agree with the reference, judged as
+/// [`loop_precision`] judges an edge, of those the reference has, by the check that
+/// refused them (in the order of [`REFUSALS`]): how many right matches each check
+/// throws away.
+fn refused_precision(
+    refused: &[(Refusal, JudgedLoopEdge)],
+    reference: &[Option<lislam_core::Pose2>],
+) -> [(usize, usize); 4] {
+    REFUSALS.map(|(kind, _)| {
+        let of_kind = refused.iter().filter(|(r, _)| *r == kind).map(|(_, e)| e);
+        agreeing(of_kind, reference)
+    })
+}
+
+/// Of `edges`, those whose scans the reference has (the second count) and those of
+/// them within 0.3 m and 3 deg of the reference's relative pose (the first).
+fn agreeing<'a>(
+    edges: impl IntoIterator<Item = &'a JudgedLoopEdge>,
     reference: &[Option<lislam_core::Pose2>],
 ) -> (usize, usize) {
     let find = |index: usize| reference.get(index).copied().flatten();
@@ -561,6 +600,25 @@ fn table(
             o.gap,
             o.radius,
             list.join(", ")
+        );
+    }
+    let refused: Vec<String> = rows
+        .iter()
+        .filter_map(|r| {
+            let counts = r.refused?;
+            let seed = r.seed.map_or(String::new(), |k| format!(" seed {k}"));
+            let each: Vec<String> = counts.iter().map(|(g, n)| format!("{g}/{n}")).collect();
+            Some(format!("{}{seed} {}", r.dataset, each.join(", ")))
+        })
+        .collect();
+    if !refused.is_empty() {
+        let kinds: Vec<&str> = REFUSALS.iter().map(|(_, name)| *name).collect();
+        let _ = writeln!(
+            t,
+            "\nRefused loop candidates the reference agrees with, judged as loop precision \
+             judges an edge, by the check that refused them ({}): {}.",
+            kinds.join(", "),
+            refused.join("; ")
         );
     }
     t.push_str(&over_seeds(rows));
@@ -707,6 +765,7 @@ mod tests {
             ate,
             loops: None,
             precision: None,
+            refused: None,
         }
     }
 
@@ -802,6 +861,37 @@ mod tests {
         let last = reference.stamps.len() - 1;
         let stamps: Vec<Stamp> = (0..n).map(|k| reference.stamps[k.min(last)]).collect();
         reference.poses_at(&stamps, PAIRING_TOLERANCE).0
+    }
+
+    #[test]
+    fn refused_candidates_are_judged_by_the_check_that_refused_them() {
+        let reference = along_x(30, |k| k as i64 * 1_000_000_000);
+        let right = edge(&reference, 2, 20, Pose2::new(0.1, 0.0, 0.01));
+        let wrong = edge(&reference, 3, 25, Pose2::new(0.5, 0.0, 0.0));
+        let refused = [
+            (Refusal::Refinement, right),
+            (Refusal::Refinement, wrong),
+            (Refusal::SeenFromBehind, right),
+            (Refusal::Ambiguous, wrong),
+        ];
+        let poses = at_scans(&reference, 30);
+        assert_eq!(
+            refused_precision(&refused, &poses),
+            [(1, 2), (0, 1), (1, 1), (0, 0)]
+        );
+        let t = table(
+            &[Row {
+                refused: Some([(1, 2), (0, 1), (1, 1), (0, 0)]),
+                ..row("acapulco", "loop closure", Some(1), None)
+            }],
+            None,
+            &[],
+            &[],
+        );
+        assert!(
+            t.contains("(refinement, ambiguous, seen from behind, implausible): acapulco seed 1 1/2, 0/1, 1/1, 0/0."),
+            "{t}"
+        );
     }
 
     #[test]

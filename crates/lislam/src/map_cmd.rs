@@ -5,7 +5,7 @@ use crate::view_cmd::LiveView;
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use lislam_core::global::{GlobalSlam, GraphVertex, LoopStats};
+use lislam_core::global::{GlobalSlam, GraphVertex, LoopStats, Refusal};
 use lislam_core::update::{MapUpdater, Reading};
 use lislam_core::{
     CellIndex, LaserScan, Point2, Pose2, ProbabilityGrid, ScanOutcome, ScanStatus, Slam,
@@ -254,6 +254,9 @@ pub struct RunSummary {
     /// Loop edges accepted, each as seen from the submap's node nearest the match
     /// (for judging against a reference); empty unless [`Replay::judge_loops`].
     pub loop_edges: Vec<JudgedLoopEdge>,
+    /// Loop candidates refused, each with the check that refused it, seen as
+    /// `loop_edges` are; empty unless [`Replay::judge_loops`].
+    pub refused: Vec<(Refusal, JudgedLoopEdge)>,
     /// The final map and trajectory, when any scan was processed.
     pub result: Option<(ProbabilityGrid, Vec<(Stamp, Pose2)>)>,
 }
@@ -750,24 +753,32 @@ pub fn map_log(
             out.display()
         )));
     }
-    let loop_edges = match &slam {
+    let (loop_edges, refused) = match &slam {
         Mapper::Global(g, _) => {
             let nodes: Vec<usize> = g.node_scans().collect();
-            g.loop_edges()
-                .iter()
-                .filter_map(|e| {
-                    Some(JudgedLoopEdge {
-                        near: *nodes.get(e.near)?,
-                        node: *nodes.get(e.to)?,
-                        measurement: e.near_from_node,
-                    })
+            let judged = |near: usize, node: usize, measurement: Pose2| {
+                Some(JudgedLoopEdge {
+                    near: *nodes.get(near)?,
+                    node: *nodes.get(node)?,
+                    measurement,
                 })
-                .collect()
+            };
+            let edges = g.loop_edges().iter();
+            let refused = g.refused_candidates().iter();
+            (
+                edges
+                    .filter_map(|e| judged(e.near, e.to, e.near_from_node))
+                    .collect(),
+                refused
+                    .filter_map(|c| Some((c.refusal, judged(c.near, c.node, c.near_from_node)?)))
+                    .collect(),
+            )
         }
-        Mapper::Frontend(..) => Vec::new(),
+        Mapper::Frontend(..) => (Vec::new(), Vec::new()),
     };
     Ok(RunSummary {
         loop_edges,
+        refused,
         result: final_map,
         loops: match &slam {
             Mapper::Global(g, _) => Some(*g.stats()),

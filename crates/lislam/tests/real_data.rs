@@ -912,6 +912,24 @@ fn bench_datasets_prints_both_modes_and_writes_the_maps() {
         .unwrap();
     assert!(share.parse::<f64>().unwrap() >= 0.97, "{}", rows[1]);
     assert!(judged >= 80, "{}", rows[1]);
+    // The refused candidates judged the same way, by check (measured: refinement
+    // 13/41, ambiguous 32/84, seen from behind 8/8, implausible 0/0).
+    let label = "seen from behind, implausible): seattle-corrected ";
+    let refused = out
+        .split_once(label)
+        .map(|(_, rest)| rest.split(['.', '\n']).next().unwrap_or(""))
+        .unwrap_or_else(|| panic!("no refused candidates in {out}"));
+    let counts: Vec<(usize, usize)> = refused
+        .split(", ")
+        .filter_map(|c| {
+            let (g, n) = c.split_once('/')?;
+            Some((g.parse().ok()?, n.parse().ok()?))
+        })
+        .collect();
+    assert!(
+        counts.len() == 4 && counts.iter().all(|(g, n)| g <= n) && counts[0].1 > 0,
+        "{refused}"
+    );
     assert!(std::fs::read_to_string(dir.join("report.md"))
         .unwrap()
         .contains("| seattle"));

@@ -7,7 +7,11 @@ use crate::grid::ProbabilityGrid;
 use crate::loop_search::{Ambiguity, SearchWindow};
 use crate::pose::{Point2, Pose2};
 
-use super::{degeneracy_aware_information, GlobalError, GlobalSlam, LoopEdge, Pending};
+use super::{
+    degeneracy_aware_information, GlobalError, GlobalSlam, LoopEdge, Node, Pending, Refusal,
+    RefusedCandidate, SubmapRecord,
+};
+use crate::record::Record;
 
 impl GlobalSlam {
     /// Of the `(submap, node)` pairs, those to search (see [`Self::loop_guess`]) with
@@ -109,8 +113,22 @@ impl GlobalSlam {
         ) else {
             return Ok(());
         };
+        // A refused candidate is kept for judging only while loop edges are.
+        let record_refusal = |refusal: Refusal, pose: Pose2| {
+            let (near, near_from_node) = nearest_own(&self.nodes, record, pose);
+            RefusedCandidate {
+                refusal,
+                node,
+                near,
+                near_from_node,
+            }
+        };
         if found.runner_up.is_some() {
             self.stats.ambiguous += 1;
+            if self.record_loop_edges {
+                self.refused
+                    .push(record_refusal(Refusal::Ambiguous, found.pose));
+            }
             return Ok(());
         }
         let (pose, quality, known) =
@@ -120,6 +138,9 @@ impl GlobalSlam {
         let min_known = self.frontend.options().matcher.min_known_points;
         if quality < frozen.min_quality || known < min_known || moved > 0.3 {
             self.stats.rejected += 1;
+            if self.record_loop_edges {
+                self.refused.push(record_refusal(Refusal::Refinement, pose));
+            }
             return Ok(());
         }
         let (behind, judged) = crate::matcher::seen_from_behind(
@@ -131,6 +152,10 @@ impl GlobalSlam {
         );
         if behind as f64 > o.max_seen_from_behind * judged as f64 {
             self.stats.seen_from_behind += 1;
+            if self.record_loop_edges {
+                self.refused
+                    .push(record_refusal(Refusal::SeenFromBehind, pose));
+            }
             return Ok(());
         }
         let measurement = record.origin_local.between(pose);
@@ -139,19 +164,13 @@ impl GlobalSlam {
         let information = degeneracy_aware_information(&hessian, pose.theta, o.loop_sigma);
         let edge = Edge::with_information(from, to, measurement, information, true)
             .unwrap_or_else(|| Edge::with_sigma(from, to, measurement, o.loop_sigma, true));
-        let near = (record.first_node..=record.last_node)
-            .filter_map(|k| Some((k, self.nodes.get(k)?.local)))
-            .min_by(|a, b| {
-                let d = |p: &Pose2| p.translation().distance(pose.translation());
-                d(&a.1).total_cmp(&d(&b.1))
-            })
-            .unwrap_or((record.origin_node, record.origin_local));
+        let (near, near_from_node) = nearest_own(&self.nodes, record, pose);
         let found = LoopEdge {
             from: record.origin_node,
             to: node,
             measurement,
-            near: near.0,
-            near_from_node: near.1.between(pose),
+            near,
+            near_from_node,
             score: found.score,
             quality,
         };
@@ -168,6 +187,10 @@ impl GlobalSlam {
         let turn = crate::pose::normalize_angle(implied.theta - g_node.theta).abs();
         if shift > o.max_drift * path + 0.5 || turn > o.max_heading_drift * path + 0.1 {
             self.stats.implausible += 1;
+            if self.record_loop_edges {
+                self.refused
+                    .push(record_refusal(Refusal::Implausible, pose));
+            }
             return Ok(());
         }
         self.stats.candidates += 1;
@@ -289,4 +312,17 @@ pub(super) fn search_points<'a>(
             .copied(),
     );
     buffer
+}
+
+/// The node of `record`'s submap nearest `pose` (the submap's frame), and `pose`
+/// relative to it: where a match is judged from (see [`LoopEdge::near_from_node`]).
+fn nearest_own(nodes: &Record<Node>, record: &SubmapRecord, pose: Pose2) -> (usize, Pose2) {
+    let (k, local) = (record.first_node..=record.last_node)
+        .filter_map(|k| Some((k, nodes.get(k)?.local)))
+        .min_by(|a, b| {
+            let d = |p: &Pose2| p.translation().distance(pose.translation());
+            d(&a.1).total_cmp(&d(&b.1))
+        })
+        .unwrap_or((record.origin_node, record.origin_local));
+    (k, local.between(pose))
 }

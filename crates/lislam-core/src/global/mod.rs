@@ -157,6 +157,38 @@ impl LoopStats {
     }
 }
 
+/// Which check refused a loop candidate (see [`RefusedCandidate`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// Its refinement fell below the submap's least quality (see
+    /// [`LoopClosureOptions::min_quality`]), or moved it too far.
+    Refinement,
+    /// Another place nearby scored almost as well (see
+    /// [`LoopClosureOptions::max_ambiguity`]).
+    Ambiguous,
+    /// Too many of its points hit the submap's surfaces from behind (see
+    /// [`LoopClosureOptions::max_seen_from_behind`]).
+    SeenFromBehind,
+    /// It moved the node further than the frontend can have drifted (see
+    /// [`LoopClosureOptions::max_drift`]).
+    Implausible,
+}
+
+/// A loop candidate a check refused, for evaluation against ground truth as a
+/// [`LoopEdge`] is: which check, and where the search put the node.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefusedCandidate {
+    /// The check.
+    pub refusal: Refusal,
+    /// The node searched.
+    pub node: usize,
+    /// The submap's node nearest where the search put it.
+    pub near: usize,
+    /// The node's pose relative to `near` as the search put it (refined, past the
+    /// refinement), as [`LoopEdge::near_from_node`].
+    pub near_from_node: Pose2,
+}
+
 /// A loop edge as found, for evaluation against ground truth.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoopEdge {
@@ -355,6 +387,8 @@ pub struct GlobalSlam {
     scans: Record<(Stamp, Option<usize>, Pose2)>,
     /// Every loop edge found, while [`Self::record_loop_edges`] asks for them.
     loop_edges: Vec<LoopEdge>,
+    /// Every loop candidate refused, likewise.
+    refused: Vec<RefusedCandidate>,
     record_loop_edges: bool,
     /// The points of a node searched in a submap (see
     /// [`LoopClosureOptions::search_known_points`]).
@@ -422,6 +456,7 @@ impl GlobalSlam {
             relocalizer,
             scans: Record::new(),
             loop_edges: Vec::new(),
+            refused: Vec::new(),
             record_loop_edges: false,
             search_buffer: Vec::new(),
             search_clock: 0,
@@ -458,8 +493,9 @@ impl GlobalSlam {
         &self.last_report
     }
 
-    /// Keeps every loop edge accepted from now on, for [`Self::loop_edges`]: what
-    /// judging them against ground truth needs (`lislam bench datasets`). Off by
+    /// Keeps every loop edge accepted from now on, for [`Self::loop_edges`], and
+    /// every candidate refused, for [`Self::refused_candidates`]: what judging them
+    /// against ground truth needs (`lislam bench datasets`). Off by
     /// default, because the list grows with every loop closed for as long as the run
     /// lasts: 80 bytes an edge, 2.6 MB of the 23.7 MB peak heap after 40 laps of the
     /// README's hour-long walk (heaptrack), where the graph itself holds the edges
@@ -471,6 +507,12 @@ impl GlobalSlam {
     /// The loop edges accepted since [`Self::record_loop_edges`] turned recording on.
     pub fn loop_edges(&self) -> &[LoopEdge] {
         &self.loop_edges
+    }
+
+    /// The loop candidates refused since [`Self::record_loop_edges`] turned recording
+    /// on (a search that found no candidate is not one).
+    pub fn refused_candidates(&self) -> &[RefusedCandidate] {
+        &self.refused
     }
 
     /// Stamps of the nodes, by node index.
