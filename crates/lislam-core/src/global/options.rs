@@ -207,8 +207,9 @@ pub struct LoopClosureOptions {
     /// with it, not kept, moved that run to 0.78-0.81 m too). 0.05: the three sums
     /// of seeds 1-3 add up to 12.0 m against 10.2 m (the campus, seed 3, 2.01 m).
     /// In a hall the check refuses right matches: all 76 Acapulco candidates it
-    /// refused (seed 1) were right to 0.3 m and 3 deg, with a median of 0.19 of their
-    /// judged points hit from behind (a build that printed them). At 0.3 in the
+    /// refused (seed 1) were right to 0.3 m and 3 deg (`lislam bench datasets`, its
+    /// "Refused loop candidates" line; Intel 164 of 177), with a median of 0.19 of
+    /// their judged points hit from behind (a build that printed them). At 0.3 in the
     /// submaps judged by their own nodes' score (see `low_score_min_quality`; a build
     /// that had it, not kept): Acapulco 0.157 / 0.141 m over seeds 1-3 / 4-6 against
     /// 0.160 / 0.144 m, but the Freiburg campus 0.543 / 0.423 against 0.380 / 0.382 m
