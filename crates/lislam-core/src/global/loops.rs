@@ -114,21 +114,21 @@ impl GlobalSlam {
             return Ok(());
         };
         // A refused candidate is kept for judging only while loop edges are.
-        let record_refusal = |refusal: Refusal, pose: Pose2| {
-            let (near, near_from_node) = nearest_own(&self.nodes, record, pose);
-            RefusedCandidate {
-                refusal,
-                node,
-                near,
-                near_from_node,
+        let (nodes, refused, keep) = (&self.nodes, &mut self.refused, self.record_loop_edges);
+        let mut refuse = |refusal: Refusal, pose: Pose2| {
+            if keep {
+                let (near, near_from_node) = nearest_own(nodes, record, pose);
+                refused.push(RefusedCandidate {
+                    refusal,
+                    node,
+                    near,
+                    near_from_node,
+                });
             }
         };
         if found.runner_up.is_some() {
             self.stats.ambiguous += 1;
-            if self.record_loop_edges {
-                self.refused
-                    .push(record_refusal(Refusal::Ambiguous, found.pose));
-            }
+            refuse(Refusal::Ambiguous, found.pose);
             return Ok(());
         }
         let (pose, quality, known) =
@@ -138,9 +138,7 @@ impl GlobalSlam {
         let min_known = self.frontend.options().matcher.min_known_points;
         if quality < frozen.min_quality || known < min_known || moved > 0.3 {
             self.stats.rejected += 1;
-            if self.record_loop_edges {
-                self.refused.push(record_refusal(Refusal::Refinement, pose));
-            }
+            refuse(Refusal::Refinement, pose);
             return Ok(());
         }
         let (behind, judged) = crate::matcher::seen_from_behind(
@@ -152,10 +150,7 @@ impl GlobalSlam {
         );
         if behind as f64 > o.max_seen_from_behind * judged as f64 {
             self.stats.seen_from_behind += 1;
-            if self.record_loop_edges {
-                self.refused
-                    .push(record_refusal(Refusal::SeenFromBehind, pose));
-            }
+            refuse(Refusal::SeenFromBehind, pose);
             return Ok(());
         }
         let measurement = record.origin_local.between(pose);
@@ -187,10 +182,7 @@ impl GlobalSlam {
         let turn = crate::pose::normalize_angle(implied.theta - g_node.theta).abs();
         if shift > o.max_drift * path + 0.5 || turn > o.max_heading_drift * path + 0.1 {
             self.stats.implausible += 1;
-            if self.record_loop_edges {
-                self.refused
-                    .push(record_refusal(Refusal::Implausible, pose));
-            }
+            refuse(Refusal::Implausible, pose);
             return Ok(());
         }
         self.stats.candidates += 1;
