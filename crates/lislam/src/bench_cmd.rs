@@ -463,30 +463,7 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
 /// ([`Trajectory::poses_at`], as for every other comparison). Each edge is judged
 /// from the submap's scan nearest the match, so that the submap's own drift from its
 /// first scan to the place matched is not counted against the edge.
-fn loop_precision(
-    edges: &[JudgedLoopEdge],
-    reference: &[Option<lislam_core::Pose2>],
-) -> (usize, usize) {
-    agreeing(edges, reference)
-}
-
-/// The refused loop candidates that agree with the reference, judged as
-/// [`loop_precision`] judges an edge, of those the reference has, by the check that
-/// refused them (in the order of [`REFUSALS`]): how many right matches each check
-/// throws away.
-fn refused_precision(
-    refused: &[(Refusal, JudgedLoopEdge)],
-    reference: &[Option<lislam_core::Pose2>],
-) -> [(usize, usize); 4] {
-    REFUSALS.map(|(kind, _)| {
-        let of_kind = refused.iter().filter(|(r, _)| *r == kind).map(|(_, e)| e);
-        agreeing(of_kind, reference)
-    })
-}
-
-/// Of `edges`, those whose scans the reference has (the second count) and those of
-/// them within 0.3 m and 3 deg of the reference's relative pose (the first).
-fn agreeing<'a>(
+fn loop_precision<'a>(
     edges: impl IntoIterator<Item = &'a JudgedLoopEdge>,
     reference: &[Option<lislam_core::Pose2>],
 ) -> (usize, usize) {
@@ -504,6 +481,20 @@ fn agreeing<'a>(
         }
     }
     (good, judged)
+}
+
+/// The refused loop candidates that agree with the reference, judged as
+/// [`loop_precision`] judges an edge, of those the reference has, by the check that
+/// refused them (in the order of [`REFUSALS`]): how many right matches each check
+/// throws away.
+fn refused_precision(
+    refused: &[(Refusal, JudgedLoopEdge)],
+    reference: &[Option<lislam_core::Pose2>],
+) -> [(usize, usize); 4] {
+    REFUSALS.map(|(kind, _)| {
+        let of_kind = refused.iter().filter(|(r, _)| *r == kind).map(|(_, e)| e);
+        loop_precision(of_kind, reference)
+    })
 }
 
 fn table(
