@@ -834,7 +834,8 @@ impl GlobalSlam {
     /// The median score the own nodes of submap `sid` reach at their own poses in it,
     /// scored as a loop candidate is (none when `own_score_share` is 0). Where a submap
     /// holds little of what a scan sees (a hall), a right match scores little too: on
-    /// Acapulco its own nodes score 0.39 at the median, against 0.79 on Intel.
+    /// Acapulco its own nodes score 0.40 at the median, against 0.78 on Intel (the mean
+    /// over a run's kept submaps, seed 1, as `lislam map` prints it).
     fn own_median_score(
         &mut self,
         sid: usize,
