@@ -392,6 +392,20 @@ pub struct BranchAndBound {
     initial: Vec<Candidate>,
     /// The per-chunk bounds of a descent's path, kept between searches for their room.
     bounds: ChunkBounds,
+    /// What [`Self::runner_up`] needs of the last [`Self::best`] that found something.
+    last: Option<Last>,
+}
+
+/// The last search's best pose and what its second descent reads: the coarsest
+/// candidates in `initial`, scored down to the floor the ambiguity share allows.
+#[derive(Debug, Clone, Copy)]
+struct Last {
+    /// The address of the grids searched, only compared: the second descent must read
+    /// the same ones.
+    grids: usize,
+    best: Candidate,
+    nl: i32,
+    ambiguity: Ambiguity,
 }
 
 impl BranchAndBound {
@@ -404,7 +418,8 @@ impl BranchAndBound {
     }
 
     /// Finds the best pose of `points` (robot frame) in `grids` within `window` of
-    /// `center` (`submap_from_robot`), if its score reaches `min_score`.
+    /// `center` (`submap_from_robot`), if its score reaches `min_score`, and with
+    /// `ambiguity` its runner-up: [`Self::best`] then [`Self::runner_up`].
     pub fn search(
         &mut self,
         grids: &PrecomputedGrids,
@@ -414,6 +429,29 @@ impl BranchAndBound {
         min_score: f32,
         ambiguity: Option<Ambiguity>,
     ) -> Option<LoopCandidate> {
+        let best = self.best(grids, points, center, window, min_score, ambiguity)?;
+        Some(LoopCandidate {
+            runner_up: self.runner_up(grids),
+            ..best
+        })
+    }
+
+    /// [`Self::search`] without the runner-up (`runner_up` is `None`): the first of
+    /// its two descents. With `ambiguity`, [`Self::runner_up`] called next on the same
+    /// `grids` gives the runner-up [`Self::search`] would have: a caller that has
+    /// cheaper checks to make of the best pose first (the loop closure's refinement)
+    /// makes the second descent, about a third of the search's cost where most
+    /// searches find something, only for the candidates that pass them.
+    pub fn best(
+        &mut self,
+        grids: &PrecomputedGrids,
+        points: &[Point2],
+        center: Pose2,
+        window: SearchWindow,
+        min_score: f32,
+        ambiguity: Option<Ambiguity>,
+    ) -> Option<LoopCandidate> {
+        self.last = None;
         let stride = points.len().div_ceil(self.options.max_points.max(1)).max(1);
         self.points.clear();
         self.points.extend(points.iter().step_by(stride).copied());
@@ -482,30 +520,16 @@ impl BranchAndBound {
                 first: false,
             },
         );
-        // The second descent sorts the candidates again: a total order, so the first
-        // one's sorting changes nothing.
-        let runner_up = best.and_then(|best| {
-            let a = ambiguity?;
-            let floor = (a.floor.clamp(0.0, 1.0) * best.score as f32) as u32;
-            let radius = (a.exclusion / res).ceil() as i32;
-            self.branch(
-                grids,
-                &mut bounds,
-                &mut initial,
-                top,
-                floor,
-                Goal {
-                    nl,
-                    exclude: Some((best.dx, best.dy, radius)),
-                    first: true,
-                },
-            )
-            .map(|c| c.score as f32 / (255.0 * n as f32))
-        });
         self.initial = initial;
         self.bounds = bounds;
         let best = best?;
         let theta = self.angles.get(best.rotation).copied()?;
+        self.last = ambiguity.map(|ambiguity| Last {
+            grids: std::ptr::from_ref(grids) as usize,
+            best,
+            nl,
+            ambiguity,
+        });
         Some(LoopCandidate {
             pose: Pose2::new(
                 center.x + f64::from(best.dx) * res,
@@ -513,8 +537,43 @@ impl BranchAndBound {
                 theta,
             ),
             score: best.score as f32 / (255.0 * n as f32),
-            runner_up,
+            runner_up: None,
         })
+    }
+
+    /// The runner-up (see [`LoopCandidate::runner_up`]) of the pose the last
+    /// [`Self::best`] found in `grids` with an ambiguity given: the second descent,
+    /// over the coarsest candidates that search scored. `None` also when that search
+    /// found nothing, had no ambiguity, was on other grids, or was already asked.
+    pub fn runner_up(&mut self, grids: &PrecomputedGrids) -> Option<f32> {
+        let last = self.last.take()?;
+        if last.grids != std::ptr::from_ref(grids) as usize {
+            return None;
+        }
+        let (n, res) = (self.points.len(), grids.limits.resolution());
+        let top = grids.depth() as usize - 1;
+        let a = last.ambiguity;
+        let floor = (a.floor.clamp(0.0, 1.0) * last.best.score as f32) as u32;
+        let radius = (a.exclusion / res).ceil() as i32;
+        let mut initial = std::mem::take(&mut self.initial);
+        let mut bounds = std::mem::take(&mut self.bounds);
+        // The second descent sorts the candidates again: a total order, so the first
+        // one's sorting changes nothing.
+        let found = self.branch(
+            grids,
+            &mut bounds,
+            &mut initial,
+            top,
+            floor,
+            Goal {
+                nl: last.nl,
+                exclude: Some((last.best.dx, last.best.dy, radius)),
+                first: true,
+            },
+        );
+        self.initial = initial;
+        self.bounds = bounds;
+        found.map(|c| c.score as f32 / (255.0 * n as f32))
     }
 
     /// The scan's cells at `rotation` and the level-`level` max-grid: what a score
@@ -819,6 +878,52 @@ mod tests {
             normalize_angle(found.pose.theta - truth.theta).abs() < 0.03,
             "{found:?}"
         );
+    }
+
+    #[test]
+    fn the_runner_up_asked_after_the_best_is_the_searchs() {
+        let w = walls();
+        let grids = PrecomputedGrids::new(&map_of(&w), 7, 3).unwrap();
+        let other = PrecomputedGrids::new(&map_of(&w), 7, 3).unwrap();
+        let truth = Pose2::new(5.2, 1.4, 0.4);
+        let points = scan(&w, truth);
+        let guess = Pose2::new(truth.x - 1.7, truth.y + 1.1, truth.theta - 0.3);
+        let window = SearchWindow {
+            linear: 2.5,
+            angular: 0.5,
+        };
+        let mut bnb = BranchAndBound::new(LoopSearchOptions::default());
+        let mut runner_ups = Vec::new();
+        for floor in [0.3, 0.99] {
+            let ambiguity = Some(Ambiguity {
+                exclusion: 0.5,
+                floor,
+            });
+            let both = bnb
+                .search(&grids, &points, guess, window, 0.6, ambiguity)
+                .unwrap();
+            let best = bnb
+                .best(&grids, &points, guess, window, 0.6, ambiguity)
+                .unwrap();
+            assert_eq!(
+                (best.pose, best.score, best.runner_up),
+                (both.pose, both.score, None)
+            );
+            assert_eq!(bnb.runner_up(&grids), both.runner_up, "floor {floor}");
+            // Asked once only, and only of the grids searched.
+            assert_eq!(bnb.runner_up(&grids), None);
+            bnb.best(&grids, &points, guess, window, 0.6, ambiguity);
+            assert_eq!(bnb.runner_up(&other), None);
+            runner_ups.push(both.runner_up);
+        }
+        // A place a third as good lies somewhere in the window; none nearly as good.
+        assert!(
+            runner_ups[0].is_some() && runner_ups[1].is_none(),
+            "{runner_ups:?}"
+        );
+        // Without an ambiguity there is nothing to ask.
+        bnb.best(&grids, &points, guess, window, 0.6, None);
+        assert_eq!(bnb.runner_up(&grids), None);
     }
 
     #[test]

@@ -1176,13 +1176,12 @@ pub fn wide_search(
         exclusion: 1.0,
         floor: r.max_ambiguity,
     };
-    let found = bnb.search(grids, points, around, window, r.min_score, Some(ambiguity))?;
-    if found.runner_up.is_some() {
-        return None;
-    }
+    // The runner-up, the costlier check, only for a best pose that refines well.
+    let found = bnb.best(grids, points, around, window, r.min_score, Some(ambiguity))?;
     let (pose, quality, known) = matcher.refine_only(grid, pyramid, points, found.pose);
     (quality >= r.min_quality && known >= min_known && pose.is_finite())
         .then_some((pose, quality, known))
+        .filter(|_| bnb.runner_up(grids).is_none())
 }
 
 #[cfg(test)]

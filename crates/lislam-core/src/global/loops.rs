@@ -103,7 +103,9 @@ impl GlobalSlam {
             guess,
             &mut self.search_buffer,
         );
-        let Some(found) = self.bnb.search(
+        // The runner-up (the second descent, a third of the search) is asked for last,
+        // after the cheaper checks of the best pose.
+        let Some(found) = self.bnb.best(
             grids,
             points,
             guess,
@@ -126,14 +128,10 @@ impl GlobalSlam {
                 });
             }
         };
-        if found.runner_up.is_some() {
-            self.stats.ambiguous += 1;
-            refuse(Refusal::Ambiguous, found.pose);
-            return Ok(());
-        }
+        let searched = found.pose;
         let (pose, quality, known) =
             self.frontend
-                .refine_in(&frozen.submap, &seen.points, found.pose);
+                .refine_in(&frozen.submap, &seen.points, searched);
         let moved = pose.translation().distance(found.pose.translation());
         let min_known = self.frontend.options().matcher.min_known_points;
         if quality < frozen.min_quality || known < min_known || moved > 0.3 {
@@ -183,6 +181,11 @@ impl GlobalSlam {
         if shift > o.max_drift * path + 0.5 || turn > o.max_heading_drift * path + 0.1 {
             self.stats.implausible += 1;
             refuse(Refusal::Implausible, pose);
+            return Ok(());
+        }
+        if self.bnb.runner_up(grids).is_some() {
+            self.stats.ambiguous += 1;
+            refuse(Refusal::Ambiguous, searched);
             return Ok(());
         }
         self.stats.candidates += 1;

@@ -157,7 +157,12 @@ impl LoopStats {
     }
 }
 
-/// Which check refused a loop candidate (see [`RefusedCandidate`]).
+/// Which check refused a loop candidate (see [`RefusedCandidate`]). The checks run in
+/// the order refinement, seen from behind, implausible, ambiguous, and a candidate is
+/// refused by the first it fails: the ambiguity check (the search's second descent)
+/// costs the most, about as much as a third of the search, and most candidates that
+/// are ambiguous fail the refinement too (exp1: 967 refused as ambiguous asked first,
+/// 8 asked last; the loop edges the same).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Refusal {
     /// Its refinement fell below the submap's least quality (see
