@@ -213,12 +213,13 @@ struct Row {
     refused: Option<[(usize, usize); 4]>,
 }
 
-/// The checks a loop candidate can fail, in the order the report lists them.
+/// The checks a loop candidate can fail, in the order they run (a candidate counts
+/// under the first it fails, see [`Refusal`]) and the report lists them.
 const REFUSALS: [(Refusal, &str); 4] = [
     (Refusal::Refinement, "refinement"),
-    (Refusal::Ambiguous, "ambiguous"),
     (Refusal::SeenFromBehind, "seen from behind"),
     (Refusal::Implausible, "implausible"),
+    (Refusal::Ambiguous, "ambiguous"),
 ];
 
 /// Runs `lislam bench datasets`.
@@ -607,7 +608,7 @@ fn table(
         let _ = writeln!(
             t,
             "\nRefused loop candidates the reference agrees with, judged as loop precision \
-             judges an edge, by the check that refused them ({}): {}.",
+             judges an edge, by the check that refused them, the first each failed ({}): {}.",
             kinds.join(", "),
             refused.join("; ")
         );
@@ -868,11 +869,11 @@ mod tests {
         let poses = at_scans(&reference, 30);
         assert_eq!(
             refused_precision(&refused, &poses),
-            [(1, 2), (0, 1), (1, 1), (0, 0)]
+            [(1, 2), (1, 1), (0, 0), (0, 1)]
         );
         let t = table(
             &[Row {
-                refused: Some([(1, 2), (0, 1), (1, 1), (0, 0)]),
+                refused: Some([(1, 2), (1, 1), (0, 0), (0, 1)]),
                 ..row("acapulco", "loop closure", Some(1), None)
             }],
             None,
@@ -880,7 +881,7 @@ mod tests {
             &[],
         );
         assert!(
-            t.contains("(refinement, ambiguous, seen from behind, implausible): acapulco seed 1 1/2, 0/1, 1/1, 0/0."),
+            t.contains("the first each failed (refinement, seen from behind, implausible, ambiguous): acapulco seed 1 1/2, 1/1, 0/0, 0/1."),
             "{t}"
         );
     }

@@ -957,8 +957,8 @@ pub fn run(args: &MapArgs) -> Result<()> {
     }
     if let Some(l) = &s.loops {
         outln!(
-            "loop closure: {} nodes ({} left the graph), {} submaps ({} trimmed; the kept hold {:.1} MB, {} max-grids built again; {}{} judged by their own nodes' score), {} searches (at most {} in one scan), {} loop edges ({} candidates refused: {} by refinement, {} ambiguous, {} implausible, {} seen from behind), {} optimisations, {} passes of final refinement ({} nodes matched in the last)",
-            l.nodes, l.removed, l.submaps, l.trimmed, l.submap_bytes as f64 / 1e6, l.grid_rebuilds, l.own_score_mean().map_or(String::new(), |m| format!("their own nodes score {m:.2} in them at the median, on average; ")), l.judged_by_own_score, l.searches, l.most_searches_in_a_scan, l.loops, l.rejected + l.ambiguous + l.implausible + l.seen_from_behind, l.rejected, l.ambiguous, l.implausible, l.seen_from_behind, l.optimizations, l.final_passes, l.final_refined
+            "loop closure: {} nodes ({} left the graph), {} submaps ({} trimmed; the kept hold {:.1} MB, {} max-grids built again; {}{} judged by their own nodes' score), {} searches (at most {} in one scan), {} loop edges ({} candidates refused: {} by refinement, {} seen from behind, {} implausible, {} ambiguous), {} optimisations, {} passes of final refinement ({} nodes matched in the last)",
+            l.nodes, l.removed, l.submaps, l.trimmed, l.submap_bytes as f64 / 1e6, l.grid_rebuilds, l.own_score_mean().map_or(String::new(), |m| format!("their own nodes score {m:.2} in them at the median, on average; ")), l.judged_by_own_score, l.searches, l.most_searches_in_a_scan, l.loops, l.rejected + l.ambiguous + l.implausible + l.seen_from_behind, l.rejected, l.seen_from_behind, l.implausible, l.ambiguous, l.optimizations, l.final_passes, l.final_refined
         );
     }
     let mut also = String::new();

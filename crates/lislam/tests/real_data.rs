@@ -912,9 +912,10 @@ fn bench_datasets_prints_both_modes_and_writes_the_maps() {
         .unwrap();
     assert!(share.parse::<f64>().unwrap() >= 0.97, "{}", rows[1]);
     assert!(judged >= 80, "{}", rows[1]);
-    // The refused candidates judged the same way, by check (measured: refinement
-    // 13/41, ambiguous 32/84, seen from behind 8/8, implausible 0/0).
-    let label = "seen from behind, implausible): seattle-corrected ";
+    // The refused candidates judged the same way, by the first check each failed
+    // (measured: refinement 21/102, seen from behind 8/10, implausible 0/0, ambiguous
+    // 17/21).
+    let label = "implausible, ambiguous): seattle-corrected ";
     let refused = out
         .split_once(label)
         .map(|(_, rest)| rest.split(['.', '\n']).next().unwrap_or(""))

@@ -692,8 +692,8 @@ fn twin_rooms_do_not_make_a_loop() {
     assert!(ok, "{err}");
     for (name, odometry) in [("odometry", &[][..]), ("hand-held", &["--no-odometry"][..])] {
         let (_, ate, s) = map_against_truth(&d, name, odometry);
-        // "..., N implausible, M seen from behind)": the check refused candidates.
-        assert!(number_after(&s, "implausible,") > 0.0, "{s}");
+        // "... by refinement, N seen from behind, ...": the check refused candidates.
+        assert!(number_after(&s, "by refinement,") > 0.0, "{s}");
         assert!(ate < 0.04, "{name}: ATE {ate} m\n{s}");
     }
 }

@@ -102,7 +102,8 @@ pub struct LoopStats {
     pub most_searches_in_a_scan: usize,
     /// Loop edges accepted.
     pub loops: usize,
-    /// Candidates the refinement check rejected.
+    /// Candidates the refinement check rejected. Each refused candidate is counted once,
+    /// under the first check it failed (in the order of [`Refusal`]).
     pub rejected: usize,
     /// Candidates refused because another place fit nearly as well.
     pub ambiguous: usize,
@@ -161,22 +162,24 @@ impl LoopStats {
 /// the order refinement, seen from behind, implausible, ambiguous, and a candidate is
 /// refused by the first it fails: the ambiguity check (the search's second descent)
 /// costs the most, about as much as a third of the search, and most candidates that
-/// are ambiguous fail the refinement too (exp1: 967 refused as ambiguous asked first,
-/// 8 asked last; the loop edges the same).
+/// are ambiguous fail the refinement too (exp1, 1,404 refused: the ambiguity check
+/// refused 967 when it was asked first, 8 asked last, the refinement 352 and 1,270;
+/// the same loop edges, 21.7 against 25.0 G instructions, `valgrind --tool=callgrind
+/// lislam map exp1.dat`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Refusal {
     /// Its refinement fell below the submap's least quality (see
     /// [`LoopClosureOptions::min_quality`]), or moved it too far.
     Refinement,
-    /// Another place nearby scored almost as well (see
-    /// [`LoopClosureOptions::max_ambiguity`]).
-    Ambiguous,
     /// Too many of its points hit the submap's surfaces from behind (see
     /// [`LoopClosureOptions::max_seen_from_behind`]).
     SeenFromBehind,
     /// It moved the node further than the frontend can have drifted (see
     /// [`LoopClosureOptions::max_drift`]).
     Implausible,
+    /// Another place nearby scored almost as well (see
+    /// [`LoopClosureOptions::max_ambiguity`]).
+    Ambiguous,
 }
 
 /// A loop candidate a check refused, for evaluation against ground truth as a

@@ -208,7 +208,8 @@ pub struct LoopClosureOptions {
     /// of seeds 1-3 add up to 12.0 m against 10.2 m (the campus, seed 3, 2.01 m).
     /// In a hall the check refuses right matches: all 76 Acapulco candidates it
     /// refused (seed 1) were right to 0.3 m and 3 deg (`lislam bench datasets`, its
-    /// "Refused loop candidates" line; Intel 164 of 177), with a median of 0.19 of
+    /// "Refused loop candidates" line; Intel 164 of 177; with the ambiguity asked
+    /// after this check, as now, 82 of 82 and 187 of 221), with a median of 0.19 of
     /// their judged points hit from behind (a build that printed them). At 0.3 in the
     /// submaps judged by their own nodes' score (see `low_score_min_quality`; a build
     /// that had it, not kept): Acapulco 0.157 / 0.141 m over seeds 1-3 / 4-6 against
@@ -224,7 +225,13 @@ pub struct LoopClosureOptions {
     /// A candidate is ambiguous, and refused, when a pose at least
     /// `ambiguity_distance` away scores at least `max_ambiguity` times as well: along a
     /// corridor or between two alike doors a single scan cannot tell where it is.
-    /// Default 0.9.
+    /// Default 0.9. Asked last (see [`Refusal`](super::Refusal)), it refuses mostly
+    /// right matches (seed 1: Intel 105 of 123 right, the infinite corridor 141 of
+    /// 178, Acapulco 6 of 7), yet taking them does not pay: 0.95 sums the loop-closure
+    /// ATE over the 11 logs, seeds 1-3, to 2.619 m and no check (1.0) to 2.606 m
+    /// against 2.605 m (`lislam bench datasets --seeds 3`; the campus 0.363 and 0.416
+    /// against 0.381 m, the corridor 1.031 and 0.954 against 1.011 m), the Intel
+    /// relations alike (0.019-0.021 m, 0.50-0.53 deg) on 5-10 % more loop edges.
     pub max_ambiguity: f32,
     /// See `max_ambiguity` (m). Default 0.5.
     pub ambiguity_distance: f64,
