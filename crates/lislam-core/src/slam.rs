@@ -225,7 +225,14 @@ pub struct SubmapOptions {
     /// along its hall at 0.931 against the submap's 0.884): with loop `min_score`
     /// 0.35, Acapulco 0.191 / 0.205 -> 0.154 / 0.169 m over seeds 1-3 / 4-6, loop
     /// closure summed 3.018 / 2.558 -> 3.407 / 3.113 m (the campus's seed 3 0.494 ->
-    /// 1.576 m): not taken.
+    /// 1.576 m): not taken. The 0.02 asked only of an answer more than 0.2 m (or
+    /// 0.3 m) from the submap's while odometry predicts (a build that had it, not
+    /// kept, 2026-12-24, `bench datasets --seeds 3`): Acapulco seed 1 0.182 -> 0.157
+    /// m, whose scan 156 had jumped 0.44 m at 0.931 against 0.884 (the submap itself
+    /// scoring the jumped pose 0.931: only the odometry says no), but the infinite
+    /// corridor's seed 1 0.907 -> 4.509 m, every other run the same; asked instead of
+    /// an answer more than 0.2 m farther from the odometry's prediction than the
+    /// submap's, the same two figures (`--only`, seed 1).
     pub whole_map_fallback_below: f32,
     /// The whole map's answer replaces an accepted submap match only if the submap
     /// scores the whole map's place no more than this below its own match; 1 turns
