@@ -232,7 +232,16 @@ pub struct SubmapOptions {
     /// scoring the jumped pose 0.931: only the odometry says no), but the infinite
     /// corridor's seed 1 0.907 -> 4.509 m, every other run the same; asked instead of
     /// an answer more than 0.2 m farther from the odometry's prediction than the
-    /// submap's, the same two figures (`--only`, seed 1).
+    /// submap's, the same two figures (`--only`, seed 1). Asked instead where the
+    /// submap scores the whole map's answer within 0.01 of the whole map's own
+    /// quality (the whole map then holds nothing there the submap lacks; a build that
+    /// had it, not kept, 2026-12-24, nine seeds of `bench datasets --seeds 3`): loop
+    /// closure summed 2.541 / 2.713 / 2.949 m over seeds 1-3 / 4-6 / 7-9 against
+    /// 2.606 / 2.396 / 2.746 m; Orebro 0.118 m on average against 0.162 (the frontend
+    /// alone 0.146), fhw 0.183 against 0.187, Acapulco 0.158 against 0.157, but
+    /// Edmonton 0.373 against 0.315, ACES 0.136 against 0.126, the campus 0.368
+    /// against 0.350 and the infinite corridor 1.139 against 1.028 m; within 0.00
+    /// instead of 0.01, seeds 1-3 summed 4.082 m (the corridor's seed 2 5.085 m).
     pub whole_map_fallback_below: f32,
     /// The whole map's answer replaces an accepted submap match only if the submap
     /// scores the whole map's place no more than this below its own match; 1 turns
