@@ -544,7 +544,8 @@ impl BranchAndBound {
     /// The runner-up (see [`LoopCandidate::runner_up`]) of the pose the last
     /// [`Self::best`] found in `grids` with an ambiguity given: the second descent,
     /// over the coarsest candidates that search scored. `None` also when that search
-    /// found nothing, had no ambiguity, was on other grids, or was already asked.
+    /// found nothing, had no ambiguity, was on other grids (told apart by address, so
+    /// ask before the grids searched can change), or was already asked.
     pub fn runner_up(&mut self, grids: &PrecomputedGrids) -> Option<f32> {
         let last = self.last.take()?;
         if last.grids != std::ptr::from_ref(grids) as usize {
