@@ -144,6 +144,11 @@ fn bench(c: &mut Criterion) {
             b.iter(|| black_box(bnb.search(&grids, points, center, window, 0.35, ambiguity)))
         });
     }
+    // The first descent alone, as the loop closure makes it before its cheaper checks
+    // (the runner-up, the second descent, only for a candidate that passed them).
+    group.bench_function("found_best_only", |b| {
+        b.iter(|| black_box(bnb.best(&grids, &here, center, window, 0.35, ambiguity)))
+    });
     group.finish();
 
     let graph = laps();
