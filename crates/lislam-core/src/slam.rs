@@ -242,6 +242,11 @@ pub struct SubmapOptions {
     /// Edmonton 0.373 against 0.315, ACES 0.136 against 0.126, the campus 0.368
     /// against 0.350 and the infinite corridor 1.139 against 1.028 m; within 0.00
     /// instead of 0.01, seeds 1-3 summed 4.082 m (the corridor's seed 2 5.085 m).
+    /// Asked only where both hold (more than 0.2 m from the submap's answer, and the
+    /// submap scoring it within 0.01): seeds 1-3 / 4-6 summed 5.854 / 2.480 m, only
+    /// Acapulco's seed 1 (0.157 m) and the infinite corridor moving (seeds 1 / 4 / 5
+    /// 4.509 / 0.937 / 0.854 against 0.907 / 0.740 / 0.799 m): the corridor's needed
+    /// jumps are of the same kind.
     pub whole_map_fallback_below: f32,
     /// The whole map's answer replaces an accepted submap match only if the submap
     /// scores the whole map's place no more than this below its own match; 1 turns
