@@ -128,10 +128,9 @@ impl GlobalSlam {
                 });
             }
         };
-        let searched = found.pose;
         let (pose, quality, known) =
             self.frontend
-                .refine_in(&frozen.submap, &seen.points, searched);
+                .refine_in(&frozen.submap, &seen.points, found.pose);
         let moved = pose.translation().distance(found.pose.translation());
         let min_known = self.frontend.options().matcher.min_known_points;
         if quality < frozen.min_quality || known < min_known || moved > 0.3 {
@@ -185,7 +184,7 @@ impl GlobalSlam {
         }
         if self.bnb.runner_up(grids).is_some() {
             self.stats.ambiguous += 1;
-            refuse(Refusal::Ambiguous, searched);
+            refuse(Refusal::Ambiguous, pose);
             return Ok(());
         }
         self.stats.candidates += 1;

@@ -226,7 +226,7 @@ pub struct LoopClosureOptions {
     /// `ambiguity_distance` away scores at least `max_ambiguity` times as well: along a
     /// corridor or between two alike doors a single scan cannot tell where it is.
     /// Default 0.9. Asked last (see [`Refusal`](super::Refusal)), it refuses mostly
-    /// right matches (seed 1: Intel 105 of 123 right, the infinite corridor 141 of
+    /// right matches (seed 1: Intel 106 of 123 right, the infinite corridor 139 of
     /// 178, Acapulco 6 of 7), yet taking them does not pay: 0.95 sums the loop-closure
     /// ATE over the 11 logs, seeds 1-3, to 2.619 m and no check (1.0) to 2.606 m
     /// against 2.605 m (`lislam bench datasets --seeds 3`; the campus 0.363 and 0.416
