@@ -238,7 +238,8 @@ pub struct SubmapOptions {
     /// had it, not kept, 2026-12-24, nine seeds of `bench datasets --seeds 3`): loop
     /// closure summed 2.541 / 2.713 / 2.949 m over seeds 1-3 / 4-6 / 7-9 against
     /// 2.606 / 2.396 / 2.746 m; Orebro 0.118 m on average against 0.162 (the frontend
-    /// alone 0.146), fhw 0.183 against 0.187, Acapulco 0.158 against 0.157, but
+    /// alone 0.146; on seed 9, 0.352 -> 0.170 m, from four flipped decisions each under
+    /// 1 cm and 0.2 deg: small differences that grow), fhw 0.183 against 0.187, Acapulco 0.158 against 0.157, but
     /// Edmonton 0.373 against 0.315, ACES 0.136 against 0.126, the campus 0.368
     /// against 0.350 and the infinite corridor 1.139 against 1.028 m; within 0.00
     /// instead of 0.01, seeds 1-3 summed 4.082 m (the corridor's seed 2 5.085 m).
