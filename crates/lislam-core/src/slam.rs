@@ -166,10 +166,10 @@ pub struct SubmapOptions {
     /// (m). Default 0.1. At 10 Hz a node is most scans, and the loop searches follow
     /// the nodes (the benchmark logs keep about a scan a metre). Cartographer's 0.2
     /// (its motion filter), measured on 2026-12-24 (`lislam map LOG
-    /// --config C`; `lislam eval consistency`, `eval reference` on the walk): exp1
-    /// 56 -> 76x real time, its revisits' median 0.0113 -> 0.0112 m, exp2 66 -> 84x,
-    /// 0.0123 -> 0.0158 m, and the README's 10-lap hand-held walk ATE 0.393 -> 0.994
-    /// m against the truth: not taken.
+    /// --config C`, back to back; `lislam eval consistency`, `eval reference` on the
+    /// walk): exp1 62-63x -> 81-82x real time, its revisits' median 0.0113 -> 0.0112
+    /// m, exp2 67-70x -> 81-85x, 0.0123 -> 0.0158 m, and the README's 10-lap
+    /// hand-held walk ATE 0.393 -> 0.994 m against the truth: not taken.
     pub min_distance: f64,
     /// ... or turned at least this much (rad). Default 0.035 (2 deg).
     pub min_angle: f64,

@@ -163,7 +163,8 @@ impl LoopStats {
 /// refused by the first it fails: the ambiguity check (the search's second descent)
 /// costs the most, about as much as a third of the search, and most candidates that
 /// are ambiguous fail the refinement too (exp1, 1,404 refused: the ambiguity check
-/// refused 967 when it was asked first, 8 asked last, the refinement 352 and 1,270;
+/// refused 967 when it was asked first (as until 8e9b041), 8 asked last, the
+/// refinement 352 and 1,270;
 /// the same loop edges, 21.7 against 25.0 G instructions, `valgrind --tool=callgrind
 /// lislam map exp1.dat`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
