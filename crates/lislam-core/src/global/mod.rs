@@ -433,6 +433,9 @@ pub struct GlobalSlam {
     last_report: OptimizeReport,
     /// The path travelled (m) when the last loop edge was added.
     last_loop_path: f64,
+    /// The frontend's pose of the last node searched for loops (see
+    /// [`LoopClosureOptions::search_min_motion`]).
+    last_searched: Option<Pose2>,
     /// The newest node's vertex and its scan's odometry, for the next odometry edge.
     last_odometry: Option<(usize, Pose2)>,
     /// The nodes whose scans restarted the submaps, ascending: a frontend edge over
@@ -483,6 +486,7 @@ impl GlobalSlam {
             last_odometry: None,
             restarted: Vec::new(),
             last_loop_path: 0.0,
+            last_searched: None,
             job: None,
         })
     }
@@ -755,9 +759,18 @@ impl GlobalSlam {
         }
         self.stats.nodes += 1;
         self.nodes_since_optimization += 1;
+        let o = self.options;
+        let [distance, angle] = o.search_min_motion;
+        let searched = self.last_searched.is_none_or(|l| {
+            let d = l.between(local);
+            d.translation().norm() >= distance || d.theta.abs() >= angle
+        });
+        if !searched {
+            return self.search_queued(self.queued_per_node);
+        }
+        self.last_searched = Some(local);
         self.searchable.push(id);
         // Search the new node in the finished submaps nearest it.
-        let o = self.options;
         let path = self.nodes.last().map_or(0.0, |n| n.path);
         let window = o.node_window(id, path - self.last_loop_path);
         let pairs = self.kept.iter().map(|sid| (*sid, id));

@@ -386,6 +386,27 @@ pub struct LoopClosureOptions {
     /// Intel log 1 gave 0.110 m on the relations metric at 97x real time, 2 gave
     /// 0.122 m at 194x, 3 gave 0.131 m (Cartographer samples 0.3 of its nodes).
     pub sample_every: usize,
+    /// A node is searched for loops (in the submaps near it, and by the submaps
+    /// finished after it) only when the frontend moved it at least this far (m) or
+    /// turned it at least this much (rad) from the last node so searched. The nodes
+    /// follow the scans of a fast sensor (a 10 Hz log makes a node every 6 cm), the
+    /// benchmark logs keep about a scan a metre, and a search a few centimetres from
+    /// the last one in the same submap finds the same place: the searches, most of
+    /// a 10 Hz run's cost, follow the path instead. `[0.0, 0.0]` searches every node.
+    /// Default `[0.3, 0.07]` (three times the node filter's distance, twice its
+    /// angle), measured against `[0.0, 0.0]` (`lislam map LOG --config C`, `lislam
+    /// eval consistency`, `lislam bench datasets --seeds 3`): exp1 4,230 -> 2,160
+    /// searches and 21.7 -> 16.0 G instructions (`valgrind --tool=callgrind`), 59-63x
+    /// -> 82x real time, exp2 66-69x -> 88x, their revisits' median 0.0113 -> 0.0115
+    /// m and 0.0123 -> 0.0128 m (the frontend alone 0.0146 and 0.0163 m); the
+    /// README's 10-lap simulated walk 19,420 -> 11,682 searches, ATE 0.393 -> 0.422 m
+    /// (values from 0.2 to 0.3 m and 0.05 to 0.15 rad gave 0.399 to 0.489 m, and on
+    /// the mines' logs a larger angle fewer loop edges and medians up to 0.0133 m);
+    /// the benchmark logs, a scan a metre, search all but 0 to 3 of their nodes, and
+    /// the loop-closure ATE summed over the 11 came to 2.614 / 2.390 / 2.740 m over
+    /// seeds 1-3 / 4-6 / 7-9 against 2.606 / 2.396 / 2.746 m, Intel's relations the
+    /// same to 0.3 mm and 0.006 deg.
+    pub search_min_motion: [f64; 2],
     /// Optimise on a thread of its own while mapping goes on (live mapping); the
     /// result lands a few scans later. Default false: offline runs optimise in line,
     /// so that they are reproducible.
@@ -540,6 +561,7 @@ impl Default for LoopClosureOptions {
             optimize_every: 20,
             background: false,
             sample_every: 2,
+            search_min_motion: [0.3, 0.07],
             frontend_sigma: [0.05, 0.05, 0.01],
             restart_edge_sigma_factor: 10.0,
             odometry: OdometryEdgeOptions::default(),

@@ -122,6 +122,49 @@ fn a_finished_submaps_searches_are_spread_over_the_nodes_after_it() {
     assert!(late.optimizations >= late.nodes / every, "{late:?}");
 }
 
+/// A fast sensor's nodes, 10 cm apart here, are searched for loops only where the
+/// frontend moved 0.3 m or turned 0.15 rad from the last node searched: a fraction of
+/// the searches, and the loops closed as right and the trajectory as close.
+#[test]
+fn nodes_near_the_last_one_searched_are_not_searched() {
+    let truth = path(&lap_waypoints(2), 0.1);
+    let with = |search_min_motion| {
+        let options = LoopClosureOptions {
+            // 40 nodes 0.1 m apart.
+            submap_nodes: 40,
+            search_min_motion,
+            ..lap_options()
+        };
+        run(&walls(), 20.0, &truth, options, None)
+    };
+    let (every, _) = with([0.0, 0.0]);
+    let (spaced, per_scan) = with([0.3, 0.15]);
+    let (e, s) = (*every.stats(), *spaced.stats());
+    // Measured: 825 searches against 1,753, 799 loop edges against 1,682, the
+    // worst scan 0.013 m off.
+    assert!(s.searches * 2 < e.searches, "{e:?} {s:?}");
+    assert!(s.loops * 3 > e.loops, "{e:?} {s:?}");
+    for (edge, err) in loop_errors(&spaced, &per_scan) {
+        assert!(
+            err.translation().norm() < 0.1 && err.theta.abs() < 0.02,
+            "{edge:?}: {err:?}"
+        );
+    }
+    assert!(worst_error(&spaced, &per_scan) < 0.05);
+    // The nodes that made loop edges, in order, each far enough from the one before.
+    let scans: Vec<usize> = spaced.node_scans().collect();
+    let mut looped: Vec<usize> = spaced.loop_edges().iter().map(|e| e.to).collect();
+    looped.sort_unstable();
+    looped.dedup();
+    for w in looped.windows(2) {
+        let d = per_scan[scans[w[0]]].between(per_scan[scans[w[1]]]);
+        assert!(
+            d.translation().norm() > 0.25 || d.theta.abs() > 0.12,
+            "nodes {w:?}: {d:?}"
+        );
+    }
+}
+
 /// A node whose scan restarted the submaps (a jump to the whole map's answer the
 /// frontend could not be sure of) is tied to the one before loosely, under the
 /// robust loss, and by its odometry although the odometry edges are off; any
