@@ -27,7 +27,16 @@ pub struct MatcherOptions {
     /// Gauss-Newton iterations per level at most. Default 12.
     pub max_iterations: u32,
     /// Stop iterating a level when a step moves less than this (m, and rad scaled by
-    /// 1 m). Default 1e-4.
+    /// 1 m). Default 1e-4. Most levels stop at `max_iterations` instead (on exp1 with
+    /// loop closure, 2026-12-24: 78 % of 11,920 level runs, with about 6 steps taken
+    /// and 6 refused each; the kinks of the bilinear interpolation at cell edges make
+    /// the steps go back and forth), so 1e-3 changes nothing (16.05 -> 16.11 G
+    /// instructions, `valgrind --tool=callgrind`). Stopping once a step lowers the cost
+    /// by less than 0.1 % of it (a build that had it, not kept) saved 11 % (14.22 G)
+    /// but moved every run: `lislam bench datasets --seeds 3`, loop-closure ATE summed
+    /// over the 11 logs 3.160 / 2.594 m over seeds 1-3 / 4-6 against 2.614 / 2.390 m
+    /// (Orebro 0.721 and 0.731 m on seeds 1 and 2, the corridor 1.638 m on seed 1),
+    /// the Intel relations' rotation 0.51-0.53 deg either way.
     pub convergence: f64,
     /// Run the correlative search when the quality after refinement is below this.
     /// Default 0.95: a refinement from a prediction a metre off can slide along a
