@@ -24,7 +24,11 @@ pub struct MatcherOptions {
     /// Pyramid levels, finest included (each coarser level doubles the cell size).
     /// Default 4: 4, 8, 16 and 32 cm for the default grid.
     pub levels: u32,
-    /// Gauss-Newton iterations per level at most. Default 12.
+    /// Gauss-Newton iterations per level at most. Default 12. 20 (measured on
+    /// 2026-12-24 with `lislam bench datasets --seeds 3 --config C`): loop-closure ATE
+    /// summed over the 11 logs 3.729 / 4.050 m over seeds 1-3 / 4-6 against 2.614 /
+    /// 2.390 m (the Freiburg campus's seed 3 2.27 m, the infinite corridor's seed 6
+    /// 3.83 m), the Intel relations alike (0.019-0.021 m, 0.52-0.53 deg).
     pub max_iterations: u32,
     /// Stop iterating a level when a step moves less than this (m, and rad scaled by
     /// 1 m). Default 1e-4. Most levels stop at `max_iterations` instead (on exp1 with
