@@ -82,6 +82,17 @@ fn odometry_label(config: &RunConfig) -> &'static str {
 /// trajectories written and the references read carry the log's own stamps.
 const PAIRING_TOLERANCE: f64 = 0.01;
 
+/// A log whose every scan's odometry is its pose fields holds either its reference (a
+/// corrected log) or its raw odometry twice (a raw CARMEN log writes the odometry in
+/// both): the fields cannot tell them apart, the scans can. Poses whose revisit
+/// consistency (the median, m, `lislam_io::consistency`) is this or more are taken as
+/// raw odometry: the run gets the log's odometry and nothing is judged against them.
+/// Measured with `lislam eval consistency --trajectory T --log LOG`: the 11 corrected
+/// logs of ../shared score 0.007 (Seattle) to 0.049 m (Edmonton); each of them dead
+/// reckoned with 1 % noise a step in translation and rotation and 0.002 rad/m of
+/// heading drift (kinder than any wheel odometry) 0.094 (Intel) to 0.150 m (ACES).
+const RAW_POSES_REVISITS: f64 = 0.07;
+
 /// Published relations-metric figures (translational error, m, mean +- std), for the
 /// benchmark logs they exist for, by the start of the log's name: Kuemmerle et al.
 /// (2009, Table I: scan matching, RBPF with 50 particles, graph mapping) and Hess et
@@ -242,6 +253,9 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
     let mut checks: Vec<(String, usize, usize, [RelativeErrors; 2])> = Vec::new();
     // Per log with reference poses: (dataset, the revisit consistency of those poses).
     let mut reference_revisits: Vec<(String, f64)> = Vec::new();
+    // Per log whose pose fields are its raw odometry: (dataset, their revisit
+    // consistency, see `RAW_POSES_REVISITS`).
+    let mut raw_poses: Vec<(String, f64)> = Vec::new();
     for log in &logs {
         let name = log
             .file_name()
@@ -262,7 +276,7 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             odometry_is_reference,
         } = read_log_reference(log, &base.reader)
             .with_context(|| format!("cannot read {}", log.display()))?;
-        let reference = Some(poses).filter(|t| t.len() >= 2);
+        let mut reference = Some(poses).filter(|t| t.len() >= 2);
         // The log's scans, once: for the relations check and revisit consistency.
         let scans = read_scan_points(log, &base.reader)?;
         let scan_points: Vec<&[lislam_core::Point2]> =
@@ -273,8 +287,15 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
             revisit_consistency(&scan_points, &poses, &ConsistencyOptions::default())
                 .map(|c| c.median)
         };
-        if let Some(m) = reference.as_ref().and_then(revisits) {
-            reference_revisits.push((dataset.clone(), m));
+        let mut odometry_is_reference = odometry_is_reference;
+        match reference.as_ref().and_then(revisits) {
+            Some(m) if odometry_is_reference && m >= RAW_POSES_REVISITS => {
+                raw_poses.push((dataset.clone(), m));
+                reference = None;
+                odometry_is_reference = false;
+            }
+            Some(m) => reference_revisits.push((dataset.clone(), m)),
+            None => {}
         }
         // The reference's pose of each scan, once per log: what every run's loop
         // edges are judged against.
@@ -444,6 +465,7 @@ pub fn run(cmd: &BenchCommand) -> Result<()> {
         synthesised.then_some(&noise),
         &checks,
         &reference_revisits,
+        &raw_poses,
     );
     outln!("{report}");
     std::fs::create_dir_all(&args.output)
@@ -503,6 +525,7 @@ fn table(
     synthetic: Option<&SyntheticOdometry>,
     checks: &[(String, usize, usize, [RelativeErrors; 2])],
     reference_revisits: &[(String, f64)],
+    raw_poses: &[(String, f64)],
 ) -> String {
     let mut t = String::new();
     let _ = writeln!(
@@ -591,6 +614,21 @@ fn table(
              log without a reference. The reference poses score: {}.",
             o.gap,
             o.radius,
+            list.join(", ")
+        );
+    }
+    if !raw_poses.is_empty() {
+        let list: Vec<String> = raw_poses
+            .iter()
+            .map(|(d, m)| format!("{d} {m:.4}"))
+            .collect();
+        let _ = writeln!(
+            t,
+            "\nRaw odometry: every scan's odometry is its pose fields, and those poses hold \
+             the scans together no better than dead reckoning does (revisits' median, m: \
+             {}; a corrected log's are below {RAW_POSES_REVISITS}): they are the log's \
+             odometry, not a reference. Mapped with them as odometry; no RPE, ATE or loop \
+             precision.",
             list.join(", ")
         );
     }
@@ -768,7 +806,7 @@ mod tests {
             row("fr079-complete", "loop closure", None, None),
             row("seattle-corrected", "loop closure", None, None),
         ];
-        let t = table(&rows, None, &[], &[]);
+        let t = table(&rows, None, &[], &[], &[]);
         assert!(
             t.contains("- csail: GM 0.004 (Kuemmerle 2009); Cartographer 0.0319"),
             "{t}"
@@ -877,6 +915,7 @@ mod tests {
                 ..row("acapulco", "loop closure", Some(1), None)
             }],
             None,
+            &[],
             &[],
             &[],
         );

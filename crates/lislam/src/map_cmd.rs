@@ -720,7 +720,7 @@ pub fn map_log(
     let odometry_is_ref = odometry_is_ref && scans > 0;
     if odometry_is_ref && config.slam.motion.use_odometry && config.synthetic_odometry.is_none() {
         eprintln!(
-            "note: {}: every scan's odometry is its pose fields (a corrected log): mapped with it, the run follows those poses, so scoring it against them measures little; --synthetic-odometry or --no-odometry give an honest run",
+            "note: {}: every scan's odometry is its pose fields: in a corrected log they are its reference, and a run fed them follows them, so scoring it against them measures little (--synthetic-odometry or --no-odometry give an honest run); a raw log writes its odometry there too (`lislam eval consistency --trajectory LOG --log LOG`: a corrected log's poses score below 0.07 m)",
             log.display()
         );
     }

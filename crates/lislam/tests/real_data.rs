@@ -870,6 +870,86 @@ fn bench_datasets_maps_each_seed_and_summarises_them() {
     }
 }
 
+/// Seattle's corrected log with its pose fields (pose and odometry alike, as a raw
+/// CARMEN log writes them) replaced by dead reckoning from those poses, each step 1 %
+/// long and turned 0.002 rad a metre: odometry, not a reference, though the fields
+/// look the same.
+fn dead_reckoned_seattle(d: &Path, out: &Path) {
+    use std::io::Read;
+    let mut text = String::new();
+    let gz = std::fs::File::open(d.join("radish-corrected/seattle-corrected.log.gz")).unwrap();
+    flate2::read::GzDecoder::new(gz)
+        .read_to_string(&mut text)
+        .unwrap();
+    let mut prev: Option<[f64; 3]> = None;
+    let mut est = [0.0f64; 3];
+    let mut lines = Vec::new();
+    for line in text.lines() {
+        let mut f: Vec<String> = line.split_whitespace().map(str::to_string).collect();
+        if f.first().map(String::as_str) != Some("FLASER") {
+            lines.push(line.to_string());
+            continue;
+        }
+        let i = 2 + f[1].parse::<usize>().unwrap();
+        let pose: Vec<f64> = f[i..i + 3].iter().map(|v| v.parse().unwrap()).collect();
+        est = match prev {
+            None => [pose[0], pose[1], pose[2]],
+            Some(p) => {
+                let (s, c) = (-p[2]).sin_cos();
+                let (dx, dy) = (pose[0] - p[0], pose[1] - p[1]);
+                let (lx, ly) = ((c * dx - s * dy) * 1.01, (s * dx + c * dy) * 1.01);
+                let turn = (pose[2] - p[2]).sin().atan2((pose[2] - p[2]).cos())
+                    + 0.002 * lx.hypot(ly) / 1.01;
+                let (s, c) = est[2].sin_cos();
+                [
+                    est[0] + c * lx - s * ly,
+                    est[1] + s * lx + c * ly,
+                    est[2] + turn,
+                ]
+            }
+        };
+        prev = Some([pose[0], pose[1], pose[2]]);
+        for (k, v) in est.iter().chain(est.iter()).enumerate() {
+            f[i + k] = format!("{v:.6}");
+        }
+        lines.push(f.join(" "));
+    }
+    std::fs::create_dir_all(out.parent().unwrap()).unwrap();
+    std::fs::write(out, lines.join("\n") + "\n").unwrap();
+}
+
+/// A raw log's pose fields are its odometry, written where a corrected log writes its
+/// reference: the bench tells them apart by how well they hold the scans together,
+/// maps with them as odometry and judges nothing against them.
+#[test]
+fn bench_datasets_takes_a_raw_logs_poses_as_its_odometry() {
+    let Some(d) = data_dir() else { return };
+    let data = temp_dir("bench-raw-data");
+    dead_reckoned_seattle(&d, &data.join("seattle/seattle-raw.log"));
+    let dir = temp_dir("bench-raw");
+    let out = bench_seattle(&data, &dir, &[]);
+    let rows: Vec<&str> = out.lines().filter(|l| l.starts_with("| seattle")).collect();
+    assert_eq!(rows.len(), 2, "{out}");
+    for row in &rows {
+        let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+        // The log's odometry; no loop precision, RPE or ATE.
+        assert_eq!((cells[3], cells[9]), ("log", "-"), "{row}");
+        assert_eq!(
+            &cells[cells.len() - 3..cells.len() - 1],
+            ["-", "-"],
+            "{row}"
+        );
+    }
+    // Measured: the loop closure still closes 122 loops on this odometry.
+    let cells: Vec<&str> = rows[1].split('|').map(str::trim).collect();
+    assert!(cells[8].parse::<usize>().unwrap() > 80, "{}", rows[1]);
+    // The dead-reckoned poses hold the scans together at a revisits' median of
+    // 0.1322 m (measured; the corrected poses 0.0071 m).
+    let median = number_before(&out, "; a corrected log's are below");
+    assert!(median > 0.1, "{out}");
+    assert!(!out.contains("The reference poses score"), "{out}");
+}
+
 #[test]
 fn bench_datasets_prints_both_modes_and_writes_the_maps() {
     let Some(d) = data_dir() else { return };
