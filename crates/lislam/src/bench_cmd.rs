@@ -3,7 +3,9 @@
 
 use crate::config::{RunConfig, SyntheticOdometry};
 use crate::eval_cmd::{read_scan_points, read_tum};
-use crate::map_cmd::{map_log, read_log_reference, JudgedLoopEdge, LogReference, Replay};
+use crate::map_cmd::{
+    map_log, read_log_reference, JudgedLoopEdge, LogReference, Replay, RAW_POSES_REVISITS,
+};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use lislam_core::global::Refusal;
@@ -81,17 +83,6 @@ fn odometry_label(config: &RunConfig) -> &'static str {
 /// How far apart (s) a scan's stamp and a reference pose's may be to pair them: the
 /// trajectories written and the references read carry the log's own stamps.
 const PAIRING_TOLERANCE: f64 = 0.01;
-
-/// A log whose every scan's odometry is its pose fields holds either its reference (a
-/// corrected log) or its raw odometry twice (a raw CARMEN log writes the odometry in
-/// both): the fields cannot tell them apart, the scans can. Poses whose revisit
-/// consistency (the median, m, `lislam_io::consistency`) is this or more are taken as
-/// raw odometry: the run gets the log's odometry and nothing is judged against them.
-/// Measured with `lislam eval consistency --trajectory T --log LOG`: the 11 corrected
-/// logs of ../shared score 0.007 (Seattle) to 0.049 m (Edmonton); each of them dead
-/// reckoned with 1 % noise a step in translation and rotation and 0.002 rad/m of
-/// heading drift (kinder than any wheel odometry) 0.094 (Intel) to 0.150 m (ACES).
-const RAW_POSES_REVISITS: f64 = 0.07;
 
 /// Published relations-metric figures (translational error, m, mean +- std), for the
 /// benchmark logs they exist for, by the start of the log's name: Kuemmerle et al.

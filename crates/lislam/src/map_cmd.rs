@@ -274,6 +274,18 @@ pub struct JudgedLoopEdge {
     pub measurement: Pose2,
 }
 
+/// A log whose every scan's odometry is its pose fields holds either its reference (a
+/// corrected log) or its raw odometry twice (a raw CARMEN log writes the odometry in
+/// both): the fields cannot tell them apart, the scans can. Poses whose revisit
+/// consistency (the median, m, `lislam_io::consistency`) is this or more are taken as
+/// raw odometry: `lislam bench datasets` gives the run the log's odometry and judges
+/// nothing against them.
+/// Measured with `lislam eval consistency --trajectory T --log LOG`: the 11 corrected
+/// logs of ../shared score 0.007 (Seattle) to 0.049 m (Edmonton); each of them dead
+/// reckoned with 1 % noise a step in translation and rotation and 0.002 rad/m of
+/// heading drift (kinder than any wheel odometry) 0.094 (Intel) to 0.150 m (ACES).
+pub const RAW_POSES_REVISITS: f64 = 0.07;
+
 /// Whether a scan's odometry is its reference pose, the robot's or the laser's: the
 /// corrected logs (Intel, ACES, Radish) carry their corrected poses in both fields.
 pub fn odometry_is_reference(scan: &LaserScan, reference: Option<Pose2>) -> bool {
@@ -720,7 +732,7 @@ pub fn map_log(
     let odometry_is_ref = odometry_is_ref && scans > 0;
     if odometry_is_ref && config.slam.motion.use_odometry && config.synthetic_odometry.is_none() {
         eprintln!(
-            "note: {}: every scan's odometry is its pose fields: in a corrected log they are its reference, and a run fed them follows them, so scoring it against them measures little (--synthetic-odometry or --no-odometry give an honest run); a raw log writes its odometry there too (`lislam eval consistency --trajectory LOG --log LOG`: a corrected log's poses score below 0.07 m)",
+            "note: {}: every scan's odometry is its pose fields: in a corrected log they are its reference, and a run fed them follows them, so scoring it against them measures little (--synthetic-odometry or --no-odometry give an honest run); a raw log writes its odometry there too (`lislam eval consistency --trajectory LOG --log LOG`: a corrected log's poses score below {RAW_POSES_REVISITS} m)",
             log.display()
         );
     }

@@ -760,23 +760,24 @@ impl GlobalSlam {
         self.stats.nodes += 1;
         self.nodes_since_optimization += 1;
         let o = self.options;
+        // Searched, here and by the submaps finished later, only where it moved on
+        // from the last node searched (see `search_min_motion`).
         let [distance, angle] = o.search_min_motion;
-        let searched = self.last_searched.is_none_or(|l| {
+        let moved_on = self.last_searched.is_none_or(|l| {
             let d = l.between(local);
             d.translation().norm() >= distance || d.theta.abs() >= angle
         });
-        if !searched {
-            return self.search_queued(self.queued_per_node);
-        }
-        self.last_searched = Some(local);
-        self.searchable.push(id);
-        // Search the new node in the finished submaps nearest it.
-        let path = self.nodes.last().map_or(0.0, |n| n.path);
-        let window = o.node_window(id, path - self.last_loop_path);
-        let pairs = self.kept.iter().map(|sid| (*sid, id));
-        let reach = o.max_distance + (window - o.linear_window);
-        for (sid, node, guess) in self.nearest(pairs, o.max_searches_per_node, reach) {
-            self.try_loop(sid, node, guess, window)?;
+        if moved_on {
+            self.last_searched = Some(local);
+            self.searchable.push(id);
+            // Search the new node in the finished submaps nearest it.
+            let path = self.nodes.last().map_or(0.0, |n| n.path);
+            let window = o.node_window(id, path - self.last_loop_path);
+            let pairs = self.kept.iter().map(|sid| (*sid, id));
+            let reach = o.max_distance + (window - o.linear_window);
+            for (sid, node, guess) in self.nearest(pairs, o.max_searches_per_node, reach) {
+                self.try_loop(sid, node, guess, window)?;
+            }
         }
         self.search_queued(self.queued_per_node)
     }
