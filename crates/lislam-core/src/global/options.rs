@@ -400,8 +400,9 @@ pub struct LoopClosureOptions {
     /// -> 82x real time, exp2 66-69x -> 88x, their revisits' median 0.0113 -> 0.0115
     /// m and 0.0123 -> 0.0128 m (the frontend alone 0.0146 and 0.0163 m); the
     /// README's 10-lap simulated walk 19,420 -> 11,682 searches, ATE 0.393 -> 0.422 m
-    /// (values from 0.2 to 0.3 m and 0.05 to 0.15 rad gave 0.399 to 0.489 m, and on
-    /// the mines' logs a larger angle fewer loop edges and medians up to 0.0133 m);
+    /// (four other values from [0.2, 0.07] to [0.3, 0.15] gave 0.399 to 0.489 m, and
+    /// on the mines' logs an angle of 0.1 rad or more fewer loop edges and medians up
+    /// to 0.0133 m);
     /// the benchmark logs, a scan a metre, search all but 0 to 3 of their nodes, and
     /// the loop-closure ATE summed over the 11 came to 2.614 / 2.390 / 2.740 m over
     /// seeds 1-3 / 4-6 / 7-9 against 2.606 / 2.396 / 2.746 m, Intel's relations the
