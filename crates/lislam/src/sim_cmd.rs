@@ -46,8 +46,16 @@ pub struct SimArgs {
     pub world: Option<PathBuf>,
     /// With --world: waypoints "x,y;x,y;..." in metres; the sensor starts at the first,
     /// facing the second, and turns towards each in turn.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "path_from")]
     pub path: Option<String>,
+    /// With --world: follow a recorded trajectory instead (TUM, as `lislam map` writes
+    /// it, or a log whose scans carry their poses), through its positions
+    /// `--waypoint-spacing` apart.
+    #[arg(long)]
+    pub path_from: Option<PathBuf>,
+    /// Distance (m) between the waypoints taken from --path-from.
+    #[arg(long, default_value_t = 0.8)]
+    pub waypoint_spacing: f64,
     /// Walking speed along --path (m/s).
     #[arg(long, default_value_t = 0.5)]
     pub speed: f64,
@@ -84,6 +92,41 @@ pub fn builtin_scenario(s: ScenarioArg, minutes: f64, wind: f64, seed: u64) -> S
         ScenarioArg::Walk => scenario::experiment_walk(),
         ScenarioArg::Trees => scenario::experiment_trees(wind, seed),
     }
+}
+
+/// The positions of the trajectory in `file` (TUM or a log with poses), the first,
+/// then each at least `spacing` m from the one before, and the last, as `--path`
+/// waypoints.
+fn waypoints_from(file: &Path, spacing: f64) -> Result<String> {
+    anyhow::ensure!(
+        spacing.is_finite() && spacing > 0.0,
+        "--waypoint-spacing must be positive, got {spacing}"
+    );
+    let trajectory = crate::eval_cmd::read_reference(file)
+        .with_context(|| format!("cannot read --path-from {}", file.display()))?;
+    let mut points: Vec<Point2> = Vec::new();
+    for p in &trajectory.poses {
+        let q = p.translation();
+        if points.last().is_none_or(|l| l.distance(q) >= spacing) {
+            points.push(q);
+        }
+    }
+    // The end, where the thinning stopped short of it.
+    if let (Some(end), Some(last)) = (trajectory.poses.last(), points.last()) {
+        if points.len() >= 2 && last.distance(end.translation()) > 1e-3 {
+            points.push(end.translation());
+        }
+    }
+    anyhow::ensure!(
+        points.len() >= 2,
+        "--path-from {}: the trajectory moves less than --waypoint-spacing ({spacing} m)",
+        file.display()
+    );
+    Ok(points
+        .iter()
+        .map(|p| format!("{},{}", p.x, p.y))
+        .collect::<Vec<_>>()
+        .join(";"))
 }
 
 pub(crate) fn path_script(
@@ -197,11 +240,14 @@ pub fn run_sim(a: &SimArgs) -> Result<()> {
     sc.sensor = sensor;
     if let Some(w) = &a.world {
         let world = lislam_sim::mapfile::load_map_world(w)?;
-        let path = a
-            .path
-            .as_deref()
-            .context("--world needs --path (waypoints in the map's free space)")?;
-        sc.motion = path_script(&world, path, a.speed, a.turn_rate)?;
+        let path = match (&a.path, &a.path_from) {
+            (Some(p), _) => p.clone(),
+            (None, Some(t)) => waypoints_from(t, a.waypoint_spacing)?,
+            (None, None) => anyhow::bail!(
+                "--world needs --path (waypoints in the map's free space) or --path-from"
+            ),
+        };
+        sc.motion = path_script(&world, &path, a.speed, a.turn_rate)?;
         sc.world = world;
         sc.name = format!("map {}", w.display());
     }

@@ -163,6 +163,43 @@ fn simulates_a_map_server_floor_plan() {
         "-q",
     ]);
     assert!(ok && s.contains("rejected 0"), "{s}{err}");
+    // The path of a recorded trajectory: the first simulation's truth, walked again
+    // through waypoints 0.3 m apart, ends where it ended.
+    let c = temp_dir("plan-again");
+    let (ok, _, err) = lislam(&[
+        "sim",
+        "--world",
+        world.to_str().unwrap(),
+        "--path-from",
+        b.join("truth.tum").to_str().unwrap(),
+        "--waypoint-spacing",
+        "0.3",
+        "-o",
+        c.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let last = |dir: &std::path::Path| -> (f64, f64) {
+        let text = std::fs::read_to_string(dir.join("truth.tum")).unwrap();
+        let l = text.lines().filter(|l| !l.starts_with('#')).last().unwrap();
+        let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+        (v[1], v[2])
+    };
+    let ((x0, y0), (x1, y1)) = (last(&b), last(&c));
+    assert!(
+        (x1 - x0).hypot(y1 - y0) < 0.3,
+        "{x0},{y0} against {x1},{y1}"
+    );
+    // A trajectory that stays in one place gives no path.
+    let (ok, _, err) = lislam(&[
+        "sim",
+        "--world",
+        world.to_str().unwrap(),
+        "--path-from",
+        a.join("truth.tum").to_str().unwrap(),
+        "-o",
+        c.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("moves less than"), "{err}");
     // A path through a wall is refused.
     let (ok, _, err) = lislam(&[
         "sim",
