@@ -180,7 +180,7 @@ fn simulates_a_map_server_floor_plan() {
     assert!(ok, "{err}");
     let last = |dir: &std::path::Path| -> (f64, f64) {
         let text = std::fs::read_to_string(dir.join("truth.tum")).unwrap();
-        let l = text.lines().filter(|l| !l.starts_with('#')).last().unwrap();
+        let l = text.lines().rfind(|l| !l.starts_with('#')).unwrap();
         let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
         (v[1], v[2])
     };
