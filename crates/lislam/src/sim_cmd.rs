@@ -97,7 +97,7 @@ pub fn builtin_scenario(s: ScenarioArg, minutes: f64, wind: f64, seed: u64) -> S
 /// The positions of the trajectory in `file` (TUM or a log with poses), the first,
 /// then each at least `spacing` m from the one before, and the last, as `--path`
 /// waypoints.
-fn waypoints_from(file: &Path, spacing: f64) -> Result<String> {
+fn waypoints_from(file: &Path, spacing: f64) -> Result<Vec<Point2>> {
     anyhow::ensure!(
         spacing.is_finite() && spacing > 0.0,
         "--waypoint-spacing must be positive, got {spacing}"
@@ -122,13 +122,11 @@ fn waypoints_from(file: &Path, spacing: f64) -> Result<String> {
         "--path-from {}: the trajectory moves less than --waypoint-spacing ({spacing} m)",
         file.display()
     );
-    Ok(points
-        .iter()
-        .map(|p| format!("{},{}", p.x, p.y))
-        .collect::<Vec<_>>()
-        .join(";"))
+    Ok(points)
 }
 
+/// The motion along `--path` waypoints ("x,y;x,y;..."), checked to stay in `world`'s
+/// free space (see [`waypoint_script`]).
 pub(crate) fn path_script(
     world: &World,
     path: &str,
@@ -150,6 +148,13 @@ pub(crate) fn path_script(
             .with_context(|| format!("--path point {}: bad y {y:?}", i + 1))?;
         pts.push(Point2::new(x, y));
     }
+    waypoint_script(world, &pts, speed, rate)
+}
+
+/// The motion through `pts`: the sensor starts at the first, facing the second, turns
+/// towards each in turn at `rate` and walks to it at `speed`; refused where a leg
+/// leaves `world`'s free space.
+fn waypoint_script(world: &World, pts: &[Point2], speed: f64, rate: f64) -> Result<MotionScript> {
     anyhow::ensure!(pts.len() >= 2, "--path needs at least two points");
     let heading = |a: Point2, b: Point2| (b.y - a.y).atan2(b.x - a.x);
     let mut steps = Vec::new();
@@ -240,14 +245,16 @@ pub fn run_sim(a: &SimArgs) -> Result<()> {
     sc.sensor = sensor;
     if let Some(w) = &a.world {
         let world = lislam_sim::mapfile::load_map_world(w)?;
-        let path = match (&a.path, &a.path_from) {
-            (Some(p), _) => p.clone(),
-            (None, Some(t)) => waypoints_from(t, a.waypoint_spacing)?,
+        sc.motion = match (&a.path, &a.path_from) {
+            (Some(p), _) => path_script(&world, p, a.speed, a.turn_rate)?,
+            (None, Some(t)) => {
+                let pts = waypoints_from(t, a.waypoint_spacing)?;
+                waypoint_script(&world, &pts, a.speed, a.turn_rate)?
+            }
             (None, None) => anyhow::bail!(
                 "--world needs --path (waypoints in the map's free space) or --path-from"
             ),
         };
-        sc.motion = path_script(&world, &path, a.speed, a.turn_rate)?;
         sc.world = world;
         sc.name = format!("map {}", w.display());
     }
