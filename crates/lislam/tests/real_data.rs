@@ -881,8 +881,9 @@ fn dead_reckoned_seattle(d: &Path, out: &Path) {
     flate2::read::GzDecoder::new(gz)
         .read_to_string(&mut text)
         .unwrap();
-    let mut prev: Option<[f64; 3]> = None;
-    let mut est = [0.0f64; 3];
+    use lislam_core::{normalize_angle, Pose2};
+    let mut prev: Option<Pose2> = None;
+    let mut est = Pose2::IDENTITY;
     let mut lines = Vec::new();
     for line in text.lines() {
         let mut f: Vec<String> = line.split_whitespace().map(str::to_string).collect();
@@ -891,25 +892,19 @@ fn dead_reckoned_seattle(d: &Path, out: &Path) {
             continue;
         }
         let i = 2 + f[1].parse::<usize>().unwrap();
-        let pose: Vec<f64> = f[i..i + 3].iter().map(|v| v.parse().unwrap()).collect();
+        let v: Vec<f64> = f[i..i + 3].iter().map(|v| v.parse().unwrap()).collect();
+        let pose = Pose2::new(v[0], v[1], v[2]);
         est = match prev {
-            None => [pose[0], pose[1], pose[2]],
+            None => pose,
             Some(p) => {
-                let (s, c) = (-p[2]).sin_cos();
-                let (dx, dy) = (pose[0] - p[0], pose[1] - p[1]);
-                let (lx, ly) = ((c * dx - s * dy) * 1.01, (s * dx + c * dy) * 1.01);
-                let turn = (pose[2] - p[2]).sin().atan2((pose[2] - p[2]).cos())
-                    + 0.002 * lx.hypot(ly) / 1.01;
-                let (s, c) = est[2].sin_cos();
-                [
-                    est[0] + c * lx - s * ly,
-                    est[1] + s * lx + c * ly,
-                    est[2] + turn,
-                ]
+                let step = p.between(pose);
+                let turn = step.theta + 0.002 * step.translation().norm();
+                est * Pose2::new(step.x * 1.01, step.y * 1.01, normalize_angle(turn))
             }
         };
-        prev = Some([pose[0], pose[1], pose[2]]);
-        for (k, v) in est.iter().chain(est.iter()).enumerate() {
+        prev = Some(pose);
+        let fields = [est.x, est.y, est.theta];
+        for (k, v) in fields.iter().chain(fields.iter()).enumerate() {
             f[i + k] = format!("{v:.6}");
         }
         lines.push(f.join(" "));

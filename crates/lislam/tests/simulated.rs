@@ -178,17 +178,13 @@ fn simulates_a_map_server_floor_plan() {
         c.to_str().unwrap(),
     ]);
     assert!(ok, "{err}");
-    let last = |dir: &std::path::Path| -> (f64, f64) {
-        let text = std::fs::read_to_string(dir.join("truth.tum")).unwrap();
-        let l = text.lines().rfind(|l| !l.starts_with('#')).unwrap();
-        let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
-        (v[1], v[2])
+    let end = |dir: &std::path::Path| {
+        let p = dir.join("truth.tum");
+        let t = Trajectory::parse_tum(&std::fs::read_to_string(&p).unwrap(), &p).unwrap();
+        t.poses.last().unwrap().translation()
     };
-    let ((x0, y0), (x1, y1)) = (last(&b), last(&c));
-    assert!(
-        (x1 - x0).hypot(y1 - y0) < 0.3,
-        "{x0},{y0} against {x1},{y1}"
-    );
+    let (e0, e1) = (end(&b), end(&c));
+    assert!(e0.distance(e1) < 0.3, "{e0:?} against {e1:?}");
     // A trajectory that stays in one place gives no path.
     let (ok, _, err) = lislam(&[
         "sim",
