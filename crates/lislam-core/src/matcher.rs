@@ -164,6 +164,29 @@ pub struct MatcherOptions {
     /// paper's use, worse on all five simulator seeds (frontend 0.025 m on average
     /// against 0.017 m): only odometry earns it.
     pub across_all_surfaces_within: f64,
+    /// On each level coarser than the finest, refine with only the points at least this
+    /// fraction of the level's cell from the last one kept (scan order), their sums
+    /// scaled back to the weight of the points they stand for; 0: every point on every
+    /// level. The finest level, which decides the pose, always takes every point. A
+    /// coarse cell holds the maximum of the finer ones it covers, so neighbouring
+    /// points a centimetre or two apart fall in the same cell there and cost much more
+    /// than they tell. Default 0 (off). At 0.5 (half a cell, the finest level's
+    /// `PreprocessOptions::min_point_spacing`), measured on 2026-12-24: exp1 with loop
+    /// closure 16.05 -> 13.59 G instructions (`valgrind --tool=callgrind lislam map
+    /// ../shared/data/breezyslam-mines/exp1.dat`), 1.42 -> 1.00 s, and the Intel
+    /// relations 0.018-0.019 m on eight of nine seeds against 0.020 m (`lislam bench
+    /// datasets --seeds 3`, seeds 1, 4, 7); but the loop-closure ATE summed over the 11
+    /// logs 3.261 / 2.405 / 2.626 m over seeds 1-3 / 4-6 / 7-9 against 2.614 / 2.390 /
+    /// 2.740 m (the infinite corridor 3.14 m on seed 2, Orebro 0.67 and 0.61 m on seeds
+    /// 3 and 5), and the frontend alone lost its way where it had not (fhw 6.9 m on one
+    /// seed of nine against at most 0.38 m, ACES 1.9 m against 0.86 m, Intel 0.38 m
+    /// against 0.12 m): the many points
+    /// smooth the coarse levels' bilinear kinks, and that smoothness is the coarse
+    /// levels' wide basin. Each kept point weighted by the points passed over after
+    /// it (the scan's dense parts keeping their weight; a build that had it, not kept)
+    /// was worse: summed 2.585 / 2.892 / 8.08 m (the corridor 14.7 m on seed 9), the
+    /// frontend on the campus 6.4 m on one seed.
+    pub coarse_point_spacing: f64,
 }
 
 impl Default for MatcherOptions {
@@ -185,6 +208,7 @@ impl Default for MatcherOptions {
             across_surfaces_within: 0.3,
             across_surfaces_everywhere: false,
             across_all_surfaces_within: 0.05,
+            coarse_point_spacing: 0.0,
         }
     }
 }
@@ -444,6 +468,10 @@ pub struct ScanMatcher {
     /// The surface direction at each point of the scan being matched, or empty (see
     /// [`Prediction::across_surfaces`]).
     tangents: Vec<Point2>,
+    /// A coarse level's share of the points and of their tangents (see
+    /// [`MatcherOptions::coarse_point_spacing`]).
+    thinned_points: Vec<Point2>,
+    thinned_tangents: Vec<Point2>,
 }
 
 impl ScanMatcher {
@@ -461,6 +489,8 @@ impl ScanMatcher {
             patch: Vec::new(),
             scores: Vec::new(),
             tangents: Vec::new(),
+            thinned_points: Vec::new(),
+            thinned_tangents: Vec::new(),
         }
     }
 
@@ -583,15 +613,37 @@ impl ScanMatcher {
         } else {
             &[]
         };
+        let fraction = self.options.coarse_point_spacing;
         for k in (0..levels).rev() {
             let level = pyramid.level(grid, k);
-            pose = self.refine_level(level, points, tangents, pose, prior);
+            let spacing = fraction * level.limits().resolution();
+            if k == 0 || spacing <= 0.0 {
+                pose = self.refine_level(level, points, tangents, pose, prior, 1.0);
+                continue;
+            }
+            let used = thin(
+                points,
+                tangents,
+                spacing,
+                &mut self.thinned_points,
+                &mut self.thinned_tangents,
+            );
+            let weight = used as f64 / self.thinned_points.len().max(1) as f64;
+            pose = self.refine_level(
+                level,
+                &self.thinned_points,
+                &self.thinned_tangents,
+                pose,
+                prior,
+                weight,
+            );
         }
         pose
     }
 
     /// Levenberg-Marquardt on one level, with `prior` (`(pose, weight)`) added to the
-    /// cost as `weight * |pose - prior|^2`.
+    /// cost as `weight * |pose - prior|^2`; the points' terms count `point_weight`
+    /// times (the points a thinned level's stand for).
     fn refine_level(
         &self,
         level: Level<'_>,
@@ -599,12 +651,18 @@ impl ScanMatcher {
         tangents: &[Point2],
         start: Pose2,
         prior: Option<(Pose2, f64)>,
+        point_weight: f64,
     ) -> Pose2 {
         let o = &self.options;
         let mut pose = start;
         // The points' normal equations plus the prior's (identity Jacobian).
         let linearise = |pose: Pose2| {
             let (mut c, mut h, mut g) = normal_equations(level, points, tangents, pose);
+            if point_weight != 1.0 {
+                c *= point_weight;
+                h *= point_weight;
+                g *= point_weight;
+            }
             if let Some((a, w)) = prior {
                 let d = [
                     a.x - pose.x,
@@ -980,6 +1038,43 @@ fn normal_equations(
     }
 }
 
+/// The points of `points` (scan order) at least `spacing` from the last one kept, the
+/// first kept, into `out`; their tangents into `out_tangents` when `tangents` has one
+/// per point (else it is left empty, as `normal_equations` takes it). Points whose
+/// tangent marks them left out (NaN) are passed over. Returns how many points were not
+/// left out: the ones those kept stand for.
+fn thin(
+    points: &[Point2],
+    tangents: &[Point2],
+    spacing: f64,
+    out: &mut Vec<Point2>,
+    out_tangents: &mut Vec<Point2>,
+) -> usize {
+    out.clear();
+    out_tangents.clear();
+    let with_tangents = tangents.len() == points.len();
+    let s2 = spacing * spacing;
+    let mut used = 0;
+    for (i, p) in points.iter().enumerate() {
+        let tangent = tangents.get(i).filter(|_| with_tangents);
+        if tangent.is_some_and(|t| t.x.is_nan()) {
+            continue;
+        }
+        used += 1;
+        if out
+            .last()
+            .is_some_and(|l| (p.x - l.x).powi(2) + (p.y - l.y).powi(2) < s2)
+        {
+            continue;
+        }
+        out.push(*p);
+        if let Some(t) = tangent {
+            out_tangents.push(*t);
+        }
+    }
+    used
+}
+
 /// Bilinear value and gradient (per metre) at a world point of the grid `grid`, whose
 /// cells `limits` gives.
 #[inline(always)]
@@ -1190,6 +1285,77 @@ mod tests {
                 &Prediction::starting_at(Pose2::IDENTITY, None),
             );
             assert!(r.accepted, "{truth:?}: {r:?}");
+            assert!(
+                (r.pose.x - truth.x).abs() < 0.02
+                    && (r.pose.y - truth.y).abs() < 0.02
+                    && (r.pose.theta - truth.theta).abs() < 0.01,
+                "{truth:?} -> {r:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn thinning_keeps_points_a_spacing_apart_and_counts_those_they_stand_for() {
+        let pts = room_points(Pose2::new(0.3, -0.2, 0.4));
+        let spacing = 0.16;
+        let (mut out, mut out_t) = (Vec::new(), Vec::new());
+        let used = thin(&pts, &[], spacing, &mut out, &mut out_t);
+        assert_eq!(used, pts.len());
+        assert!(out_t.is_empty());
+        assert_eq!(out.first(), pts.first());
+        assert!(out.len() < pts.len() / 3, "{} of {}", out.len(), pts.len());
+        // Each point passed over lies within the spacing of the last one kept before
+        // it; each kept one at least the spacing from the one kept before it.
+        let mut k = 0;
+        for p in &pts {
+            if out.get(k + 1) == Some(p) {
+                assert!(p.distance(out[k]) >= spacing);
+                k += 1;
+            } else if out[k] != *p {
+                assert!(p.distance(out[k]) < spacing);
+            }
+        }
+        assert_eq!(k + 1, out.len());
+        // Points whose tangent leaves them out are neither kept nor counted, and the
+        // tangents stay beside their points.
+        let tangents: Vec<Point2> = (0..pts.len())
+            .map(|i| {
+                if i % 2 == 0 {
+                    Point2::new(f64::NAN, 0.0)
+                } else {
+                    Point2::new(i as f64, 0.0)
+                }
+            })
+            .collect();
+        let used = thin(&pts, &tangents, spacing, &mut out, &mut out_t);
+        assert_eq!(used, pts.len() / 2);
+        assert_eq!(out.len(), out_t.len());
+        for (p, t) in out.iter().zip(&out_t) {
+            assert_eq!(pts[t.x as usize], *p);
+        }
+    }
+
+    #[test]
+    fn thinned_coarse_levels_recover_known_offsets() {
+        let (grid, pyr) = build_map();
+        let options = MatcherOptions {
+            coarse_point_spacing: 0.5,
+            ..MatcherOptions::default()
+        };
+        let mut m = ScanMatcher::new(options, 0.05);
+        for truth in [
+            Pose2::new(0.1, -0.05, 0.03),
+            Pose2::new(-0.15, 0.1, -0.08),
+            Pose2::new(0.3, 0.2, 0.0),
+        ] {
+            let pts = room_points(truth);
+            let r = m.match_scan(
+                &grid,
+                &pyr,
+                &pts,
+                &Prediction::starting_at(Pose2::IDENTITY, None),
+            );
+            assert!(r.accepted && !r.searched, "{truth:?}: {r:?}");
             assert!(
                 (r.pose.x - truth.x).abs() < 0.02
                     && (r.pose.y - truth.y).abs() < 0.02
