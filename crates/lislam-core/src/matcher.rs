@@ -1267,17 +1267,14 @@ mod tests {
         (grid, pyr)
     }
 
-    #[test]
-    fn recovers_known_offsets_and_rotations() {
+    /// Matches the room seen from each of `truths` from the origin with `options`:
+    /// each is accepted and lands on its truth, and without the correlative search
+    /// when `unsearched` says so.
+    fn assert_recovers(options: MatcherOptions, truths: &[Pose2], unsearched: bool) {
         let (grid, pyr) = build_map();
-        let mut m = ScanMatcher::new(MatcherOptions::default(), 0.05);
-        for truth in [
-            Pose2::new(0.1, -0.05, 0.03),
-            Pose2::new(-0.15, 0.1, -0.08),
-            Pose2::new(0.3, 0.2, 0.0),
-            Pose2::new(0.0, 0.0, 0.2),
-        ] {
-            let pts = room_points(truth);
+        let mut m = ScanMatcher::new(options, 0.05);
+        for truth in truths {
+            let pts = room_points(*truth);
             let r = m.match_scan(
                 &grid,
                 &pyr,
@@ -1285,6 +1282,7 @@ mod tests {
                 &Prediction::starting_at(Pose2::IDENTITY, None),
             );
             assert!(r.accepted, "{truth:?}: {r:?}");
+            assert!(!(unsearched && r.searched), "{truth:?}: {r:?}");
             assert!(
                 (r.pose.x - truth.x).abs() < 0.02
                     && (r.pose.y - truth.y).abs() < 0.02
@@ -1292,6 +1290,17 @@ mod tests {
                 "{truth:?} -> {r:?}"
             );
         }
+    }
+
+    #[test]
+    fn recovers_known_offsets_and_rotations() {
+        let truths = [
+            Pose2::new(0.1, -0.05, 0.03),
+            Pose2::new(-0.15, 0.1, -0.08),
+            Pose2::new(0.3, 0.2, 0.0),
+            Pose2::new(0.0, 0.0, 0.2),
+        ];
+        assert_recovers(MatcherOptions::default(), &truths, false);
     }
 
     #[test]
@@ -1337,32 +1346,16 @@ mod tests {
 
     #[test]
     fn thinned_coarse_levels_recover_known_offsets() {
-        let (grid, pyr) = build_map();
         let options = MatcherOptions {
             coarse_point_spacing: 0.5,
             ..MatcherOptions::default()
         };
-        let mut m = ScanMatcher::new(options, 0.05);
-        for truth in [
+        let truths = [
             Pose2::new(0.1, -0.05, 0.03),
             Pose2::new(-0.15, 0.1, -0.08),
             Pose2::new(0.3, 0.2, 0.0),
-        ] {
-            let pts = room_points(truth);
-            let r = m.match_scan(
-                &grid,
-                &pyr,
-                &pts,
-                &Prediction::starting_at(Pose2::IDENTITY, None),
-            );
-            assert!(r.accepted && !r.searched, "{truth:?}: {r:?}");
-            assert!(
-                (r.pose.x - truth.x).abs() < 0.02
-                    && (r.pose.y - truth.y).abs() < 0.02
-                    && (r.pose.theta - truth.theta).abs() < 0.01,
-                "{truth:?} -> {r:?}"
-            );
-        }
+        ];
+        assert_recovers(options, &truths, true);
     }
 
     #[test]
