@@ -506,6 +506,13 @@ impl BranchAndBound {
                 dy += width;
             }
         }
+        // The centre, `center` itself, is one of the leaves, so the best scores at least
+        // what it does: starting the floor there instead of at the threshold cuts, from
+        // the first, every branch that cannot reach it, and changes nothing else (the
+        // best leaf and its ties lie under branches above both floors, met in the same
+        // order). Where the estimate is already near the loop, most of the window goes.
+        let centre = self.score(grids, na as usize, 0, 0, 0, 0);
+        let floor = threshold.saturating_sub(1).max(centre.saturating_sub(1));
         let mut bounds = std::mem::take(&mut self.bounds);
         bounds.reset(n, top);
         let best = self.branch(
@@ -513,7 +520,7 @@ impl BranchAndBound {
             &mut bounds,
             &mut initial,
             top,
-            threshold.saturating_sub(1),
+            floor,
             Goal {
                 nl,
                 exclude: None,
