@@ -164,29 +164,48 @@ pub struct MatcherOptions {
     /// paper's use, worse on all five simulator seeds (frontend 0.025 m on average
     /// against 0.017 m): only odometry earns it.
     pub across_all_surfaces_within: f64,
-    /// On each level coarser than the finest, refine with only the points at least this
-    /// fraction of the level's cell from the last one kept (scan order), their sums
-    /// scaled back to the weight of the points they stand for; 0: every point on every
-    /// level. The finest level, which decides the pose, always takes every point. A
-    /// coarse cell holds the maximum of the finer ones it covers, so neighbouring
-    /// points a centimetre or two apart fall in the same cell there and cost much more
-    /// than they tell. Default 0 (off). At 0.5 (half a cell, the finest level's
-    /// `PreprocessOptions::min_point_spacing`), measured on 2026-12-24: exp1 with loop
-    /// closure 16.05 -> 13.59 G instructions (`valgrind --tool=callgrind lislam map
-    /// ../shared/data/breezyslam-mines/exp1.dat`), 1.42 -> 1.00 s, and the Intel
-    /// relations 0.018-0.019 m on eight of nine seeds against 0.020 m (`lislam bench
-    /// datasets --seeds 3`, seeds 1, 4, 7); but the loop-closure ATE summed over the 11
+    /// On each level coarser than the finest, the refinement that tracks the sensor
+    /// (the frontend's match from its prediction, [`ScanMatcher::match_scan`]) uses only
+    /// the points at least this fraction of the level's cell from the last one kept
+    /// (scan order), their sums scaled back to the weight of the points they stand for;
+    /// 0: every point on every level. The finest level, which decides the pose, always
+    /// takes every point. A coarse cell holds the maximum of the finer ones it covers,
+    /// so neighbouring points a centimetre or two apart fall in the same cell there and
+    /// cost much more than they tell. Default 0: the frontend's coarse levels are its
+    /// basin, and the many points smooth their bilinear kinks. At 0.5 (half a cell, the
+    /// finest level's `PreprocessOptions::min_point_spacing`), measured on 2026-12-24
+    /// (`lislam bench datasets --seeds 3 [--config C]`, seeds 1, 4, 7) with
+    /// [`Self::candidate_coarse_point_spacing`] 0: exp1 with loop closure 16.05 -> 13.59 G
+    /// instructions (`valgrind --tool=callgrind lislam map
+    /// ../shared/data/breezyslam-mines/exp1.dat`), the Intel relations 0.018-0.019 m on
+    /// eight of nine seeds against 0.020 m; but the loop-closure ATE summed over the 11
     /// logs 3.261 / 2.405 / 2.626 m over seeds 1-3 / 4-6 / 7-9 against 2.614 / 2.390 /
     /// 2.740 m (the infinite corridor 3.14 m on seed 2, Orebro 0.67 and 0.61 m on seeds
     /// 3 and 5), and the frontend alone lost its way where it had not (fhw 6.9 m on one
     /// seed of nine against at most 0.38 m, ACES 1.9 m against 0.86 m, Intel 0.38 m
-    /// against 0.12 m): the many points
-    /// smooth the coarse levels' bilinear kinks, and that smoothness is the coarse
-    /// levels' wide basin. Each kept point weighted by the points passed over after
-    /// it (the scan's dense parts keeping their weight; a build that had it, not kept)
+    /// against 0.12 m). Each kept point weighted by the points passed over after it
+    /// (the scan's dense parts keeping their weight; a build that had it, not kept)
     /// was worse: summed 2.585 / 2.892 / 8.08 m (the corridor 14.7 m on seed 9), the
     /// frontend on the campus 6.4 m on one seed.
     pub coarse_point_spacing: f64,
+    /// [`Self::coarse_point_spacing`] for refining a search's candidate
+    /// ([`ScanMatcher::refine_candidate`]: a loop candidate from the branch and bound, a
+    /// relocalisation's), which starts within a cell or two of its answer: the coarse
+    /// levels' basin is not what finds it. Default 0.5. Measured against 0 (2026-12-24,
+    /// `lislam bench datasets --seeds 3 [--config C]`, seeds 1, 4, 7): loop-closure ATE
+    /// summed over the 11 logs 2.570 / 2.392 / 2.728 m over seeds 1-3 / 4-6 / 7-9 against
+    /// 2.614 / 2.390 / 2.740 m, every log's nine-seed mean within 5 mm but the
+    /// corridor's (1.028 -> 1.006 m; Acapulco 0.157 -> 0.161 m), the Intel relations
+    /// 0.0194 against 0.0197 m, 0.521 deg either way; exp1 15.77 -> 15.29 G instructions
+    /// (`valgrind --tool=callgrind lislam map ../shared/data/breezyslam-mines/exp1.dat`),
+    /// the first 3,000 scans of the emulated full Intel log 92.15 -> 91.50 G. The same for the final passes'
+    /// refinement of every node (a build that had it, not kept) summed 2.568 / 2.393 /
+    /// 2.729 m, every log's nine-seed mean within 5 mm but the corridor's (1.028 ->
+    /// 1.006 m), exp1 14.57 G; but a simulated corridor's worst scan (the test
+    /// `untied_trimmed_submaps_leave_the_graph_a_few_submaps_later`) 0.214 -> 0.245 m
+    /// and 0.289 -> 0.341 m: along a corridor the final passes' coarse levels hold what
+    /// little the map says.
+    pub candidate_coarse_point_spacing: f64,
 }
 
 impl Default for MatcherOptions {
@@ -209,6 +228,7 @@ impl Default for MatcherOptions {
             across_surfaces_everywhere: false,
             across_all_surfaces_within: 0.05,
             coarse_point_spacing: 0.0,
+            candidate_coarse_point_spacing: 0.5,
         }
     }
 }
@@ -510,7 +530,6 @@ impl ScanMatcher {
     ) -> MatchResult {
         let o = self.options;
         let guess = prediction.pose;
-        let levels = pyramid.level_count().min(o.levels.max(1));
         let prior = (prediction.prior_weight > 0.0)
             .then_some((guess, prediction.prior_weight * points.len() as f64));
         self.tangents.clear();
@@ -519,7 +538,8 @@ impl ScanMatcher {
             AcrossSurfaces::Nowhere => {}
             which => surface_tangents(points, sparse, which, &mut self.tangents),
         }
-        let refined = self.refine(grid, pyramid, points, guess, levels, prior);
+        let spacing = o.coarse_point_spacing;
+        let refined = self.refine(grid, pyramid, points, guess, prior, spacing);
         let (mut quality, mut known) = self.quality(grid, pyramid, points, refined);
         let mut pose = refined;
         let mut searched = false;
@@ -533,7 +553,7 @@ impl ScanMatcher {
             self.search(grid, pyramid, points, guess, prediction.interval);
             let seeds = std::mem::take(&mut self.candidates);
             for (_, seed) in &seeds {
-                let candidate = self.refine(grid, pyramid, points, *seed, levels, None);
+                let candidate = self.refine(grid, pyramid, points, *seed, None, spacing);
                 let (q2, k2) = self.quality(grid, pyramid, points, candidate);
                 // Prefer the refinement from the prediction unless a candidate is
                 // clearly better: symmetric places score alike.
@@ -576,9 +596,24 @@ impl ScanMatcher {
         points: &[Point2],
         start: Pose2,
     ) -> (Pose2, f32, usize) {
-        let levels = pyramid.level_count().min(self.options.levels.max(1));
         self.tangents.clear();
-        let pose = self.refine(grid, pyramid, points, start, levels, None);
+        let pose = self.refine(grid, pyramid, points, start, None, 0.0);
+        let (q, k) = self.quality(grid, pyramid, points, pose);
+        (pose, q, k)
+    }
+
+    /// [`Self::refine_only`] for a search's candidate (see
+    /// [`MatcherOptions::candidate_coarse_point_spacing`]).
+    pub fn refine_candidate(
+        &mut self,
+        grid: &ProbabilityGrid,
+        pyramid: &MatchPyramid,
+        points: &[Point2],
+        start: Pose2,
+    ) -> (Pose2, f32, usize) {
+        self.tangents.clear();
+        let spacing = self.options.candidate_coarse_point_spacing;
+        let pose = self.refine(grid, pyramid, points, start, None, spacing);
         let (q, k) = self.quality(grid, pyramid, points, pose);
         (pose, q, k)
     }
@@ -603,9 +638,10 @@ impl ScanMatcher {
         pyramid: &MatchPyramid,
         points: &[Point2],
         start: Pose2,
-        levels: u32,
         prior: Option<(Pose2, f64)>,
+        coarse_point_spacing: f64,
     ) -> Pose2 {
+        let levels = pyramid.level_count().min(self.options.levels.max(1));
         let mut pose = start;
         // The tangents of these points, if the match set them (see `match_scan`).
         let tangents = if self.tangents.len() == points.len() {
@@ -613,10 +649,9 @@ impl ScanMatcher {
         } else {
             &[]
         };
-        let fraction = self.options.coarse_point_spacing;
         for k in (0..levels).rev() {
             let level = pyramid.level(grid, k);
-            let spacing = fraction * level.limits().resolution();
+            let spacing = coarse_point_spacing * level.limits().resolution();
             if k == 0 || spacing <= 0.0 {
                 pose = self.refine_level(level, points, tangents, pose, prior, 1.0);
                 continue;
@@ -1359,6 +1394,27 @@ mod tests {
     }
 
     #[test]
+    fn a_candidate_refined_with_fewer_coarse_points_lands_where_every_point_does() {
+        let (grid, pyr) = build_map();
+        let mut m = ScanMatcher::new(MatcherOptions::default(), 0.05);
+        assert!(m.options().candidate_coarse_point_spacing > 0.0);
+        let truth = Pose2::new(0.12, -0.07, 0.05);
+        let pts = room_points(truth);
+        // A branch and bound's answer: a cell or two and a few steps of heading off.
+        let start = Pose2::new(0.2, -0.1, 0.04);
+        let (every, q0, _) = m.refine_only(&grid, &pyr, &pts, start);
+        let (fewer, q1, _) = m.refine_candidate(&grid, &pyr, &pts, start);
+        for (pose, q) in [(every, q0), (fewer, q1)] {
+            assert!(q > 0.95, "{pose:?} {q}");
+            assert!(
+                pose.translation().distance(truth.translation()) < 0.01,
+                "{pose:?}"
+            );
+            assert!((pose.theta - truth.theta).abs() < 0.005, "{pose:?}");
+        }
+    }
+
+    #[test]
     fn search_recovers_a_fast_turn_that_refinement_alone_misses() {
         let (grid, pyr) = build_map();
         let truth = Pose2::new(0.2, -0.1, 0.45);
@@ -1519,11 +1575,10 @@ mod tests {
         let truth = Pose2::new(0.3, 0.06, 0.03);
         let pts = points_of(&CORRIDOR, truth);
         let predicted = Pose2::new(0.25, 0.0, 0.0);
-        let levels = MatcherOptions::default().levels;
         let n = pts.len() as f64;
         let mut refined = |weight: f64| {
             let prior = (weight > 0.0).then_some((predicted, weight * n));
-            m.refine(&grid, &pyr, &pts, predicted, levels, prior)
+            m.refine(&grid, &pyr, &pts, predicted, prior, 0.0)
         };
         let (free, pulled, held) = (refined(0.0), refined(1.0), refined(1e4));
         let slide = |p: Pose2| (p.x - predicted.x).abs();

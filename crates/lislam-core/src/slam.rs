@@ -724,14 +724,16 @@ impl Slam {
     }
 
     /// Match `points` (robot frame) against a submap from `guess` (`submap grid from
-    /// robot`) by the frontend's refinement only, no search: loop-closure refinement.
+    /// robot`) by the frontend's refinement only, no search: a loop candidate's
+    /// refinement (see [`ScanMatcher::refine_candidate`]).
     pub fn refine_in(
         &mut self,
         submap: &Submap,
         points: &[Point2],
         guess: Pose2,
     ) -> (Pose2, f32, usize) {
-        self.refine_on(&submap.grid, &submap.pyramid, points, guess)
+        self.matcher
+            .refine_candidate(&submap.grid, &submap.pyramid, points, guess)
     }
 
     /// As [`Self::refine_in`], against any map with its pyramid (`guess` is
@@ -1206,7 +1208,7 @@ pub fn wide_search(
     };
     // The runner-up, the costlier check, only for a best pose that refines well.
     let found = bnb.best(grids, points, around, window, r.min_score, Some(ambiguity))?;
-    let (pose, quality, known) = matcher.refine_only(grid, pyramid, points, found.pose);
+    let (pose, quality, known) = matcher.refine_candidate(grid, pyramid, points, found.pose);
     (quality >= r.min_quality && known >= min_known && pose.is_finite())
         .then_some((pose, quality, known))
         .filter(|_| bnb.runner_up(grids).is_none())
