@@ -587,8 +587,8 @@ impl ScanMatcher {
         self.quality(grid, pyramid, points, pose).0
     }
 
-    /// Refinement from `start` without the search: the pose, its quality and the
-    /// number of points on observed cells.
+    /// Refinement from `start` without the search, every point on every level: the
+    /// pose, its quality and the number of points on observed cells.
     pub fn refine_only(
         &mut self,
         grid: &ProbabilityGrid,
@@ -596,14 +596,11 @@ impl ScanMatcher {
         points: &[Point2],
         start: Pose2,
     ) -> (Pose2, f32, usize) {
-        self.tangents.clear();
-        let pose = self.refine(grid, pyramid, points, start, None, 0.0);
-        let (q, k) = self.quality(grid, pyramid, points, pose);
-        (pose, q, k)
+        self.refine_from(grid, pyramid, points, start, 0.0)
     }
 
-    /// [`Self::refine_only`] for a search's candidate (see
-    /// [`MatcherOptions::candidate_coarse_point_spacing`]).
+    /// [`Self::refine_only`] for a search's candidate, which starts within a cell or
+    /// two of its answer (see [`MatcherOptions::candidate_coarse_point_spacing`]).
     pub fn refine_candidate(
         &mut self,
         grid: &ProbabilityGrid,
@@ -611,9 +608,22 @@ impl ScanMatcher {
         points: &[Point2],
         start: Pose2,
     ) -> (Pose2, f32, usize) {
-        self.tangents.clear();
         let spacing = self.options.candidate_coarse_point_spacing;
-        let pose = self.refine(grid, pyramid, points, start, None, spacing);
+        self.refine_from(grid, pyramid, points, start, spacing)
+    }
+
+    /// Refinement from `start` with the coarse levels' points `coarse_point_spacing`
+    /// of a cell apart, no prior, no tangents; the pose, its quality and known points.
+    fn refine_from(
+        &mut self,
+        grid: &ProbabilityGrid,
+        pyramid: &MatchPyramid,
+        points: &[Point2],
+        start: Pose2,
+        coarse_point_spacing: f64,
+    ) -> (Pose2, f32, usize) {
+        self.tangents.clear();
+        let pose = self.refine(grid, pyramid, points, start, None, coarse_point_spacing);
         let (q, k) = self.quality(grid, pyramid, points, pose);
         (pose, q, k)
     }
