@@ -191,14 +191,19 @@ pub struct MatcherOptions {
     /// [`Self::coarse_point_spacing`] for refining a search's candidate
     /// ([`ScanMatcher::refine_candidate`]: a loop candidate from the branch and bound, a
     /// relocalisation's), which starts within a cell or two of its answer: the coarse
-    /// levels' basin is not what finds it. Default 0.5. Measured against 0 (2026-12-24,
-    /// `lislam bench datasets --seeds 3 [--config C]`, seeds 1, 4, 7): loop-closure ATE
+    /// levels' basin is not what finds it. Default 0 (every point). At 0.5, measured
+    /// (2026-12-24, `lislam bench datasets --seeds 3 [--config C]`, seeds 1, 4, 7): loop-closure ATE
     /// summed over the 11 logs 2.570 / 2.392 / 2.728 m over seeds 1-3 / 4-6 / 7-9 against
     /// 2.614 / 2.390 / 2.740 m, every log's nine-seed mean within 5 mm but the
     /// corridor's (1.028 -> 1.006 m; Acapulco 0.157 -> 0.161 m), the Intel relations
     /// 0.0194 against 0.0197 m, 0.521 deg either way; exp1 15.77 -> 15.29 G instructions
     /// (`valgrind --tool=callgrind lislam map ../shared/data/breezyslam-mines/exp1.dat`),
-    /// the first 3,000 scans of the emulated full Intel log 92.15 -> 91.50 G. The same for the final passes'
+    /// the first 3,000 scans of the emulated full Intel log 92.15 -> 91.50 G; but
+    /// Acapulco's revisits' median 0.0364 -> 0.0379 m (`lislam eval consistency`; the
+    /// test `acapulco_closes_the_loops_its_hall_scores_low`), and Intel without odometry
+    /// (the frontend alone, the test `intel_without_odometry_scores_below_the_corrected_poses`)
+    /// 0.031 -> 0.417 m on the relations, a relocalisation's candidate refined to a
+    /// wrong place: not worth 3 % of exp1. The same for the final passes'
     /// refinement of every node (a build that had it, not kept) summed 2.568 / 2.393 /
     /// 2.729 m, every log's nine-seed mean within 5 mm but the corridor's (1.028 ->
     /// 1.006 m), exp1 14.57 G; but a simulated corridor's worst scan (the test
@@ -228,7 +233,7 @@ impl Default for MatcherOptions {
             across_surfaces_everywhere: false,
             across_all_surfaces_within: 0.05,
             coarse_point_spacing: 0.0,
-            candidate_coarse_point_spacing: 0.5,
+            candidate_coarse_point_spacing: 0.0,
         }
     }
 }
@@ -1406,8 +1411,11 @@ mod tests {
     #[test]
     fn a_candidate_refined_with_fewer_coarse_points_lands_where_every_point_does() {
         let (grid, pyr) = build_map();
-        let mut m = ScanMatcher::new(MatcherOptions::default(), 0.05);
-        assert!(m.options().candidate_coarse_point_spacing > 0.0);
+        let options = MatcherOptions {
+            candidate_coarse_point_spacing: 0.5,
+            ..MatcherOptions::default()
+        };
+        let mut m = ScanMatcher::new(options, 0.05);
         let truth = Pose2::new(0.12, -0.07, 0.05);
         let pts = room_points(truth);
         // A branch and bound's answer: a cell or two and a few steps of heading off.

@@ -377,13 +377,10 @@ fn untied_trimmed_submaps_leave_the_graph_a_few_submaps_later() {
     let (on, w1) = graph(3);
     let (off, w0) = graph(0);
     let in_graph = |s: &LoopStats| s.nodes - s.removed;
-    // Measured: 460 of 1094 nodes in the graph against 570, 87 submaps kept
-    // against 100; the worst scan 0.228 m off against 0.219 m (before loop
-    // candidates were refined with fewer coarse points,
-    // `MatcherOptions::candidate_coarse_point_spacing`: 450 nodes, 85 submaps
-    // (134 trimmed against 119: with those nodes gone, the ones
-    // after them are trimmed more often), 0.214 against
-    // 0.289 m; with a finished submap's searches made at once: 460 nodes, 87
+    // Measured: 450 of 1094 nodes in the graph against 570, 85 submaps kept
+    // against 100 (134 trimmed against 119: with those nodes gone, the ones
+    // after them are trimmed more often); the worst scan 0.214 m off against
+    // 0.289 m (with a finished submap's searches made at once: 460 nodes, 87
     // submaps, 0.275 against 0.241 m). With 1, 5, 10 and 20 submaps' wait (at once): 145, 485, 485 and 510 nodes,
     // worst 0.257, 0.323, 0.373 and 0.256 m.
     assert!(
