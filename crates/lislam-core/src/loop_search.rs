@@ -510,7 +510,10 @@ impl BranchAndBound {
         // what it does: starting the floor there instead of at the threshold cuts, from
         // the first, every branch that cannot reach it, and changes nothing else (the
         // best leaf and its ties lie under branches above both floors, met in the same
-        // order). Where the estimate is already near the loop, most of the window goes.
+        // order). It pays where the estimate is already near the place, as on a dense
+        // log's revisits: the emulated full Intel log's first 3,000 scans (README, "The
+        // branch and bound's floor starts at the estimate's own score") 97.07 -> 92.15 G
+        // instructions, exp1 16.05 -> 15.77 G.
         let centre = self.score(grids, na as usize, 0, 0, 0, 0);
         let floor = threshold.saturating_sub(1).max(centre.saturating_sub(1));
         let mut bounds = std::mem::take(&mut self.bounds);
