@@ -337,6 +337,85 @@ impl<T: Copy> TiledGrid<T> {
         *self.get_mut(c) = v;
     }
 
+    /// Calls `visit` with each cell of the `width` x `height` block whose lower-left
+    /// cell is `lo`, row by row from the bottom, allocating tiles as [`Self::get_mut`]
+    /// does: one tile lookup for a block that lies in one tile, as small blocks mostly
+    /// do (a 3 x 3 block in 62 x 62 of a tile's 64 x 64 positions).
+    #[inline]
+    pub fn for_each_in_block_mut(
+        &mut self,
+        lo: CellIndex,
+        width: i32,
+        height: i32,
+        mut visit: impl FnMut(CellIndex, &mut T),
+    ) {
+        let (lx, ly) = (lo.x & TILE_MASK, lo.y & TILE_MASK);
+        if width > 0 && height > 0 && lx + width <= TILE_SIZE && ly + height <= TILE_SIZE {
+            let tile_x = lo.x >> TILE_BITS;
+            let tile_y = lo.y >> TILE_BITS;
+            // The block's first cell allocates the tile; the others are in it.
+            let (_, _, first) = Self::split(lo);
+            self.get_mut(lo);
+            let Some(Some(tile)) = self
+                .slot(tile_x, tile_y)
+                .and_then(|s| self.tiles.get_mut(s))
+            else {
+                return;
+            };
+            for dy in 0..height {
+                let row = first + (dy << TILE_BITS) as usize;
+                for dx in 0..width {
+                    if let Some(cell) = tile.get_mut(row + dx as usize) {
+                        visit(CellIndex::new(lo.x + dx, lo.y + dy), cell);
+                    }
+                }
+            }
+            return;
+        }
+        for dy in 0..height {
+            for dx in 0..width {
+                let c = CellIndex::new(lo.x + dx, lo.y + dy);
+                visit(c, self.get_mut(c));
+            }
+        }
+    }
+
+    /// Passes each cell of `cells` in turn, with its value, to `update`, and writes
+    /// what it returns (`None`: leave the cell). The same as [`Self::get`] and
+    /// [`Self::set`] cell by cell, tiles allocated only where a cell is written, but a
+    /// run of cells in one tile is found with one lookup: a beam crosses 64 cells of a
+    /// tile before it leaves it.
+    pub fn update_each(
+        &mut self,
+        cells: impl IntoIterator<Item = CellIndex>,
+        mut update: impl FnMut(CellIndex, T) -> Option<T>,
+    ) {
+        // The tile of the last cell, while it is allocated: most cells are found in it.
+        let mut current: Option<(i32, i32, &mut [T; TILE_CELLS])> = None;
+        for c in cells {
+            let (tx, ty, i) = Self::split(c);
+            if !matches!(&current, Some((x, y, _)) if *x == tx && *y == ty) {
+                current = self
+                    .slot(tx, ty)
+                    .and_then(|s| self.tiles.get_mut(s))
+                    .and_then(|t| t.as_deref_mut())
+                    .map(|t| (tx, ty, t));
+            }
+            if let Some((_, _, tile)) = &mut current {
+                if let Some(cell) = tile.get_mut(i) {
+                    if let Some(v) = update(c, *cell) {
+                        *cell = v;
+                    }
+                }
+            } else if let Some(v) = update(c, self.fill) {
+                // Nothing written in this tile yet: the cell read as the fill value, and
+                // its tile is allocated now that it is written.
+                current = None;
+                self.set(c, v);
+            }
+        }
+    }
+
     /// Grows the directory to contain tile (tx, ty), at least doubling the grown side so
     /// that growth is amortised over the exploration.
     fn grow_to(&mut self, tx: i32, ty: i32) {
@@ -781,6 +860,36 @@ impl ProbabilityGrid {
         }
     }
 
+    /// Passes each cell of `cells` in turn, with its probability ([`UNKNOWN`] if never
+    /// observed), to `update`, and writes what it returns as [`Self::set`] does
+    /// (clamped, recorded as changed); `None` leaves the cell. The same as `get` and
+    /// `set` cell by cell, with one tile lookup for a run of cells in one tile (see
+    /// [`TiledGrid::update_each`]): the beams of a scan's insertion, cell by cell, were
+    /// 12 % of a mapping run's instructions (exp1, 2026-12-24).
+    pub fn update_cells(
+        &mut self,
+        cells: impl IntoIterator<Item = CellIndex>,
+        mut update: impl FnMut(f32) -> Option<f32>,
+    ) {
+        let changed = &mut self.changed;
+        match &mut self.cells {
+            Cells::Exact(g) => g.update_each(cells, |c, v| {
+                let p = update(v)?.clamp(0.0, 1.0);
+                if p != v {
+                    changed.push(c);
+                }
+                Some(p)
+            }),
+            Cells::Coded(g) => g.update_each(cells, |c, code| {
+                let p = encode_probability(update(decode_probability(code))?);
+                if p != code {
+                    changed.push(c);
+                }
+                Some(p)
+            }),
+        }
+    }
+
     /// The cells changed since the last call, leaving the list empty (its memory is kept).
     pub fn take_changed(&mut self, out: &mut Vec<CellIndex>) {
         out.clear();
@@ -1058,6 +1167,78 @@ mod tests {
                     prop_assert_eq!(m.get_3x3_or_zero(c).to_vec(), nine);
                 }
             }
+        }
+
+        #[test]
+        fn updating_cells_in_runs_is_updating_them_one_by_one(
+            writes in proptest::collection::vec((-150i32..150, -150i32..150, 0.0..=1.0f32), 0..40),
+            start in (-150i32..150, -150i32..150),
+            steps in proptest::collection::vec(0usize..5, 0..400),
+            frozen in any::<bool>(),
+        ) {
+            // Runs of cells along a path that wanders across tiles, some written before
+            // and some not, in a map frozen or not; the update skips, clears and
+            // lowers, as a beam does.
+            let (exact, coded) = written_and_frozen(&writes);
+            let mut by_runs = if frozen { coded } else { exact };
+            let mut one_by_one = by_runs.clone();
+            // A walk of unit steps (a beam's cells) with jumps of 70 cells between runs.
+            let mut c = CellIndex::new(start.0, start.1);
+            let mut cells = Vec::new();
+            for step in steps {
+                let (dx, dy) = [(1, 0), (-1, 0), (0, 1), (0, -1), (70, -70)][step];
+                c = CellIndex::new(c.x + dx, c.y + dy);
+                cells.push(c);
+            }
+            let update = |v: f32| {
+                if v < 0.0 {
+                    Some(0.0)
+                } else if v > 0.5 {
+                    Some(v - 0.02)
+                } else {
+                    None
+                }
+            };
+            by_runs.update_cells(cells.iter().copied(), update);
+            for &c in &cells {
+                if let Some(p) = update(one_by_one.get(c)) {
+                    one_by_one.set(c, p);
+                }
+            }
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            by_runs.take_changed(&mut a);
+            one_by_one.take_changed(&mut b);
+            prop_assert_eq!(a, b);
+            prop_assert_eq!(by_runs.memory_bytes(), one_by_one.memory_bytes());
+            for &c in &cells {
+                prop_assert_eq!(by_runs.get(c).to_bits(), one_by_one.get(c).to_bits());
+            }
+        }
+
+        #[test]
+        fn a_block_is_visited_row_by_row_as_cell_by_cell(
+            x in -200i32..200, y in -200i32..200, w in 0i32..7, h in 0i32..7,
+        ) {
+            // Blocks inside one tile and across tile borders alike.
+            let mut g: TiledGrid<i32> = TiledGrid::new(-1);
+            let mut seen = Vec::new();
+            let lo = CellIndex::new(x, y);
+            g.for_each_in_block_mut(lo, w, h, |c, v| {
+                *v = c.x * 1000 + c.y;
+                seen.push(c);
+            });
+            let mut expected = Vec::new();
+            for dy in 0..h {
+                for dx in 0..w {
+                    expected.push(CellIndex::new(x + dx, y + dy));
+                }
+            }
+            prop_assert_eq!(&seen, &expected);
+            for c in expected {
+                prop_assert_eq!(g.get(c), c.x * 1000 + c.y);
+            }
+            prop_assert_eq!(g.get(CellIndex::new(x - 1, y)), -1);
+            prop_assert_eq!(g.get(CellIndex::new(x + w, y)), -1);
         }
 
         #[test]

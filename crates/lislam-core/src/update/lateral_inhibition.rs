@@ -17,7 +17,7 @@
 //! becomes 0) and lose `miss_decrement`, so a moved object fades out; the last
 //! `miss_margin` metres before a hit are spared so that grazing beams do not erode walls.
 
-use super::ray::for_each_cell_on_segment;
+use super::ray::SegmentCells;
 use crate::grid::{CellIndex, ProbabilityGrid, TiledGrid};
 use crate::pose::Point2;
 use serde::{Deserialize, Serialize};
@@ -126,7 +126,8 @@ pub struct LateralInhibition {
     blurred: TiledGrid<f32>,
     window: Vec<CellIndex>,
     blob_cells: usize,
-    out: Vec<f32>,
+    /// L's value for each cell of `window`, and whether the cell is outside every blob.
+    out: Vec<(f32, bool)>,
 }
 
 impl LateralInhibition {
@@ -151,17 +152,6 @@ impl LateralInhibition {
         self.window.len()
     }
 
-    /// Adds `c` to the window (its `B_t` 0 until a blob raises it), once; its `B_t`.
-    #[inline]
-    fn add_to_window(&mut self, c: CellIndex) -> &mut f32 {
-        let cell = self.blurred.get_mut(c);
-        if *cell == OUTSIDE {
-            *cell = 0.0;
-            self.window.push(c);
-        }
-        cell
-    }
-
     /// Inserts one scan: `origin` is the sensor position and `hits` the beam end points,
     /// both in world coordinates, at the matched pose.
     pub fn insert(&mut self, grid: &mut ProbabilityGrid, origin: Point2, hits: &[Point2]) {
@@ -169,12 +159,14 @@ impl LateralInhibition {
         let limits = *grid.limits();
         // Free space along each beam.
         for h in hits {
-            for_each_cell_on_segment(&limits, origin, *h, o.miss_margin, |c| {
-                let v = grid.get(c);
+            let beam = SegmentCells::new(&limits, origin, *h, o.miss_margin);
+            grid.update_cells(beam, |v| {
                 if v < 0.0 {
-                    grid.set(c, 0.0);
+                    Some(0.0)
                 } else if v > 0.0 && o.miss_decrement > 0.0 {
-                    grid.set(c, v - o.miss_decrement);
+                    Some(v - o.miss_decrement)
+                } else {
+                    None
                 }
             });
         }
@@ -182,22 +174,21 @@ impl LateralInhibition {
         self.window.clear();
         let r = o.blur_radius.max(0);
         let inv_two_sigma2 = 1.0 / (2.0 * o.blur_sigma.max(1e-3) * o.blur_sigma.max(1e-3));
+        let window = &mut self.window;
         for h in hits {
             let (gx, gy) = limits.to_grid(*h);
-            let cx = gx.round() as i32;
-            let cy = gy.round() as i32;
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    let c = CellIndex::new(cx + dx, cy + dy);
+            let centre = CellIndex::new(gx.round() as i32, gy.round() as i32);
+            let lo = CellIndex::new(centre.x - r, centre.y - r);
+            self.blurred
+                .for_each_in_block_mut(lo, 2 * r + 1, 2 * r + 1, |c, cell| {
                     let ex = (f64::from(c.x) - gx) as f32;
                     let ey = (f64::from(c.y) - gy) as f32;
                     let b = o.hit_gain * (-(ex * ex + ey * ey) * inv_two_sigma2).exp();
-                    let cell = self.add_to_window(c);
+                    add_to_window(window, c, cell);
                     if b > *cell {
                         *cell = b;
                     }
-                }
-            }
+                });
         }
         self.blob_cells = self.window.len();
         // Grow the window by the filter margin (and, for reading B, by the kernel's
@@ -209,26 +200,24 @@ impl LateralInhibition {
         for _ in 0..margin {
             let end = self.window.len();
             for k in 0..end {
-                let c = self.window[k];
-                for (dx, dy) in [
-                    (1, 0),
-                    (-1, 0),
-                    (0, 1),
-                    (0, -1),
-                    (1, 1),
-                    (1, -1),
-                    (-1, 1),
-                    (-1, -1),
-                ] {
-                    self.add_to_window(CellIndex::new(c.x + dx, c.y + dy));
-                }
+                let Some(&c) = self.window.get(k) else {
+                    break;
+                };
+                let window = &mut self.window;
+                self.blurred.for_each_in_block_mut(
+                    CellIndex::new(c.x - 1, c.y - 1),
+                    3,
+                    3,
+                    |n, cell| add_to_window(window, n, cell),
+                );
             }
         }
         // Evaluate the filter on the window against the old map, then write.
         self.out.clear();
         let (cw, nw) = (o.center_weight, o.neighbor_weight);
         for &c in &self.window {
-            let b = self.blurred.get_3x3(c).map(|v| v.max(0.0));
+            let raw = self.blurred.get_3x3(c);
+            let b = raw.map(|v| v.max(0.0));
             let m = grid.get_3x3_or_zero(c);
             let v = match o.reading {
                 Reading::FilterMap => {
@@ -240,20 +229,32 @@ impl LateralInhibition {
                 }
                 Reading::FilterHits => m[4] + inhibit_3x3(&b, cw, nw),
             };
-            self.out.push(v);
+            // Whether the cell is of the margin only, outside every blob.
+            self.out.push((v, raw[4] == 0.0));
         }
-        for (k, &c) in self.window.iter().enumerate() {
-            let v = self.out[k];
+        let mut out = self.out.iter();
+        grid.update_cells(self.window.iter().copied(), |old| {
+            let &(v, margin_only) = out.next()?;
             // A cell of the margin that was unknown and stays at zero is not observed by
             // this scan's hits: leave it unknown.
-            if grid.get(c) < 0.0 && v <= 0.0 && self.blurred.get(c) == 0.0 {
-                continue;
+            if old < 0.0 && v <= 0.0 && margin_only {
+                None
+            } else {
+                Some(v)
             }
-            grid.set(c, v);
-        }
-        for &c in &self.window {
-            self.blurred.set(c, OUTSIDE);
-        }
+        });
+        self.blurred
+            .update_each(self.window.iter().copied(), |_, _| Some(OUTSIDE));
+    }
+}
+
+/// Adds `c`, whose `B_t` is `cell`, to the window (its `B_t` 0 until a blob raises
+/// it), once.
+#[inline]
+fn add_to_window(window: &mut Vec<CellIndex>, c: CellIndex, cell: &mut f32) {
+    if *cell == OUTSIDE {
+        *cell = 0.0;
+        window.push(c);
     }
 }
 
