@@ -249,6 +249,14 @@ impl<T: Copy> TiledGrid<T> {
         }
     }
 
+    /// The cells of tile (`tx`, `ty`), `None` if nothing was written in it.
+    #[inline]
+    pub fn tile(&self, tx: i32, ty: i32) -> Option<&[T; TILE_CELLS]> {
+        self.slot(tx, ty)
+            .and_then(|s| self.tiles.get(s))
+            .and_then(|t| t.as_deref())
+    }
+
     /// The 2 x 2 block with lower-left cell `c`: `[c, c+x, c+y, c+x+y]`. Fast when the
     /// block lies in one tile, which it does for 97 % of cells.
     #[inline(always)]
@@ -648,14 +656,28 @@ enum Cells {
 /// Reads 2 x 2 blocks of values (see [`TiledGrid::get_quad`]): what bilinear
 /// sampling needs, from whichever grid the caller's loop was written for.
 pub trait QuadReader {
+    /// How the grid read holds a cell.
+    type Cell: Copy;
+    /// The grid read.
+    fn cells(&self) -> &TiledGrid<Self::Cell>;
+    /// A cell's value as read.
+    fn value(cell: Self::Cell) -> f32;
     /// The block whose lower-left cell is `c`: `[c, c + x, c + y, c + x + y]`.
-    fn quad(&self, c: CellIndex) -> [f32; 4];
+    #[inline(always)]
+    fn quad(&self, c: CellIndex) -> [f32; 4] {
+        self.cells().get_quad(c).map(Self::value)
+    }
 }
 
 impl QuadReader for TiledGrid<f32> {
+    type Cell = f32;
     #[inline(always)]
-    fn quad(&self, c: CellIndex) -> [f32; 4] {
-        self.get_quad(c)
+    fn cells(&self) -> &TiledGrid<f32> {
+        self
+    }
+    #[inline(always)]
+    fn value(cell: f32) -> f32 {
+        cell
     }
 }
 
@@ -664,9 +686,14 @@ impl QuadReader for TiledGrid<f32> {
 pub struct ExactOrZero<'a>(&'a TiledGrid<f32>);
 
 impl QuadReader for ExactOrZero<'_> {
+    type Cell = f32;
     #[inline(always)]
-    fn quad(&self, c: CellIndex) -> [f32; 4] {
-        self.0.get_quad(c).map(|v| v.max(0.0))
+    fn cells(&self) -> &TiledGrid<f32> {
+        self.0
+    }
+    #[inline(always)]
+    fn value(cell: f32) -> f32 {
+        cell.max(0.0)
     }
 }
 
@@ -676,9 +703,66 @@ impl QuadReader for ExactOrZero<'_> {
 pub struct CodedOrZero<'a>(&'a TiledGrid<u16>);
 
 impl QuadReader for CodedOrZero<'_> {
+    type Cell = u16;
     #[inline(always)]
-    fn quad(&self, c: CellIndex) -> [f32; 4] {
-        self.0.get_quad(c).map(decode_or_zero)
+    fn cells(&self) -> &TiledGrid<u16> {
+        self.0
+    }
+    #[inline(always)]
+    fn value(cell: u16) -> f32 {
+        decode_or_zero(cell)
+    }
+}
+
+/// Reads 2 x 2 blocks as [`QuadReader::quad`] does, remembering the tile of the last
+/// one: the points of a scan come in order along its walls, so most fall in the tile
+/// of the one before, and are read without looking the tile up (the matcher reads a
+/// block per point per evaluation).
+#[derive(Debug)]
+pub struct QuadCursor<'a, R: QuadReader> {
+    reader: &'a R,
+    /// The tile last looked up (`i32::MIN` before any: no cell's tile).
+    tile: (i32, i32),
+    /// Its cells, `None` where nothing was written.
+    cells: Option<&'a [R::Cell; TILE_CELLS]>,
+}
+
+impl<'a, R: QuadReader> QuadCursor<'a, R> {
+    /// A cursor over `reader`'s grid, with no tile looked up yet.
+    pub fn new(reader: &'a R) -> Self {
+        Self {
+            reader,
+            tile: (i32::MIN, i32::MIN),
+            cells: None,
+        }
+    }
+
+    /// The block whose lower-left cell is `c` (see [`QuadReader::quad`]).
+    #[inline(always)]
+    pub fn quad(&mut self, c: CellIndex) -> [f32; 4] {
+        let lx = c.x & TILE_MASK;
+        let ly = c.y & TILE_MASK;
+        if lx == TILE_MASK || ly == TILE_MASK {
+            // The block spans tiles.
+            return self.reader.quad(c);
+        }
+        let (tx, ty, i) = TiledGrid::<R::Cell>::split(c);
+        if self.tile != (tx, ty) {
+            self.tile = (tx, ty);
+            self.cells = self.reader.cells().tile(tx, ty);
+        }
+        let grid = self.reader.cells();
+        let q = match self.cells {
+            Some(tile) => {
+                let s = TILE_SIZE as usize;
+                match (tile.get(i..i + 2), tile.get(i + s..i + s + 2)) {
+                    (Some(a), Some(b)) => [a[0], a[1], b[0], b[1]],
+                    _ => [grid.fill; 4],
+                }
+            }
+            None => [grid.fill; 4],
+        };
+        q.map(R::value)
     }
 }
 
@@ -1212,6 +1296,37 @@ mod tests {
             prop_assert_eq!(by_runs.memory_bytes(), one_by_one.memory_bytes());
             for &c in &cells {
                 prop_assert_eq!(by_runs.get(c).to_bits(), one_by_one.get(c).to_bits());
+            }
+        }
+
+        #[test]
+        fn a_cursor_reads_the_blocks_the_grid_reads(
+            writes in proptest::collection::vec((-150i32..150, -150i32..150, 0.0..=1.0f32), 0..60),
+            start in (-150i32..150, -150i32..150),
+            steps in proptest::collection::vec(0usize..5, 0..300),
+        ) {
+            // Along a walk that stays in a tile, crosses its borders and jumps, in a
+            // map held exactly and frozen, and in a plain grid (a pyramid level).
+            let (exact, coded) = written_and_frozen(&writes);
+            let mut level: TiledGrid<f32> = TiledGrid::new(0.0);
+            for (x, y, p) in &writes {
+                level.set(CellIndex::new(*x, *y), *p);
+            }
+            let (ZeroUnknown::Exact(e), ZeroUnknown::Coded(f)) =
+                (exact.zero_unknown(), coded.zero_unknown())
+            else {
+                unreachable!()
+            };
+            let (mut ce, mut cf, mut cl) =
+                (QuadCursor::new(&e), QuadCursor::new(&f), QuadCursor::new(&level));
+            let mut c = CellIndex::new(start.0, start.1);
+            for step in steps {
+                let (dx, dy) = [(1, 0), (-1, 0), (0, 1), (0, -1), (70, -70)][step];
+                c = CellIndex::new(c.x + dx, c.y + dy);
+                prop_assert_eq!(ce.quad(c), e.quad(c));
+                prop_assert_eq!(cf.quad(c), f.quad(c));
+                prop_assert_eq!(cl.quad(c), level.quad(c));
+                prop_assert_eq!(ce.quad(c), exact.get_quad_or_zero(c));
             }
         }
 

@@ -9,8 +9,8 @@
 //! correlative search over a window around the prediction seeds a second refinement.
 
 use crate::grid::{
-    floor_i32, CellIndex, MapLimits, ProbabilityGrid, QuadReader, TiledGrid, ZeroUnknown,
-    FREE_BELOW, TILE_SIZE,
+    floor_i32, CellIndex, MapLimits, ProbabilityGrid, QuadCursor, QuadReader, TiledGrid,
+    ZeroUnknown, FREE_BELOW, TILE_SIZE,
 };
 use crate::pose::{normalize_angle, Point2, Pose2};
 use crate::scan::far_range;
@@ -1128,7 +1128,11 @@ fn thin(
 /// Bilinear value and gradient (per metre) at a world point of the grid `grid`, whose
 /// cells `limits` gives.
 #[inline(always)]
-fn sample(limits: &MapLimits, grid: &impl QuadReader, p: Point2) -> (f32, f32, f32) {
+fn sample<R: QuadReader>(
+    limits: &MapLimits,
+    grid: &mut QuadCursor<'_, R>,
+    p: Point2,
+) -> (f32, f32, f32) {
     let (u, v) = limits.to_grid(p);
     let c = CellIndex::new(floor_i32(u), floor_i32(v));
     let (a, b) = ((u - f64::from(c.x)) as f32, (v - f64::from(c.y)) as f32);
@@ -1152,12 +1156,13 @@ fn normal_equations_on(
     let mut h = [0.0f64; 6];
     let mut g = [0.0f64; 3];
     let mut cost = 0.0f64;
+    let mut cursor = QuadCursor::new(grid);
     for (i, p) in points.iter().enumerate() {
         if tangents.get(i).is_some_and(|t| t.x.is_nan()) {
             continue;
         }
         let w = Point2::new(c * p.x - s * p.y + pose.x, s * p.x + c * p.y + pose.y);
-        let (m, dx, dy) = sample(limits, grid, w);
+        let (m, dx, dy) = sample(limits, &mut cursor, w);
         let r = f64::from(1.0 - m);
         cost += r * r;
         let (mut dx, mut dy) = (f64::from(dx), f64::from(dy));
