@@ -126,6 +126,8 @@ pub struct LateralInhibition {
     blurred: TiledGrid<f32>,
     window: Vec<CellIndex>,
     blob_cells: usize,
+    /// The cells that hold the scan's hits, a cell once for a run of hits in it.
+    centres: Vec<CellIndex>,
     /// L's value for each cell of `window`, and whether the cell is outside every blob.
     out: Vec<(f32, bool)>,
 }
@@ -138,6 +140,7 @@ impl LateralInhibition {
             blurred: TiledGrid::new(OUTSIDE),
             window: Vec::new(),
             blob_cells: 0,
+            centres: Vec::new(),
             out: Vec::new(),
         }
     }
@@ -175,9 +178,13 @@ impl LateralInhibition {
         let r = o.blur_radius.max(0);
         let inv_two_sigma2 = 1.0 / (2.0 * o.blur_sigma.max(1e-3) * o.blur_sigma.max(1e-3));
         let window = &mut self.window;
+        self.centres.clear();
         for h in hits {
             let (gx, gy) = limits.to_grid(*h);
             let centre = CellIndex::new(gx.round() as i32, gy.round() as i32);
+            if self.centres.last() != Some(&centre) {
+                self.centres.push(centre);
+            }
             let lo = CellIndex::new(centre.x - r, centre.y - r);
             self.blurred
                 .for_each_in_block_mut(lo, 2 * r + 1, 2 * r + 1, |c, cell| {
@@ -190,25 +197,24 @@ impl LateralInhibition {
                     }
                 });
         }
-        self.blob_cells = self.window.len();
+        self.blob_cells = window.len();
         // Grow the window by the filter margin (and, for reading B, by the kernel's
-        // support, which reaches one cell beyond the blobs).
+        // support, which reaches one cell beyond the blobs). The blobs are the squares
+        // of half-width r around the hits' cells, so the grown window is the squares of
+        // half-width r + margin around them: one block per cell that holds hits,
+        // instead of a ring around every cell of the window.
         let margin = match o.reading {
             Reading::FilterMap => o.filter_margin.max(0),
             Reading::FilterHits => o.filter_margin.max(1),
         };
-        for _ in 0..margin {
-            let end = self.window.len();
-            for k in 0..end {
-                let Some(&c) = self.window.get(k) else {
-                    break;
-                };
-                let window = &mut self.window;
+        if margin > 0 {
+            let grown = r + margin;
+            for &centre in &self.centres {
                 self.blurred.for_each_in_block_mut(
-                    CellIndex::new(c.x - 1, c.y - 1),
-                    3,
-                    3,
-                    |n, cell| add_to_window(window, n, cell),
+                    CellIndex::new(centre.x - grown, centre.y - grown),
+                    2 * grown + 1,
+                    2 * grown + 1,
+                    |c, cell| add_to_window(window, c, cell),
                 );
             }
         }
