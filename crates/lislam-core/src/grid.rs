@@ -60,6 +60,20 @@ pub enum GridError {
 /// NaN gives 0.
 #[inline]
 pub fn floor_i32(v: f64) -> i32 {
+    // 1.5 * 2^52: any |v| < 2^51 added to it is rounded to the nearest integer, which
+    // the sum's low 32 bits then hold in two's complement. That avoids the range and
+    // NaN checks of a saturating conversion (a third of exp1's floors' instructions);
+    // beyond +-(2^31 - 1), and for NaN, the conversion decides.
+    const ROUNDER: f64 = 6_755_399_441_055_744.0;
+    if v.abs() < 2_147_483_647.0 {
+        let nearest = (v + ROUNDER).to_bits() as u32 as i32;
+        // Rounded up: step back down (no overflow: nearest > v > -(2^31 - 1)).
+        return if f64::from(nearest) > v {
+            nearest - 1
+        } else {
+            nearest
+        };
+    }
     let t = v as i32;
     // Truncation rounds negative non-integers up; step those back down. Saturated
     // values compare unequal only beyond the i32 range, where `t` stays saturated.
@@ -1174,6 +1188,21 @@ mod tests {
             for (i, v) in out.iter().enumerate() {
                 let c = CellIndex::new(x0 + (i % w.max(1)) as i32, y0 + (i / w.max(1)) as i32);
                 prop_assert_eq!(*v, g.get(c));
+            }
+        }
+
+        #[test]
+        fn floor_i32_is_floor_at_the_edges_of_its_shortcut(k in -3i32..3, frac in 0.0..1.0f64) {
+            // Around the range where the rounding constant does the work, and at the
+            // ties it rounds to even.
+            for edge in [2_147_483_647.0f64, -2_147_483_647.0, 0.0, 0.5, -0.5, 1.5, -2.5] {
+                let v = edge + f64::from(k) + frac;
+                prop_assert_eq!(floor_i32(v), v.floor() as i32);
+                let tie = edge + f64::from(k) + 0.5;
+                prop_assert_eq!(floor_i32(tie), tie.floor() as i32);
+            }
+            for v in [-0.0, 1e-300, -1e-300, f64::MIN_POSITIVE, -f64::MIN_POSITIVE] {
+                prop_assert_eq!(floor_i32(v), v.floor() as i32);
             }
         }
 
