@@ -691,8 +691,9 @@ impl Slam {
         self.inserted_into.iter().flatten().copied()
     }
 
-    /// The map cells the last inserted scan changed (in single-map mode, cells of
-    /// [`Slam::map`]), for a viewer.
+    /// The cells of [`Slam::map`] the last inserted scan changed, for a viewer (with
+    /// submaps, the whole run's map's; before 2026-12-24 the newest submap's, which
+    /// missed a cell that submap already held as free while the whole map faded it).
     pub fn last_changed(&self) -> &[CellIndex] {
         &self.changed
     }
@@ -1024,11 +1025,6 @@ impl Slam {
                 self.last_node = Some(pose);
             }
             self.inserted_into = [None; 2];
-            if let Some(whole) = self.whole.as_mut() {
-                self.updater.insert(&mut whole.grid, origin, &self.hits);
-                whole.grid.take_changed(&mut self.changed);
-                whole.pyramid.refresh(&whole.grid, &self.changed);
-            }
             for (k, submap) in self.active.iter_mut().enumerate() {
                 self.updater.insert(&mut submap.grid, origin, &self.hits);
                 submap.grid.take_changed(&mut self.changed);
@@ -1043,6 +1039,13 @@ impl Slam {
                 if let (Some(slot), Some(origin)) = (self.inserted_into.get_mut(k), submap.origin) {
                     *slot = Some((submap.id, origin));
                 }
+            }
+            // The whole run's map last, so that the changes kept for a viewer
+            // (`last_changed`) are those of the map it is shown (`map`).
+            if let Some(whole) = self.whole.as_mut() {
+                self.updater.insert(&mut whole.grid, origin, &self.hits);
+                whole.grid.take_changed(&mut self.changed);
+                whole.pyramid.refresh(&whole.grid, &self.changed);
             }
             self.roll_submaps();
         }
@@ -1254,6 +1257,69 @@ mod tests {
         }
         assert!(worst < 0.03, "worst error {worst}");
         assert_eq!(slam.stats().inserted, 60);
+    }
+
+    /// The cells a viewer is told changed are those that changed in the map it is
+    /// shown (the whole run's), not in the newest submap: where a box stood, a
+    /// submap begun after it went is free at once, while the whole map fades it.
+    #[test]
+    fn the_cells_reported_changed_are_the_shown_maps() {
+        use crate::grid::{TILE_SIZE, UNKNOWN};
+        use crate::test_world::{floor, scan_360};
+        let values = |g: &ProbabilityGrid| {
+            let mut cells = std::collections::HashMap::new();
+            for (t, tile) in g.tiles() {
+                for i in 0..tile.len() {
+                    let (x, y) = (i as i32 % TILE_SIZE, i as i32 / TILE_SIZE);
+                    let c = CellIndex::new(t.x * TILE_SIZE + x, t.y * TILE_SIZE + y);
+                    cells.insert(c, tile.get(i).to_bits());
+                }
+            }
+            cells
+        };
+        let p = Point2::new;
+        let with_box: Vec<_> = floor()
+            .into_iter()
+            .chain([
+                (p(1.2, 2.0), p(1.6, 2.0)),
+                (p(1.6, 2.0), p(1.6, 2.3)),
+                (p(1.6, 2.3), p(1.2, 2.3)),
+                (p(1.2, 2.3), p(1.2, 2.0)),
+            ])
+            .collect();
+        // Submaps as global SLAM runs them, which also keeps the whole run's map.
+        let mut options = SlamOptions::default();
+        options.submaps.nodes = 30;
+        let mut slam = Slam::new(options).unwrap();
+        let (mut missed, mut told_total) = (0, 0);
+        let mut before = values(slam.map());
+        // Along the lower half of the floor and back, 3 m of range: the box, seen on
+        // the way out, is gone when the sensor comes back.
+        for k in 0..300i32 {
+            let phase = std::f64::consts::PI * f64::from(k) / 150.0;
+            let truth = Pose2::new(5.0 - 3.5 * phase.cos(), 1.4, 0.0);
+            let walls = if k < 150 { &with_box } else { &floor() };
+            let scan = scan_360(
+                walls,
+                3.0,
+                truth,
+                Stamp::from_micros(i64::from(k) * 100_000),
+            );
+            let out = slam.process(&scan);
+            assert_ne!(out.status, ScanStatus::Rejected, "scan {k}: {out:?}");
+            let after = values(slam.map());
+            let told: std::collections::HashSet<CellIndex> =
+                slam.last_changed().iter().copied().collect();
+            told_total += told.len();
+            for (c, v) in &after {
+                if before.get(c).copied().unwrap_or(UNKNOWN.to_bits()) != *v && !told.contains(c) {
+                    missed += 1;
+                }
+            }
+            before = after;
+        }
+        assert!(told_total > 0);
+        assert_eq!(missed, 0, "cells changed in the shown map but not reported");
     }
 
     /// A 40 Hz sensor draws every fourth scan it matches, and still tracks; 10 Hz
