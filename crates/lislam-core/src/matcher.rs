@@ -324,8 +324,14 @@ impl MatchPyramid {
                     self.levels[level - 1].1.get_quad(c0)
                 };
                 let v = q[0].max(q[1]).max(q[2]).max(q[3]);
-                self.levels[level].1.set(p, v);
-                push_new(&mut seen, &mut self.next, p.parent().key());
+                // A coarse cell that keeps its value leaves the levels above as they
+                // are (a free cell seen again, an unknown one seen free): its parent
+                // is recomputed only if another child changed.
+                let cell = self.levels[level].1.get_mut(p);
+                if *cell != v {
+                    *cell = v;
+                    push_new(&mut seen, &mut self.next, p.parent().key());
+                }
             }
             std::mem::swap(&mut self.keys, &mut self.next);
         }
