@@ -405,8 +405,8 @@ impl<T: Copy> TiledGrid<T> {
     /// Passes each cell of `cells` in turn, with its value, to `update`, and writes
     /// what it returns (`None`: leave the cell). The same as [`Self::get`] and
     /// [`Self::set`] cell by cell, tiles allocated only where a cell is written, but a
-    /// run of cells in one tile is found with one lookup: a beam crosses 64 cells of a
-    /// tile before it leaves it.
+    /// run of cells in one tile is found with one lookup: a beam crosses up to 127 cells
+    /// of a 64 x 64 tile (64 straight along a row) before it leaves it.
     pub fn update_each(
         &mut self,
         cells: impl IntoIterator<Item = CellIndex>,
