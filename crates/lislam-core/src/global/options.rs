@@ -486,8 +486,16 @@ pub struct LoopClosureOptions {
     /// map's frame with the information of a loop edge (weak along a corridor); the graph is
     /// optimised with them and they are dropped. A submap of 30 scans is a narrow view to track
     /// against; the map of the whole run holds every scan, and the frontend's and submaps'
-    /// edges keep a poor match from pulling a node out of line. 0 turns it off. Default 3,
-    /// measured with `lislam bench datasets` (synthetic odometry): the Intel relations 0.0437 m
+    /// edges keep a poor match from pulling a node out of line. 0 turns it off. Default 2
+    /// since 2026-12-24 (3 before): measured again with every check of today's loop closure
+    /// (`lislam bench datasets --seeds 3 [--config C]`, seeds 1, 4, 7, against 3), the
+    /// loop-closure ATE summed over the 11 logs 2.615 / 2.391 / 2.740 m against 2.614 /
+    /// 2.390 / 2.740 m, every log within 1 mm, RPE the same; the Intel relations over nine
+    /// seeds 0.01960 m / 0.5222 deg against 0.01959 m / 0.5215 deg; the revisits' median
+    /// of exp1 0.0116 against 0.0115 m, of exp2 0.0128 either way; exp1 13.39 -> 12.51 G
+    /// instructions (`valgrind --tool=callgrind`): the third pass moved nodes by 1-3 mm on
+    /// average and the result by nothing measurable. As first measured (when the default
+    /// became 3), `lislam bench datasets` (synthetic odometry): the Intel relations 0.0437 m
     /// / 1.005 deg without, 0.0429 / 0.986 with 1 pass, 0.0413 / 0.980 with 3, 0.0409 / 0.980
     /// with 5 (0.0408 with 10); loop-closure ATE summed over the 11 logs 2.628 -> 2.609 m
     /// (Acapulco 0.293 -> 0.281, Intel 0.089 -> 0.086), RPE against the corrected poses within
@@ -571,7 +579,7 @@ impl Default for LoopClosureOptions {
             relocalization_submaps: 6,
             search_known_points: true,
             max_search_grids: 16,
-            final_passes: 3,
+            final_passes: 2,
             search: LoopSearchOptions::default(),
             optimizer: OptimizerOptions::default(),
         }
