@@ -94,17 +94,33 @@ struct MaxGrid {
 
 impl MaxGrid {
     /// The sum over `cells`, shifted by `offset`, of this level's values (0 outside
-    /// the `size` of the grid): the hot loop of the search, one slice and one unsigned
-    /// range test per point (a negative coordinate wraps to a large one).
+    /// the `size` of the grid; `None`: every shifted cell is known to lie inside it):
+    /// the hot loop of the search, one slice and one unsigned range test per point (a
+    /// negative coordinate wraps to a large one), the test left out where the scan's
+    /// box, shifted, lies inside the grid, as it mostly does.
     #[inline(always)]
-    fn sum(&self, cells: &[(i32, i32)], offset: (i32, i32), size: (u32, u32)) -> u32 {
+    fn sum(&self, cells: &[(i32, i32)], offset: (i32, i32), size: Option<(u32, u32)>) -> u32 {
+        match size {
+            None => self.sum_within::<false>(cells, offset, (0, 0)),
+            Some(size) => self.sum_within::<true>(cells, offset, size),
+        }
+    }
+
+    /// [`Self::sum`], the range test made or not.
+    #[inline(always)]
+    fn sum_within<const TEST: bool>(
+        &self,
+        cells: &[(i32, i32)],
+        offset: (i32, i32),
+        size: (u32, u32),
+    ) -> u32 {
         let ((dx, dy), (w, h)) = (offset, size);
         let (values, shift, width) = (self.values.as_slice(), self.shift, self.width);
         cells
             .iter()
             .map(|&(x, y)| {
                 let (x, y) = ((x + dx) as u32, (y + dy) as u32);
-                if x < w && y < h {
+                if !TEST || (x < w && y < h) {
                     values
                         .get((y >> shift) as usize * width + (x >> shift) as usize)
                         .map_or(0, |v| u32::from(*v))
@@ -387,6 +403,8 @@ pub struct BranchAndBound {
     ranges: Vec<f64>,
     /// Discretised scans: `count` cells per rotation.
     cells: Vec<(i32, i32)>,
+    /// Each rotation's box of cells: lowest and highest x, lowest and highest y.
+    boxes: Vec<[i32; 4]>,
     angles: Vec<f64>,
     /// The candidates of the coarsest level.
     initial: Vec<Candidate>,
@@ -468,15 +486,19 @@ impl BranchAndBound {
         let na = (window.angular.max(0.0) / step).ceil() as i32;
         self.angles.clear();
         self.cells.clear();
+        self.boxes.clear();
         for ia in -na..=na {
             let theta = normalize_angle(center.theta + f64::from(ia) * step);
             self.angles.push(theta);
             let pose = Pose2::new(center.x, center.y, theta);
+            let mut b = [i32::MAX, i32::MIN, i32::MAX, i32::MIN];
             for p in &self.points {
                 let c = grids.limits.cell_of(pose.transform(*p));
-                self.cells
-                    .push((c.x - grids.origin.x, c.y - grids.origin.y));
+                let (x, y) = (c.x - grids.origin.x, c.y - grids.origin.y);
+                b = [b[0].min(x), b[1].max(x), b[2].min(y), b[3].max(y)];
+                self.cells.push((x, y));
             }
+            self.boxes.push(b);
         }
         let nl = (window.linear.max(0.0) / res).ceil() as i32;
         let top = grids.depth() as usize - 1;
@@ -602,6 +624,31 @@ impl BranchAndBound {
         ))
     }
 
+    /// The grid's size for [`MaxGrid::sum`]'s range test of the scan at `rotation`
+    /// shifted by (`dx`, `dy`) cells, `None` where its box, shifted, lies inside the
+    /// grid and no cell needs the test.
+    #[inline]
+    fn range_test(
+        &self,
+        grids: &PrecomputedGrids,
+        rotation: usize,
+        dx: i32,
+        dy: i32,
+    ) -> Option<(u32, u32)> {
+        let inside = self.boxes.get(rotation).is_some_and(|b| {
+            let (x0, x1) = (
+                i64::from(b[0]) + i64::from(dx),
+                i64::from(b[1]) + i64::from(dx),
+            );
+            let (y0, y1) = (
+                i64::from(b[2]) + i64::from(dy),
+                i64::from(b[3]) + i64::from(dy),
+            );
+            x0 >= 0 && y0 >= 0 && x1 < i64::from(grids.width) && y1 < i64::from(grids.height)
+        });
+        (!inside).then_some((grids.width as u32, grids.height as u32))
+    }
+
     /// The sum over the scan at `rotation`, shifted by (`dx`, `dy`) cells, of the
     /// level-`level` max-grid (0 outside it) when that exceeds `floor`; otherwise some
     /// value at most `floor`, found as soon as the points left, each worth at most 255,
@@ -621,12 +668,12 @@ impl BranchAndBound {
         let Some((cells, grid)) = self.rotated(grids, rotation, level) else {
             return 0;
         };
-        let (w, h) = (grids.width as u32, grids.height as u32);
+        let size = self.range_test(grids, rotation, dx, dy);
         let mut sum = 0u32;
         let mut left = n as u32;
         for chunk in cells.chunks(CHUNK) {
             left -= chunk.len() as u32;
-            sum += grid.sum(chunk, (dx, dy), (w, h));
+            sum += grid.sum(chunk, (dx, dy), size);
             if sum + 255 * left <= floor {
                 return sum.min(floor);
             }
@@ -655,12 +702,12 @@ impl BranchAndBound {
         let Some((cells, grid)) = self.rotated(grids, rotation, level) else {
             return 0;
         };
-        let (w, h) = (grids.width as u32, grids.height as u32);
+        let size = self.range_test(grids, rotation, dx, dy);
         let mut left: u32 = parent.iter().sum();
         let (mut sum, mut bounded) = (0u32, 0u32);
         for ((chunk, bound), own) in cells.chunks(CHUNK).zip(parent).zip(out.iter_mut()) {
             left -= bound;
-            let s = grid.sum(chunk, (dx, dy), (w, h));
+            let s = grid.sum(chunk, (dx, dy), size);
             *own = s.min(*bound);
             sum += s;
             bounded += *own;
@@ -686,9 +733,9 @@ impl BranchAndBound {
         let Some((cells, grid)) = self.rotated(grids, rotation, level) else {
             return;
         };
-        let (w, h) = (grids.width as u32, grids.height as u32);
+        let size = self.range_test(grids, rotation, dx, dy);
         for (chunk, own) in cells.chunks(CHUNK).zip(out.iter_mut()) {
-            *own = grid.sum(chunk, (dx, dy), (w, h));
+            *own = grid.sum(chunk, (dx, dy), size);
         }
     }
 
@@ -1126,6 +1173,27 @@ mod tests {
             let found = bnb.search(&grids, &points, center, window, 0.0, None);
             let nl = (0.5f64 / 0.04).ceil() as i32;
             let (best, _) = bnb.brute_force(&grids, nl);
+            // Where a rotation's box, shifted, lies inside the grid the range test is
+            // left out: the same sums as with it, on every level, inside and out (the
+            // offsets reach past the window, off the grid's edges).
+            let size = (grids.width as u32, grids.height as u32);
+            let mut untested = 0;
+            for rotation in 0..bnb.angles.len() {
+                for (dx, dy) in [(0, 0), (-nl, nl), (3 * nl, -nl), (-40 * nl, 0), (0, 40 * nl)] {
+                    let test = bnb.range_test(&grids, rotation, dx, dy);
+                    untested += usize::from(test.is_none());
+                    for level in 0..grids.levels.len() {
+                        let Some((cells, grid)) = bnb.rotated(&grids, rotation, level) else {
+                            continue;
+                        };
+                        proptest::prop_assert_eq!(
+                            grid.sum(cells, (dx, dy), test),
+                            grid.sum(cells, (dx, dy), Some(size))
+                        );
+                    }
+                }
+            }
+            proptest::prop_assert!(untested > 0);
             let n = bnb.points.len() as f32;
             let score = found.map(|f| (f.score * 255.0 * n).round() as u32);
             proptest::prop_assert_eq!(score, Some(best));
