@@ -97,7 +97,7 @@ impl MaxGrid {
     /// the `size` of the grid; `None`: every shifted cell is known to lie inside it):
     /// the hot loop of the search, one slice and one unsigned range test per point (a
     /// negative coordinate wraps to a large one), the test left out where the scan's
-    /// box, shifted, lies inside the grid, as it mostly does.
+    /// box, shifted, lies inside the grid (exp1: 12.51 -> 12.00 G instructions).
     #[inline(always)]
     fn sum(&self, cells: &[(i32, i32)], offset: (i32, i32), size: Option<(u32, u32)>) -> u32 {
         match size {
