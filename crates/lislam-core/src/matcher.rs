@@ -307,16 +307,15 @@ impl MatchPyramid {
         // Empty slots are `None`: every u64 is some cell's key (cell (-1, -1)'s is
         // u64::MAX).
         let mut seen = [None; 64];
-        // Neither list holds more keys than there are changed cells: room for that
-        // in both, so that no scan grows them once a scan as large came before
-        // (which keys survive to the levels above varies from scan to scan).
         self.keys.clear();
-        self.keys.reserve(changed.len());
-        self.next.clear();
-        self.next.reserve(changed.len());
         for c in changed {
             push_new(&mut seen, &mut self.keys, c.parent().key());
         }
+        // No level above holds more keys than the first: room for that in the other
+        // list too, so that no scan grows either once a scan as large came before
+        // (the two swap roles, and which keys reach the levels above varies).
+        self.next.clear();
+        self.next.reserve(self.keys.len());
         for level in 0..self.levels.len() {
             // The table is for the keys pushed next, one level up.
             seen = [None; 64];
