@@ -337,6 +337,13 @@ impl<T: Copy> TiledGrid<T> {
     #[inline]
     pub fn get_mut(&mut self, c: CellIndex) -> &mut T {
         let (tx, ty, i) = Self::split(c);
+        &mut self.tile_mut(tx, ty)[i]
+    }
+
+    /// Tile (`tx`, `ty`)'s cells, allocating it (and growing the directory) when
+    /// needed.
+    #[inline]
+    fn tile_mut(&mut self, tx: i32, ty: i32) -> &mut [T; TILE_CELLS] {
         let slot = match self.slot(tx, ty) {
             Some(s) => s,
             None => {
@@ -349,8 +356,7 @@ impl<T: Copy> TiledGrid<T> {
         if self.tiles[slot].is_none() {
             self.allocated += 1;
         }
-        let tile = self.tiles[slot].get_or_insert_with(|| new_tile(fill));
-        &mut tile[i]
+        self.tiles[slot].get_or_insert_with(|| new_tile(fill))
     }
 
     /// Writes a cell.
@@ -373,17 +379,8 @@ impl<T: Copy> TiledGrid<T> {
     ) {
         let (lx, ly) = (lo.x & TILE_MASK, lo.y & TILE_MASK);
         if width > 0 && height > 0 && lx + width <= TILE_SIZE && ly + height <= TILE_SIZE {
-            let tile_x = lo.x >> TILE_BITS;
-            let tile_y = lo.y >> TILE_BITS;
-            // The block's first cell allocates the tile; the others are in it.
-            let (_, _, first) = Self::split(lo);
-            self.get_mut(lo);
-            let Some(Some(tile)) = self
-                .slot(tile_x, tile_y)
-                .and_then(|s| self.tiles.get_mut(s))
-            else {
-                return;
-            };
+            let (tx, ty, first) = Self::split(lo);
+            let tile = self.tile_mut(tx, ty);
             for dy in 0..height {
                 let row = first + (dy << TILE_BITS) as usize;
                 for dx in 0..width {
