@@ -67,13 +67,19 @@ pub fn floor_i32(v: f64) -> i32 {
     const ROUNDER: f64 = 6_755_399_441_055_744.0;
     if v.abs() < 2_147_483_647.0 {
         let nearest = (v + ROUNDER).to_bits() as u32 as i32;
-        // Rounded up: step back down (no overflow: nearest > v > -(2^31 - 1)).
-        return if f64::from(nearest) > v {
-            nearest - 1
-        } else {
-            nearest
-        };
+        // Rounded up: step back down (no overflow: nearest > v > -(2^31 - 1)). By
+        // arithmetic, not a branch: which way a coordinate rounds is a coin toss, and
+        // the branch, mispredicted half the time, cost the matcher a fifth of its time.
+        return nearest - i32::from(f64::from(nearest) > v);
     }
+    floor_i32_saturating(v)
+}
+
+/// [`floor_i32`] beyond the i32 range and for NaN: apart, so that the common path
+/// stays a straight line.
+#[cold]
+#[inline(never)]
+fn floor_i32_saturating(v: f64) -> i32 {
     let t = v as i32;
     // Truncation rounds negative non-integers up; step those back down. Saturated
     // values compare unequal only beyond the i32 range, where `t` stays saturated.
