@@ -84,8 +84,16 @@ impl Pose2 {
     /// Applies the motion to a point: `self * p`.
     #[inline]
     pub fn transform(self, p: Point2) -> Point2 {
+        self.transformer()(p)
+    }
+
+    /// [`Self::transform`] as a function, the heading's sine and cosine taken once,
+    /// for the many points of a scan where the compiler cannot hoist them itself (in a
+    /// filter's closure, say). The same values as [`Self::transform`].
+    #[inline]
+    pub fn transformer(self) -> impl Fn(Point2) -> Point2 + Copy {
         let (s, c) = self.theta.sin_cos();
-        Point2::new(c * p.x - s * p.y + self.x, s * p.x + c * p.y + self.y)
+        move |p| Point2::new(c * p.x - s * p.y + self.x, s * p.x + c * p.y + self.y)
     }
 
     /// The inverse motion, so that `p.inverse() * p` is the identity.

@@ -299,10 +299,11 @@ pub(super) fn search_points<'a>(
         return points;
     }
     buffer.clear();
+    let submap_from_robot = pose.transformer();
     buffer.extend(
         points
             .iter()
-            .filter(|p| grid.get(grid.limits().cell_of(pose.transform(**p))) >= 0.0)
+            .filter(|p| grid.get(grid.limits().cell_of(submap_from_robot(**p))) >= 0.0)
             .copied(),
     );
     buffer

@@ -123,12 +123,15 @@ impl GlobalSlam {
         // cell settles it (the kept submaps of a campus are hundreds).
         let full_count = depth > 1;
         let mut seen = vec![0usize; cover.len()];
+        let transforms: Vec<_> = cover.iter().map(|c| c.3.transformer()).collect();
         let covered = occupied
             .iter()
             .filter(|p| {
                 let mut n = 0;
-                for (s, (_, _, g, kept_from_new)) in seen.iter_mut().zip(&cover) {
-                    if g.get(g.limits().cell_of(kept_from_new.transform(**p))) >= 0.0 {
+                for ((s, (_, _, g, _)), kept_from_new) in
+                    seen.iter_mut().zip(&cover).zip(&transforms)
+                {
+                    if g.get(g.limits().cell_of(kept_from_new(**p))) >= 0.0 {
                         *s += 1;
                         n += 1;
                         if !full_count {
