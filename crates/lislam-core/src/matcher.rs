@@ -28,7 +28,10 @@ pub struct MatcherOptions {
     /// 2026-12-24 with `lislam bench datasets --seeds 3 --config C`): loop-closure ATE
     /// summed over the 11 logs 3.729 / 4.050 m over seeds 1-3 / 4-6 against 2.614 /
     /// 2.390 m (the Freiburg campus's seed 3 2.27 m, the infinite corridor's seed 6
-    /// 3.83 m), the Intel relations alike (0.019-0.021 m, 0.52-0.53 deg).
+    /// 3.83 m), the Intel relations alike (0.019-0.021 m, 0.52-0.53 deg). 10, for
+    /// the time (measured the same way on the eighth session of 2026-12-24): 3.974 /
+    /// 4.901 m against 2.615 / 2.391 m (Orebro 0.720 m on seed 1, the infinite corridor
+    /// 4.182 m on seed 2).
     pub max_iterations: u32,
     /// Stop iterating a level when a step moves less than this (m, and rad scaled by
     /// 1 m). Default 1e-4. Most levels stop at `max_iterations` instead (on exp1 with
@@ -504,6 +507,9 @@ pub struct ScanMatcher {
     /// The surface direction at each point of the scan being matched, or empty (see
     /// [`Prediction::across_surfaces`]).
     tangents: Vec<Point2>,
+    /// Which neighbours lie on one surface, asked while the tangents are fitted (see
+    /// [`surface_tangents`]).
+    surface_memo: Vec<[u8; 2]>,
     /// A coarse level's share of the points and of their tangents (see
     /// [`MatcherOptions::coarse_point_spacing`]).
     thinned_points: Vec<Point2>,
@@ -525,6 +531,7 @@ impl ScanMatcher {
             patch: Vec::new(),
             scores: Vec::new(),
             tangents: Vec::new(),
+            surface_memo: Vec::new(),
             thinned_points: Vec::new(),
             thinned_tangents: Vec::new(),
         }
@@ -552,7 +559,13 @@ impl ScanMatcher {
         let sparse = SPARSE_CELLS * grid.limits().resolution();
         match prediction.across_surfaces {
             AcrossSurfaces::Nowhere => {}
-            which => surface_tangents(points, sparse, which, &mut self.tangents),
+            which => surface_tangents(
+                points,
+                sparse,
+                which,
+                &mut self.tangents,
+                &mut self.surface_memo,
+            ),
         }
         let spacing = o.coarse_point_spacing;
         let refined = self.refine(grid, pyramid, points, guess, prior, spacing);
@@ -935,9 +948,33 @@ impl ScanMatcher {
 /// takes only sparse points across (a dense point's wall is drawn solid); the others
 /// every point. A point with no such line (a corner, clutter) gets zero and keeps its
 /// whole gradient, but with [`AcrossSurfaces::Near`] a sparse one gets [`LEFT_OUT`].
-fn surface_tangents(points: &[Point2], sparse: f64, which: AcrossSurfaces, out: &mut Vec<Point2>) {
+fn surface_tangents(
+    points: &[Point2],
+    sparse: f64,
+    which: AcrossSurfaces,
+    out: &mut Vec<Point2>,
+    memo: &mut Vec<[u8; 2]>,
+) {
     out.clear();
     let same = |a: Point2, b: Point2| a.distance(b) <= SAME_SURFACE * a.x.hypot(a.y);
+    // Whether point k and the point before (`[0]`) or after (`[1]`) lie on one surface,
+    // as `same` judges from k: 0 not asked yet, 1 no, 2 yes. The points around k ask
+    // it again and again, two hypotenuses each time: asked once (`memo` in
+    // `ScanMatcher`), exp1 with loop closure 10.79 -> 10.68 G instructions, the hypot
+    // calls' 133 -> 76 M of them.
+    memo.clear();
+    memo.resize(points.len(), [0; 2]);
+    let mut same_as = |k: usize, side: usize, b: Point2| -> bool {
+        match (memo.get_mut(k).and_then(|m| m.get_mut(side)), points.get(k)) {
+            (Some(m), Some(a)) => {
+                if *m == 0 {
+                    *m = 1 + u8::from(same(*a, b));
+                }
+                *m == 2
+            }
+            _ => false,
+        }
+    };
     let none = Point2::new(0.0, 0.0);
     for (i, p) in points.iter().enumerate() {
         let before = i.checked_sub(1).and_then(|k| points.get(k));
@@ -951,16 +988,22 @@ fn surface_tangents(points: &[Point2], sparse: f64, which: AcrossSurfaces, out: 
         }
         // Far off, a glancing wall's points are metres apart: the span grows with range.
         let span = TANGENT_SPAN.max(SAME_SURFACE * p.x.hypot(p.y));
-        let reaches = |a: usize, b: usize| match (points.get(a), points.get(b)) {
-            (Some(a), Some(b)) => same(*a, *b) && p.distance(*b) <= span,
-            _ => false,
+        // From point `a` to its neighbour on `side` (0 before, 1 after).
+        let mut reaches = |a: usize, side: usize| {
+            let b = if side == 0 {
+                a.checked_sub(1)
+            } else {
+                Some(a + 1)
+            };
+            b.and_then(|b| points.get(b))
+                .is_some_and(|&b| same_as(a, side, b) && p.distance(b) <= span)
         };
         let mut lo = i;
-        while lo > 0 && i - lo < TANGENT_NEIGHBOURS && reaches(lo, lo - 1) {
+        while lo > 0 && i - lo < TANGENT_NEIGHBOURS && reaches(lo, 0) {
             lo -= 1;
         }
         let mut hi = i;
-        while hi - i < TANGENT_NEIGHBOURS && reaches(hi, hi + 1) {
+        while hi - i < TANGENT_NEIGHBOURS && reaches(hi, 1) {
             hi += 1;
         }
         let window = points.get(lo..=hi).unwrap_or(&[]);
@@ -1164,20 +1207,53 @@ fn normal_equations_on(
     pose: Pose2,
 ) -> (f64, Matrix3<f64>, Vector3<f64>) {
     let (s, c) = pose.theta.sin_cos();
-    let mut h = [0.0f64; 6];
-    let mut g = [0.0f64; 3];
-    let mut cost = 0.0f64;
+    let mut sums = NormalSums::default();
     let mut cursor = QuadCursor::new(grid);
-    for (i, p) in points.iter().enumerate() {
-        if tangents.get(i).is_some_and(|t| t.x.is_nan()) {
+    // The points with a tangent, then any without, in scan order: two loops without a
+    // per-point lookup of the tangent.
+    let (with, without) = points.split_at(tangents.len().min(points.len()));
+    for (p, t) in with.iter().zip(tangents) {
+        if t.x.is_nan() {
             continue;
         }
+        sums.add(limits, &mut cursor, (s, c), pose, *p, Some(*t));
+    }
+    for p in without {
+        sums.add(limits, &mut cursor, (s, c), pose, *p, None);
+    }
+    let (h, g) = (sums.h, sums.g);
+    let hm = Matrix3::new(h[0], h[1], h[2], h[1], h[3], h[4], h[2], h[4], h[5]);
+    (sums.cost, hm, Vector3::new(g[0], g[1], g[2]))
+}
+
+/// The running sums of [`normal_equations_on`]: the cost, the upper triangle of
+/// `J^T J` and `J^T r`.
+#[derive(Debug, Default)]
+struct NormalSums {
+    cost: f64,
+    h: [f64; 6],
+    g: [f64; 3],
+}
+
+impl NormalSums {
+    /// Adds the term of robot-frame point `p` at `pose` (`sin_cos` its heading's),
+    /// its gradient taken across `tangent` if given.
+    #[inline(always)]
+    fn add<R: QuadReader>(
+        &mut self,
+        limits: &MapLimits,
+        cursor: &mut QuadCursor<'_, R>,
+        (s, c): (f64, f64),
+        pose: Pose2,
+        p: Point2,
+        tangent: Option<Point2>,
+    ) {
         let w = Point2::new(c * p.x - s * p.y + pose.x, s * p.x + c * p.y + pose.y);
-        let (m, dx, dy) = sample(limits, &mut cursor, w);
+        let (m, dx, dy) = sample(limits, cursor, w);
         let r = f64::from(1.0 - m);
-        cost += r * r;
+        self.cost += r * r;
         let (mut dx, mut dy) = (f64::from(dx), f64::from(dy));
-        if let Some(t) = tangents.get(i) {
+        if let Some(t) = tangent {
             // The tangent in the world frame; the gradient less its part along it.
             let (tx, ty) = (c * t.x - s * t.y, s * t.x + c * t.y);
             let along = dx * tx + dy * ty;
@@ -1185,22 +1261,22 @@ fn normal_equations_on(
             dy -= along * ty;
         }
         if dx == 0.0 && dy == 0.0 {
-            continue;
+            return;
         }
         let jt = dx * (-s * p.x - c * p.y) + dy * (c * p.x - s * p.y);
         let j = [dx, dy, jt];
+        let h = &mut self.h;
         h[0] += j[0] * j[0];
         h[1] += j[0] * j[1];
         h[2] += j[0] * j[2];
         h[3] += j[1] * j[1];
         h[4] += j[1] * j[2];
         h[5] += j[2] * j[2];
+        let g = &mut self.g;
         g[0] += j[0] * r;
         g[1] += j[1] * r;
         g[2] += j[2] * r;
     }
-    let hm = Matrix3::new(h[0], h[1], h[2], h[1], h[3], h[4], h[2], h[4], h[5]);
-    (cost, hm, Vector3::new(g[0], g[1], g[2]))
 }
 
 #[cfg(test)]
@@ -1727,7 +1803,7 @@ mod tests {
         use AcrossSurfaces::{Everywhere, Near, Sparse};
         let along = Point2::new(2.0 / 5f64.sqrt(), 1.0 / 5f64.sqrt());
         let zero = Point2::new(0.0, 0.0);
-        let mut t = Vec::new();
+        let (mut t, mut memo) = (Vec::new(), Vec::new());
         for (step, which, directed) in [
             (0.1, Sparse, true),
             (0.1, Near, true),
@@ -1739,7 +1815,7 @@ mod tests {
             let line: Vec<Point2> = (0..30)
                 .map(|k| Point2::new(2.0 + 2.0 * step * f64::from(k), 1.0 + step * f64::from(k)))
                 .collect();
-            surface_tangents(&line, 0.12, which, &mut t);
+            surface_tangents(&line, 0.12, which, &mut t, &mut memo);
             assert_eq!(t.len(), line.len());
             for d in &t {
                 let cross = d.x * along.y - d.y * along.x;
@@ -1762,19 +1838,19 @@ mod tests {
             Point2::new(2.4, 0.0),
         ];
         for which in [Sparse, Everywhere] {
-            surface_tangents(&corner, 0.12, which, &mut t);
+            surface_tangents(&corner, 0.12, which, &mut t, &mut memo);
             assert_eq!(t.get(3), Some(&zero), "{which:?}: {t:?}");
         }
         // Its points are 0.2 m apart: sparse, and left out near the last scan drawn.
-        surface_tangents(&corner, 0.12, Near, &mut t);
+        surface_tangents(&corner, 0.12, Near, &mut t, &mut memo);
         assert!(t.get(3).is_some_and(|d| d.x.is_nan()), "{t:?}");
-        surface_tangents(&corner, 0.3, Near, &mut t);
+        surface_tangents(&corner, 0.3, Near, &mut t, &mut memo);
         assert_eq!(t.get(3), Some(&zero), "{t:?}");
         for which in [Sparse, Everywhere] {
-            surface_tangents(&[Point2::new(4.0, 0.0)], 0.12, which, &mut t);
+            surface_tangents(&[Point2::new(4.0, 0.0)], 0.12, which, &mut t, &mut memo);
             assert_eq!(t, vec![zero], "{which:?}");
         }
-        surface_tangents(&[Point2::new(4.0, 0.0)], 0.12, Near, &mut t);
+        surface_tangents(&[Point2::new(4.0, 0.0)], 0.12, Near, &mut t, &mut memo);
         assert!(t.iter().all(|d| d.x.is_nan()), "{t:?}");
     }
 
