@@ -92,21 +92,69 @@ struct MaxGrid {
     values: Vec<u8>,
 }
 
+/// A rotated scan's cells, as `(x, y)` and as `y * row + x` (`linear`, one per
+/// cell) in the grids' full-resolution rows `row` cells long (0: the grids are too
+/// large for an `i32` index, and `linear` is not to be read): the two forms
+/// [`MaxGrid::sum`] reads.
+#[derive(Debug, Clone, Copy)]
+struct ScanCells<'a> {
+    xy: &'a [(i32, i32)],
+    linear: &'a [i32],
+    row: i32,
+}
+
+impl<'a> ScanCells<'a> {
+    /// The chunks of [`CHUNK`] cells, in order.
+    fn chunks(self) -> impl Iterator<Item = ScanCells<'a>> {
+        let row = self.row;
+        self.xy
+            .chunks(CHUNK)
+            .zip(self.linear.chunks(CHUNK))
+            .map(move |(xy, linear)| ScanCells { xy, linear, row })
+    }
+}
+
 impl MaxGrid {
     /// The sum over `cells`, shifted by `offset`, of this level's values (0 outside
     /// the `size` of the grid; `None`: every shifted cell is known to lie inside it):
     /// the hot loop of the search, one slice and one unsigned range test per point (a
     /// negative coordinate wraps to a large one), the test left out where the scan's
-    /// box, shifted, lies inside the grid (exp1: 12.51 -> 12.00 G instructions).
+    /// box, shifted, lies inside the grid (exp1: 12.51 -> 12.00 G instructions). On a
+    /// full-resolution level (shift 0) with no test to make, the cells' linear indices
+    /// are read instead: one addition a point, not two and a multiplication (exp1
+    /// 12.00 -> 11.72 G).
     #[inline(always)]
-    fn sum(&self, cells: &[(i32, i32)], offset: (i32, i32), size: Option<(u32, u32)>) -> u32 {
+    fn sum(&self, cells: ScanCells<'_>, offset: (i32, i32), size: Option<(u32, u32)>) -> u32 {
         match size {
-            None => self.sum_within::<false>(cells, offset, (0, 0)),
-            Some(size) => self.sum_within::<true>(cells, offset, size),
+            None if self.shift == 0 && cells.row != 0 => {
+                let off = offset.1.wrapping_mul(cells.row).wrapping_add(offset.0);
+                self.sum_linear(cells.linear, off)
+            }
+            None => self.sum_within::<false>(cells.xy, offset, (0, 0)),
+            Some(size) => self.sum_within::<true>(cells.xy, offset, size),
         }
     }
 
-    /// [`Self::sum`], the range test made or not.
+    /// The sum of the values at `linear` indices shifted by `off`, every one known to
+    /// lie inside the grid (so the index is in range, whatever the wrapping of its
+    /// parts); a whole chunk unrolled, as in [`Self::sum_within`].
+    #[inline(always)]
+    fn sum_linear(&self, linear: &[i32], off: i32) -> u32 {
+        let values = self.values.as_slice();
+        let at = |l: &i32| {
+            values
+                .get(l.wrapping_add(off) as u32 as usize)
+                .map_or(0, |v| u32::from(*v))
+        };
+        match <&[i32; CHUNK]>::try_from(linear) {
+            Ok(full) => full.iter().map(at).sum(),
+            Err(_) => linear.iter().map(at).sum(),
+        }
+    }
+
+    /// [`Self::sum`], the range test made or not. Both forms take a whole chunk as an
+    /// array, of a length the compiler knows and unrolls (exp1 11.22 -> 11.06 G
+    /// instructions; 16 points a chunk cost least: 11.30 G with 8, 11.31 G with 32).
     #[inline(always)]
     fn sum_within<const TEST: bool>(
         &self,
@@ -116,19 +164,20 @@ impl MaxGrid {
     ) -> u32 {
         let ((dx, dy), (w, h)) = (offset, size);
         let (values, shift, width) = (self.values.as_slice(), self.shift, self.width);
-        cells
-            .iter()
-            .map(|&(x, y)| {
-                let (x, y) = ((x + dx) as u32, (y + dy) as u32);
-                if !TEST || (x < w && y < h) {
-                    values
-                        .get((y >> shift) as usize * width + (x >> shift) as usize)
-                        .map_or(0, |v| u32::from(*v))
-                } else {
-                    0
-                }
-            })
-            .sum()
+        let at = |&(x, y): &(i32, i32)| {
+            let (x, y) = ((x + dx) as u32, (y + dy) as u32);
+            if !TEST || (x < w && y < h) {
+                values
+                    .get((y >> shift) as usize * width + (x >> shift) as usize)
+                    .map_or(0, |v| u32::from(*v))
+            } else {
+                0
+            }
+        };
+        match <&[(i32, i32); CHUNK]>::try_from(cells) {
+            Ok(full) => full.iter().map(at).sum(),
+            Err(_) => cells.iter().map(at).sum(),
+        }
     }
 }
 
@@ -403,6 +452,15 @@ pub struct BranchAndBound {
     ranges: Vec<f64>,
     /// Discretised scans: `count` cells per rotation.
     cells: Vec<(i32, i32)>,
+    /// The same cells as `y * row + x` (see [`ScanCells`]).
+    linear: Vec<i32>,
+    /// The same cells on the coarsest level, shifted by the window's half-width:
+    /// `((y - nl) >> s) * w + ((x - nl) >> s)` for that level's stride `2^s` and row
+    /// length `w`; empty where that level is not stored at a stride or not indexed
+    /// (see [`Self::score_coarsest`]).
+    coarsest: Vec<i32>,
+    /// The rows' length for `linear`, 0 where it is not to be read.
+    row: i32,
     /// Each rotation's box of cells: lowest and highest x, lowest and highest y.
     boxes: Vec<[i32; 4]>,
     angles: Vec<f64>,
@@ -486,7 +544,12 @@ impl BranchAndBound {
         let na = (window.angular.max(0.0) / step).ceil() as i32;
         self.angles.clear();
         self.cells.clear();
+        self.linear.clear();
         self.boxes.clear();
+        // Linear indices only where every cell of the grids has one.
+        let indexed = i32::try_from(i64::from(grids.width) * i64::from(grids.height)).is_ok();
+        let row = if indexed { grids.width } else { 0 };
+        self.row = row;
         for ia in -na..=na {
             let theta = normalize_angle(center.theta + f64::from(ia) * step);
             self.angles.push(theta);
@@ -497,12 +560,14 @@ impl BranchAndBound {
                 let (x, y) = (c.x - grids.origin.x, c.y - grids.origin.y);
                 b = [b[0].min(x), b[1].max(x), b[2].min(y), b[3].max(y)];
                 self.cells.push((x, y));
+                self.linear.push(y.wrapping_mul(row).wrapping_add(x));
             }
             self.boxes.push(b);
         }
         let nl = (window.linear.max(0.0) / res).ceil() as i32;
         let top = grids.depth() as usize - 1;
         let width = 1i32 << top;
+        self.index_coarsest(grids, top, nl);
         let threshold = (min_score.clamp(0.0, 1.0) * 255.0 * n as f32).ceil() as u32;
         // No descent expands a candidate at or below this: the first's floor is the
         // threshold, the ambiguity descent's a share of a best above it.
@@ -515,7 +580,7 @@ impl BranchAndBound {
             while dy <= nl {
                 let mut dx = -nl;
                 while dx <= nl {
-                    let score = self.score(grids, rotation, dx, dy, top, never);
+                    let score = self.score_coarsest(grids, rotation, (dx, dy), top, nl, never);
                     initial.push(Candidate {
                         rotation,
                         dx,
@@ -616,10 +681,15 @@ impl BranchAndBound {
         grids: &'a PrecomputedGrids,
         rotation: usize,
         level: usize,
-    ) -> Option<(&'a [(i32, i32)], &'a MaxGrid)> {
+    ) -> Option<(ScanCells<'a>, &'a MaxGrid)> {
         let n = self.points.len();
+        let span = rotation * n..(rotation + 1) * n;
         Some((
-            self.cells.get(rotation * n..(rotation + 1) * n)?,
+            ScanCells {
+                xy: self.cells.get(span.clone())?,
+                linear: self.linear.get(span)?,
+                row: self.row,
+            },
             grids.levels.get(level)?,
         ))
     }
@@ -649,6 +719,68 @@ impl BranchAndBound {
         (!inside).then_some((grids.width as u32, grids.height as u32))
     }
 
+    /// Fills `coarsest` for a search of half-width `nl` cells whose coarsest level is
+    /// `top`.
+    fn index_coarsest(&mut self, grids: &PrecomputedGrids, top: usize, nl: i32) {
+        self.coarsest.clear();
+        let Some(g) = grids.levels.get(top) else {
+            return;
+        };
+        let Ok(w) = i32::try_from(g.width) else {
+            return;
+        };
+        if g.shift == 0 || self.row == 0 {
+            return;
+        }
+        let s = g.shift;
+        self.coarsest.extend(self.cells.iter().map(|&(x, y)| {
+            (y.wrapping_sub(nl) >> s)
+                .wrapping_mul(w)
+                .wrapping_add(x.wrapping_sub(nl) >> s)
+        }));
+    }
+
+    /// [`Self::score`] of a coarsest candidate, whose offset is `-nl` plus a multiple
+    /// of the level's span `2^top` on each axis (as the search enumerates them): there
+    /// `(x + dx) >> s` is `((x - nl) >> s)` plus `(dx + nl) >> s` exactly, for the
+    /// span is a multiple of the stride, so where the scan lies inside the grid each
+    /// point's value is one addition from `coarsest` away. The same value as
+    /// [`Self::score`], checked in `the_descent_finds_the_exhaustive_best`.
+    fn score_coarsest(
+        &self,
+        grids: &PrecomputedGrids,
+        rotation: usize,
+        (dx, dy): (i32, i32),
+        top: usize,
+        nl: i32,
+        floor: u32,
+    ) -> u32 {
+        let n = self.points.len();
+        let (Some(g), Some(cells)) = (
+            grids.levels.get(top),
+            self.coarsest.get(rotation * n..(rotation + 1) * n),
+        ) else {
+            return self.score(grids, rotation, dx, dy, top, floor);
+        };
+        if self.range_test(grids, rotation, dx, dy).is_some() {
+            return self.score(grids, rotation, dx, dy, top, floor);
+        }
+        let w = g.width as i32;
+        let off = ((dy + nl) >> g.shift)
+            .wrapping_mul(w)
+            .wrapping_add((dx + nl) >> g.shift);
+        let mut sum = 0u32;
+        let mut left = n as u32;
+        for chunk in cells.chunks(CHUNK) {
+            left -= chunk.len() as u32;
+            sum += g.sum_linear(chunk, off);
+            if sum + 255 * left <= floor {
+                return sum.min(floor);
+            }
+        }
+        sum
+    }
+
     /// The sum over the scan at `rotation`, shifted by (`dx`, `dy`) cells, of the
     /// level-`level` max-grid (0 outside it) when that exceeds `floor`; otherwise some
     /// value at most `floor`, found as soon as the points left, each worth at most 255,
@@ -671,8 +803,8 @@ impl BranchAndBound {
         let size = self.range_test(grids, rotation, dx, dy);
         let mut sum = 0u32;
         let mut left = n as u32;
-        for chunk in cells.chunks(CHUNK) {
-            left -= chunk.len() as u32;
+        for chunk in cells.chunks() {
+            left -= chunk.xy.len() as u32;
             sum += grid.sum(chunk, (dx, dy), size);
             if sum + 255 * left <= floor {
                 return sum.min(floor);
@@ -705,7 +837,7 @@ impl BranchAndBound {
         let size = self.range_test(grids, rotation, dx, dy);
         let mut left: u32 = parent.iter().sum();
         let (mut sum, mut bounded) = (0u32, 0u32);
-        for ((chunk, bound), own) in cells.chunks(CHUNK).zip(parent).zip(out.iter_mut()) {
+        for ((chunk, bound), own) in cells.chunks().zip(parent).zip(out.iter_mut()) {
             left -= bound;
             let s = grid.sum(chunk, (dx, dy), size);
             *own = s.min(*bound);
@@ -734,7 +866,7 @@ impl BranchAndBound {
             return;
         };
         let size = self.range_test(grids, rotation, dx, dy);
-        for (chunk, own) in cells.chunks(CHUNK).zip(out.iter_mut()) {
+        for (chunk, own) in cells.chunks().zip(out.iter_mut()) {
             *own = grid.sum(chunk, (dx, dy), size);
         }
     }
@@ -761,13 +893,14 @@ impl BranchAndBound {
         }
         let candidates = candidates.get_mut(..above).unwrap_or_default();
         // Highest first; ties to the candidate nearest the centre, so that the result
-        // does not depend on the order of enumeration.
+        // does not depend on the order of enumeration. The later keys are compared
+        // only on a tie (`then_with`; exp1 11.25 -> 11.22 G instructions).
         candidates.sort_unstable_by(|a, b| {
             b.score
                 .cmp(&a.score)
-                .then((a.dx.abs() + a.dy.abs()).cmp(&(b.dx.abs() + b.dy.abs())))
-                .then(a.rotation.cmp(&b.rotation))
-                .then((a.dy, a.dx).cmp(&(b.dy, b.dx)))
+                .then_with(|| (a.dx.abs() + a.dy.abs()).cmp(&(b.dx.abs() + b.dy.abs())))
+                .then_with(|| a.rotation.cmp(&b.rotation))
+                .then_with(|| (a.dy, a.dx).cmp(&(b.dy, b.dx)))
         });
         let mut best = None;
         for c in candidates.iter() {
@@ -1190,10 +1323,30 @@ mod tests {
                             grid.sum(cells, (dx, dy), test),
                             grid.sum(cells, (dx, dy), Some(size))
                         );
+                        // And chunk by chunk, as the search sums (whole chunks read
+                        // as unrolled arrays), against the whole scan at once.
+                        let chunked: u32 =
+                            cells.chunks().map(|c| grid.sum(c, (dx, dy), test)).sum();
+                        proptest::prop_assert_eq!(chunked, grid.sum(cells, (dx, dy), Some(size)));
                     }
                 }
             }
             proptest::prop_assert!(untested > 0);
+            // The coarsest candidates' scores by their shifted indices are the scores.
+            let top = grids.levels.len() - 1;
+            proptest::prop_assert!(!bnb.coarsest.is_empty());
+            let span = 1i32 << top;
+            for rotation in 0..bnb.angles.len() {
+                for my in -2..4 {
+                    for mx in -2..4 {
+                        let (dx, dy) = (-nl + mx * span, -nl + my * span);
+                        proptest::prop_assert_eq!(
+                            bnb.score_coarsest(&grids, rotation, (dx, dy), top, nl, 0),
+                            bnb.score(&grids, rotation, dx, dy, top, 0)
+                        );
+                    }
+                }
+            }
             let n = bnb.points.len() as f32;
             let score = found.map(|f| (f.score * 255.0 * n).round() as u32);
             proptest::prop_assert_eq!(score, Some(best));
