@@ -1025,8 +1025,14 @@ impl Slam {
                 self.last_node = Some(pose);
             }
             self.inserted_into = [None; 2];
+            // Into the active submaps and the whole run's map at once: what does
+            // not depend on a grid's cells (the blobs, their window, the beams'
+            // cells) is worked out once for all three.
+            let grids = self.active.iter_mut().map(|s| &mut s.grid);
+            let whole = self.whole.as_mut().map(|w| &mut w.grid);
+            self.updater
+                .insert_into(grids.chain(whole), origin, &self.hits);
             for (k, submap) in self.active.iter_mut().enumerate() {
-                self.updater.insert(&mut submap.grid, origin, &self.hits);
                 submap.grid.take_changed(&mut self.changed);
                 submap.pyramid.refresh(&submap.grid, &self.changed);
                 // A submap's frame is its first node's pose, so that the pose graph
@@ -1043,7 +1049,6 @@ impl Slam {
             // The whole run's map last, so that the changes kept for a viewer
             // (`last_changed`) are those of the map it is shown (`map`).
             if let Some(whole) = self.whole.as_mut() {
-                self.updater.insert(&mut whole.grid, origin, &self.hits);
                 whole.grid.take_changed(&mut self.changed);
                 whole.pyramid.refresh(&whole.grid, &self.changed);
             }

@@ -18,7 +18,7 @@
 //! `miss_margin` metres before a hit are spared so that grazing beams do not erode walls.
 
 use super::ray::SegmentCells;
-use crate::grid::{CellIndex, ProbabilityGrid, TiledGrid};
+use crate::grid::{CellIndex, MapLimits, ProbabilityGrid, TiledGrid};
 use crate::pose::Point2;
 use serde::{Deserialize, Serialize};
 
@@ -130,7 +130,21 @@ pub struct LateralInhibition {
     centres: Vec<CellIndex>,
     /// L's value for each cell of `window`, and whether the cell is outside every blob.
     out: Vec<(f32, bool)>,
+    /// Per cell of the window, `B_t` over its 3 x 3 neighbourhood (0 outside the
+    /// blobs) and whether it is of the margin only: read by the filter of every grid.
+    blob_3x3: Vec<([f32; 9], bool)>,
+    /// The free cells of the scan's first `traced` beams, beam after beam (see
+    /// [`BEAM_CELLS`]).
+    beam_cells: Vec<CellIndex>,
+    traced: usize,
 }
+
+/// At most this many free cells of a scan are kept for the grids after the first
+/// (512 KB; exp1 with loop closure, three grids a scan, 10.89 -> 10.73 G instructions
+/// with them kept); the beams beyond are traced again for each grid. A URG-04LX scan of
+/// the mines' logs has about 17,000; a UTM-30LX's 1,081 beams, 30 m long, up to
+/// 810,000.
+const BEAM_CELLS: usize = 1 << 16;
 
 impl LateralInhibition {
     /// An updater with the given options.
@@ -142,6 +156,9 @@ impl LateralInhibition {
             blob_cells: 0,
             centres: Vec::new(),
             out: Vec::new(),
+            blob_3x3: Vec::new(),
+            beam_cells: Vec::new(),
+            traced: 0,
         }
     }
 
@@ -158,21 +175,93 @@ impl LateralInhibition {
     /// Inserts one scan: `origin` is the sensor position and `hits` the beam end points,
     /// both in world coordinates, at the matched pose.
     pub fn insert(&mut self, grid: &mut ProbabilityGrid, origin: Point2, hits: &[Point2]) {
-        let o = self.options;
-        let limits = *grid.limits();
-        // Free space along each beam.
-        for h in hits {
-            let beam = SegmentCells::new(&limits, origin, *h, o.miss_margin);
-            grid.update_cells(beam, |v| {
-                if v < 0.0 {
-                    Some(0.0)
-                } else if v > 0.0 && o.miss_decrement > 0.0 {
-                    Some(v - o.miss_decrement)
-                } else {
-                    None
+        self.insert_into(std::iter::once(grid), origin, hits);
+    }
+
+    /// Inserts one scan into each of `grids` in turn, as [`Self::insert`] into each
+    /// would, to the bit: the frontend draws every scan into its active submaps and the
+    /// whole run's map. `B_t`, the window it spans and its 3 x 3 neighbourhood at each
+    /// cell of the window depend on the hits and the cells' size alone, so they are
+    /// drawn and read once for the grids of one resolution, not once a grid (exp1 with
+    /// loop closure: 11.72 -> 11.42 G instructions, `valgrind --tool=callgrind`; the
+    /// neighbourhoods kept for every grid's filter, 10.97 -> 10.89 G); the free space
+    /// and the filter read each grid's own cells.
+    pub fn insert_into<'g>(
+        &mut self,
+        grids: impl IntoIterator<Item = &'g mut ProbabilityGrid>,
+        origin: Point2,
+        hits: &[Point2],
+    ) {
+        let mut drawn: Option<MapLimits> = None;
+        let mut grids = grids.into_iter().peekable();
+        while let Some(grid) = grids.next() {
+            let limits = *grid.limits();
+            if drawn != Some(limits) {
+                if drawn.is_some() {
+                    self.clear_blobs();
                 }
-            });
+                // The beams' cells kept only for a next grid of the same cells.
+                self.beam_cells.clear();
+                self.traced = 0;
+                if grids.peek().is_some_and(|g| *g.limits() == limits) {
+                    self.trace_beams(&limits, origin, hits);
+                }
+                self.draw_blobs(&limits, hits);
+                drawn = Some(limits);
+            }
+            self.free_space(grid, &limits, origin, hits);
+            self.filter(grid);
         }
+        if drawn.is_some() {
+            self.clear_blobs();
+        }
+    }
+
+    /// The free cells of each beam, spared its last `miss_margin` metres, into
+    /// `beam_cells`, as many whole beams as [`BEAM_CELLS`] holds (`traced`).
+    fn trace_beams(&mut self, limits: &MapLimits, origin: Point2, hits: &[Point2]) {
+        for h in hits {
+            let beam = SegmentCells::new(limits, origin, *h, self.options.miss_margin);
+            let before = self.beam_cells.len();
+            self.beam_cells.extend(beam);
+            if self.beam_cells.len() > BEAM_CELLS {
+                self.beam_cells.truncate(before);
+                break;
+            }
+            self.traced += 1;
+        }
+    }
+
+    /// Free space along each beam: unknown becomes 0, and a cell loses
+    /// `miss_decrement` for each beam through it. The beams traced are read from
+    /// `beam_cells`, the rest traced again, in the same order.
+    fn free_space(
+        &mut self,
+        grid: &mut ProbabilityGrid,
+        limits: &MapLimits,
+        origin: Point2,
+        hits: &[Point2],
+    ) {
+        let o = self.options;
+        let update = |v: f32| {
+            if v < 0.0 {
+                Some(0.0)
+            } else if v > 0.0 && o.miss_decrement > 0.0 {
+                Some(v - o.miss_decrement)
+            } else {
+                None
+            }
+        };
+        grid.update_cells(self.beam_cells.iter().copied(), update);
+        for h in hits.get(self.traced..).unwrap_or_default() {
+            grid.update_cells(SegmentCells::new(limits, origin, *h, o.miss_margin), update);
+        }
+    }
+
+    /// `B_t` into `blurred`, and the window the filter runs over: the blobs' cells and
+    /// the margin around them.
+    fn draw_blobs(&mut self, limits: &MapLimits, hits: &[Point2]) {
+        let o = self.options;
         // B_t: a blob per hit, combined by maximum.
         self.window.clear();
         let r = o.blur_radius.max(0);
@@ -218,12 +307,21 @@ impl LateralInhibition {
                 );
             }
         }
+        self.blob_3x3.clear();
+        for &c in &self.window {
+            let raw = self.blurred.get_3x3(c);
+            // Whether the cell is of the margin only, outside every blob.
+            self.blob_3x3.push((raw.map(|v| v.max(0.0)), raw[4] == 0.0));
+        }
+    }
+
+    /// The filter over the window against `grid`'s cells before this scan, written.
+    fn filter(&mut self, grid: &mut ProbabilityGrid) {
+        let o = self.options;
         // Evaluate the filter on the window against the old map, then write.
         self.out.clear();
         let (cw, nw) = (o.center_weight, o.neighbor_weight);
-        for &c in &self.window {
-            let raw = self.blurred.get_3x3(c);
-            let b = raw.map(|v| v.max(0.0));
+        for (&c, &(b, margin_only)) in self.window.iter().zip(&self.blob_3x3) {
             let m = grid.get_3x3_or_zero(c);
             let v = match o.reading {
                 Reading::FilterMap => {
@@ -235,8 +333,7 @@ impl LateralInhibition {
                 }
                 Reading::FilterHits => m[4] + inhibit_3x3(&b, cw, nw),
             };
-            // Whether the cell is of the margin only, outside every blob.
-            self.out.push((v, raw[4] == 0.0));
+            self.out.push((v, margin_only));
         }
         let mut out = self.out.iter();
         grid.update_cells(self.window.iter().copied(), |old| {
@@ -249,6 +346,10 @@ impl LateralInhibition {
                 Some(v)
             }
         });
+    }
+
+    /// `blurred` back to all outside, cell by cell over the window.
+    fn clear_blobs(&mut self) {
         self.blurred
             .update_each(self.window.iter().copied(), |_, _| Some(OUTSIDE));
     }
@@ -398,6 +499,64 @@ mod tests {
             li.insert(&mut g, Point2::new(-1.0, 0.0), &hits);
         }
         assert_eq!(g.get(CellIndex::new(50, 0)), before);
+    }
+
+    /// Every cell of `a` and `b` over the box both have drawn into, to the bit.
+    fn same_cells(a: &ProbabilityGrid, b: &ProbabilityGrid) -> usize {
+        let mut known = 0;
+        for y in -120..120 {
+            for x in -120..120 {
+                let c = CellIndex::new(x, y);
+                assert_eq!(a.get(c).to_bits(), b.get(c).to_bits(), "cell {c:?}");
+                known += usize::from(a.get(c) >= 0.0);
+            }
+        }
+        known
+    }
+
+    #[test]
+    fn inserting_into_several_grids_is_inserting_into_each() {
+        // Grids with different pasts (one holding a wall, one empty, one frozen into
+        // 16-bit cells, one with cells of another size), each scan drawn into all of
+        // them at once against each on its own with its own updater.
+        const { assert!(120 * 60 * 25 > BEAM_CELLS) };
+        let options = LateralInhibitionOptions::default();
+        let grids = || {
+            let mut frozen = observe_wall(Reading::FilterMap, 20);
+            frozen.freeze();
+            let coarse = GridOptions { resolution: 0.05 };
+            [
+                observe_wall(Reading::FilterMap, 20),
+                ProbabilityGrid::new(&GridOptions::default()).unwrap(),
+                frozen,
+                ProbabilityGrid::new(&coarse).unwrap(),
+            ]
+        };
+        let (mut together, mut alone) = (grids(), grids());
+        let mut shared = LateralInhibition::new(options);
+        let mut own: Vec<LateralInhibition> =
+            (0..4).map(|_| LateralInhibition::new(options)).collect();
+        for k in 0..30 {
+            let t = f64::from(k) * 0.21;
+            let origin = Point2::new(0.3 * t.cos(), 0.2 * t.sin());
+            let hits: Vec<Point2> = (0..120)
+                .map(|i| {
+                    let a = f64::from(i) * 0.05 + 0.1 * t;
+                    // Every fifth scan sees 60 m: more free cells than are kept
+                    // for the grids after the first (`BEAM_CELLS`).
+                    let far = if k % 5 == 0 { 60.0 } else { 1.5 };
+                    let r = far + 0.4 * (3.0 * a).sin();
+                    Point2::new(origin.x + r * a.cos(), origin.y + r * a.sin())
+                })
+                .collect();
+            shared.insert_into(together.iter_mut(), origin, &hits);
+            for (grid, li) in alone.iter_mut().zip(&mut own) {
+                li.insert(grid, origin, &hits);
+            }
+        }
+        for (a, b) in together.iter().zip(&alone) {
+            assert!(same_cells(a, b) > 1000);
+        }
     }
 
     #[test]

@@ -81,4 +81,22 @@ impl MapUpdater {
             Self::LogOdds(u) => u.insert(grid, origin, hits),
         }
     }
+
+    /// [`Self::insert`] into each of `grids` in turn, with what does not depend on a
+    /// grid's cells done once (see [`LateralInhibition::insert_into`]).
+    pub fn insert_into<'g>(
+        &mut self,
+        grids: impl IntoIterator<Item = &'g mut ProbabilityGrid>,
+        origin: Point2,
+        hits: &[Point2],
+    ) {
+        match self {
+            Self::LateralInhibition(u) => u.insert_into(grids, origin, hits),
+            Self::LogOdds(u) => {
+                for grid in grids {
+                    u.insert(grid, origin, hits);
+                }
+            }
+        }
+    }
 }
