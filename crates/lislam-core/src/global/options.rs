@@ -494,7 +494,14 @@ pub struct LoopClosureOptions {
     /// seeds 0.01960 m / 0.5222 deg against 0.01959 m / 0.5215 deg; the revisits' median
     /// of exp1 0.0116 against 0.0115 m, of exp2 0.0128 either way; exp1 13.39 -> 12.51 G
     /// instructions (`valgrind --tool=callgrind`): the third pass moved nodes by 1-3 mm on
-    /// average and the result by nothing measurable. As first measured (when the default
+    /// average and the result by nothing measurable. One pass, measured the same way on the
+    /// ninth session of 2026-12-24 against two: 2.617 / 2.393 / 2.741 against 2.615 / 2.391 /
+    /// 2.740 m, the Intel relations 0.01977 m / 0.5239 deg against 0.01960 m / 0.5222 deg,
+    /// RPE the same on 94 of 99 runs, but the revisits' median worse on 63 of the 111
+    /// loop-closure runs and better on 7 (0.12 mm on average; exp1 0.0116 -> 0.0118 m, exp2
+    /// 0.0128 -> 0.0132 m, the demo bag 0.0014 -> 0.0019 m); exp1 10.60 -> 9.75 G
+    /// instructions, 0.92 -> 0.85 s at the quickest of eight alternating runs: short of
+    /// 100x real time at that hour either way, so not taken. As first measured (when the default
     /// became 3), `lislam bench datasets` (synthetic odometry): the Intel relations 0.0437 m
     /// / 1.005 deg without, 0.0429 / 0.986 with 1 pass, 0.0413 / 0.980 with 3, 0.0409 / 0.980
     /// with 5 (0.0408 with 10); loop-closure ATE summed over the 11 logs 2.628 -> 2.609 m
