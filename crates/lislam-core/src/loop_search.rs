@@ -769,16 +769,10 @@ impl BranchAndBound {
         let off = ((dy + nl) >> g.shift)
             .wrapping_mul(w)
             .wrapping_add((dx + nl) >> g.shift);
-        let mut sum = 0u32;
-        let mut left = n as u32;
-        for chunk in cells.chunks(CHUNK) {
-            left -= chunk.len() as u32;
-            sum += g.sum_linear(chunk, off);
-            if sum + 255 * left <= floor {
-                return sum.min(floor);
-            }
-        }
-        sum
+        let sums = cells
+            .chunks(CHUNK)
+            .map(|chunk| (chunk.len(), g.sum_linear(chunk, off)));
+        sum_above(n, floor, sums)
     }
 
     /// The sum over the scan at `rotation`, shifted by (`dx`, `dy`) cells, of the
@@ -801,16 +795,10 @@ impl BranchAndBound {
             return 0;
         };
         let size = self.range_test(grids, rotation, dx, dy);
-        let mut sum = 0u32;
-        let mut left = n as u32;
-        for chunk in cells.chunks() {
-            left -= chunk.xy.len() as u32;
-            sum += grid.sum(chunk, (dx, dy), size);
-            if sum + 255 * left <= floor {
-                return sum.min(floor);
-            }
-        }
-        sum
+        let sums = cells
+            .chunks()
+            .map(|chunk| (chunk.xy.len(), grid.sum(chunk, (dx, dy), size)));
+        sum_above(n, floor, sums)
     }
 
     /// [`Self::score`] of a child under a parent whose chunk bounds are `parent` (see
@@ -980,6 +968,24 @@ impl BranchAndBound {
         }
         (best.0, count)
     }
+}
+
+/// The sum of a scan's `n` points over their chunks, `sums` giving each chunk's length
+/// and sum in order, made lazily: given up as soon as the points left, each worth at
+/// most 255, cannot lift it above `floor`, and then some value at most `floor`. The
+/// shared bound of [`BranchAndBound::score`] and its coarsest-level form.
+#[inline(always)]
+fn sum_above(n: usize, floor: u32, sums: impl Iterator<Item = (usize, u32)>) -> u32 {
+    let mut sum = 0u32;
+    let mut left = n as u32;
+    for (len, chunk_sum) in sums {
+        left -= len as u32;
+        sum += chunk_sum;
+        if sum + 255 * left <= floor {
+            return sum.min(floor);
+        }
+    }
+    sum
 }
 
 #[cfg(test)]
