@@ -80,7 +80,7 @@ impl GlobalSlam {
                 .any(|(t, n)| *t == k && *n >= o.trim_min_loops.max(1))
         };
         let first_path = self.nodes.get(record.first_node).map_or(0.0, |n| n.path);
-        let cover: Vec<(usize, bool, &ProbabilityGrid, Pose2)> = self
+        let cover: Vec<(usize, bool, &ProbabilityGrid, _)> = self
             .kept
             .iter()
             .filter(|k| **k != sid)
@@ -97,7 +97,8 @@ impl GlobalSlam {
                     k,
                     tied,
                     &f.submap.grid,
-                    world_from_kept.inverse() * world_from_new,
+                    // kept_from_new, its sine and cosine taken once for every point.
+                    (world_from_kept.inverse() * world_from_new).transformer(),
                 ))
             })
             .collect();
@@ -123,14 +124,11 @@ impl GlobalSlam {
         // cell settles it (the kept submaps of a campus are hundreds).
         let full_count = depth > 1;
         let mut seen = vec![0usize; cover.len()];
-        let transforms: Vec<_> = cover.iter().map(|c| c.3.transformer()).collect();
         let covered = occupied
             .iter()
             .filter(|p| {
                 let mut n = 0;
-                for ((s, (_, _, g, _)), kept_from_new) in
-                    seen.iter_mut().zip(&cover).zip(&transforms)
-                {
+                for (s, (_, _, g, kept_from_new)) in seen.iter_mut().zip(&cover) {
                     if g.get(g.limits().cell_of(kept_from_new(**p))) >= 0.0 {
                         *s += 1;
                         n += 1;
